@@ -1,0 +1,20 @@
+//! The trait the episode loop talks to an object's agent through. One implementation is a gRPC
+//! client of `ObjectAgent` (in `paprl-env`), the other a direct call into an agent living in the
+//! same process (in `paprl-agent`); the loop cannot tell them apart, which is what makes an
+//! in-process experiment produce the same numbers as the distributed system.
+
+use async_trait::async_trait;
+use paprl_proto::v1::{DecideRequest, DecideResponse, EndEpisodeRequest};
+use tonic::Status;
+
+#[async_trait]
+pub trait ObjectLink: Send + Sync + 'static {
+    /// Asks for the object's action. The caller applies its own deadline.
+    async fn decide(&self, req: DecideRequest) -> Result<DecideResponse, Status>;
+    /// Delivers the outcome of an episode the object acted in.
+    async fn end_episode(&self, req: EndEpisodeRequest) -> Result<(), Status>;
+    /// Best-effort notice that the environment removed the object.
+    async fn removed(&self, object_id: u64, reason: &str);
+    /// Where the agent lives, for logs and listings.
+    fn endpoint(&self) -> String;
+}

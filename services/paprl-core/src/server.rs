@@ -1,0 +1,95 @@
+//! Plumbing every PaPRL server shares: binding the listen address (port 0 logs and optionally
+//! writes the bound port), the standard health and reflection services, the shutdown signal,
+//! and tracing set-up for the binaries.
+
+use std::net::SocketAddr;
+use std::path::Path;
+
+use tokio::net::TcpListener;
+use tokio_stream::wrappers::TcpListenerStream;
+
+/// Binds `addr` and, if `port_file` is given, writes the bound `host:port` there atomically
+/// (write to a temp file, then rename) so that a reader never sees a partial address.
+pub async fn bind(addr: &str, port_file: Option<&Path>) -> std::io::Result<(TcpListener, SocketAddr)> {
+    let listener = TcpListener::bind(addr).await?;
+    let local = listener.local_addr()?;
+    if let Some(path) = port_file {
+        let tmp = path.with_extension("tmp");
+        std::fs::write(&tmp, local.to_string())?;
+        std::fs::rename(&tmp, path)?;
+    }
+    Ok((listener, local))
+}
+
+/// The incoming stream tonic serves from.
+pub fn incoming(listener: TcpListener) -> TcpListenerStream {
+    TcpListenerStream::new(listener)
+}
+
+/// A tonic router that already serves health (SERVING for `service_name` and for the whole
+/// server) and reflection v1 + v1alpha over every `paprl.v1` and `grpc.health.v1` type, so that
+/// grpcurl, grpc_health_probe and Python's grpcio-reflection work unchanged. Add the
+/// service itself with `.add_service(..)`.
+pub async fn router_with_standard_services(
+    service_name: &str,
+) -> (tonic::transport::server::Router, tonic_health::server::HealthReporter) {
+    let (reporter, health) = tonic_health::server::health_reporter();
+    reporter.set_service_status(service_name, tonic_health::ServingStatus::Serving).await;
+    reporter.set_service_status("", tonic_health::ServingStatus::Serving).await;
+    // The descriptor sets are compiled into the binary; failing to parse them is a build
+    // defect, never something a request can cause.
+    let reflection_v1 = tonic_reflection::server::Builder::configure()
+        .register_encoded_file_descriptor_set(paprl_proto::FILE_DESCRIPTOR_SET)
+        .register_encoded_file_descriptor_set(tonic_health::pb::FILE_DESCRIPTOR_SET)
+        .build_v1()
+        .expect("embedded descriptor set is valid");
+    let reflection_v1alpha = tonic_reflection::server::Builder::configure()
+        .register_encoded_file_descriptor_set(paprl_proto::FILE_DESCRIPTOR_SET)
+        .register_encoded_file_descriptor_set(tonic_health::pb::FILE_DESCRIPTOR_SET)
+        .build_v1alpha()
+        .expect("embedded descriptor set is valid");
+    let router = tonic::transport::Server::builder()
+        .tcp_nodelay(true)
+        .add_service(health)
+        .add_service(reflection_v1)
+        .add_service(reflection_v1alpha);
+    (router, reporter)
+}
+
+/// Resolves on SIGTERM or ctrl-c.
+pub async fn shutdown_signal() {
+    let ctrl_c = async {
+        let _ = tokio::signal::ctrl_c().await;
+    };
+    #[cfg(unix)]
+    let term = async {
+        match tokio::signal::unix::signal(tokio::signal::unix::SignalKind::terminate()) {
+            Ok(mut s) => {
+                s.recv().await;
+            }
+            Err(_) => std::future::pending::<()>().await,
+        }
+    };
+    #[cfg(not(unix))]
+    let term = std::future::pending::<()>();
+    tokio::select! {
+        _ = ctrl_c => tracing::info!("ctrl-c received, shutting down"),
+        _ = term => tracing::info!("SIGTERM received, shutting down"),
+    }
+}
+
+/// Tracing for binaries: `RUST_LOG` filter (default `info`), logs to stderr.
+pub fn init_tracing() {
+    let filter = tracing_subscriber::EnvFilter::try_from_default_env()
+        .unwrap_or_else(|_| tracing_subscriber::EnvFilter::new("info"));
+    let _ = tracing_subscriber::fmt().with_env_filter(filter).with_writer(std::io::stderr).try_init();
+}
+
+/// Normalises an agent address to a URI tonic can dial (`host:port` → `http://host:port`).
+pub fn to_uri(endpoint: &str) -> String {
+    if endpoint.starts_with("http://") || endpoint.starts_with("https://") {
+        endpoint.to_string()
+    } else {
+        format!("http://{endpoint}")
+    }
+}

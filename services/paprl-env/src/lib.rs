@@ -1,0 +1,10 @@
+//! The PaPRL environment server: the basket-ball platform in rapier2d (`scene`, `physics`,
+//! `trigger`, `reward`), the wait-and-see episode loop over a table of joined objects
+//! (`world`), its gRPC face (`service`), the gRPC client of each agent (`client`), the oracle
+//! (`oracle`) and the server entry point (`run`). Learning lives in `paprl-agent`.
+
+pub mod physics;
+pub mod reward;
+pub mod scene;
+pub mod trigger;
+pub mod oracle;

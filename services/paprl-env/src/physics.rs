@@ -1,0 +1,547 @@
+//! The basket-ball platform in rapier2d: building a world from a scene and the set of occupied
+//! slots, and running one episode as a state machine that pauses whenever an object must decide.
+//!
+//! The episode loop (`world.rs`), the oracle and the benchmark all drive [`Episode`]; it knows
+//! nothing of agents or gRPC. Rapier runs in `f32` (its `Real`); features leave as `f64`.
+//!
+//! Every episode starts from a clone of a [`Template`] built once per membership, so nothing of
+//! one episode (contact caches, broad-phase state) can leak into the next: an episode's
+//! trajectory depends only on the scene, the occupied slots, its seed and the actions.
+
+use paprl_core::features::{BALL_COEFF_RANGE, BALL_MASS_RANGE_KG, POST_STATE_DIM, STATE_DIM};
+use paprl_core::seed;
+use paprl_core::ClassName;
+use rand::Rng;
+use rapier2d::prelude::*;
+
+use crate::reward;
+use crate::scene::SceneSpec;
+use crate::trigger;
+
+/// Physics time step, seconds.
+pub const DT_S: f64 = 1.0 / 60.0;
+/// Episodes end after this many steps.
+pub const STEP_CAP: u32 = 600;
+
+/// Every part of a rapier world that an episode mutates; `Clone` so that episodes (and the
+/// oracle's branches) start from an identical state. The pipeline is a reusable workspace and
+/// lives outside.
+#[derive(Clone)]
+pub struct Physics {
+    pub params: IntegrationParameters,
+    pub gravity: Vector,
+    pub islands: IslandManager,
+    pub broad_phase: BroadPhaseBvh,
+    pub narrow_phase: NarrowPhase,
+    pub bodies: RigidBodySet,
+    pub colliders: ColliderSet,
+    pub impulse_joints: ImpulseJointSet,
+    pub multibody_joints: MultibodyJointSet,
+    pub soft_bodies: SoftBodySet,
+    pub ccd: CCDSolver,
+}
+
+impl Physics {
+    fn new(gravity: f64) -> Self {
+        let params = IntegrationParameters { dt: DT_S as Real, ..IntegrationParameters::default() };
+        Physics {
+            params,
+            gravity: Vector::new(0.0, gravity as Real),
+            islands: IslandManager::new(),
+            broad_phase: BroadPhaseBvh::new(),
+            narrow_phase: NarrowPhase::new(),
+            bodies: RigidBodySet::new(),
+            colliders: ColliderSet::new(),
+            impulse_joints: ImpulseJointSet::new(),
+            multibody_joints: MultibodyJointSet::new(),
+            soft_bodies: SoftBodySet::new(),
+            ccd: CCDSolver::new(),
+        }
+    }
+
+    fn step(&mut self, pipeline: &mut PhysicsPipeline) {
+        pipeline.step(
+            self.gravity,
+            &self.params,
+            &mut self.islands,
+            &mut self.broad_phase,
+            &mut self.narrow_phase,
+            &mut self.bodies,
+            &mut self.colliders,
+            &mut self.impulse_joints,
+            &mut self.multibody_joints,
+            &mut self.soft_bodies,
+            &mut self.ccd,
+            &(),
+            &(),
+        );
+    }
+}
+
+/// An occupied slot as it stands in the physics world.
+#[derive(Clone, Debug)]
+pub struct PlacedObject {
+    pub slot: usize,
+    pub class: ClassName,
+    pub centre: (f64, f64),
+    /// Rotating wall: half length. Arc: radius.
+    pub half_size_or_radius: f64,
+    pub body: RigidBodyHandle,
+    pub colliders: Vec<ColliderHandle>,
+    /// Distance from the object's zone geometry within which (plus the one-step margin) the
+    /// ball triggers it: ball radius + half thickness (+ chord sagitta for arcs).
+    pub reach: f64,
+    pub default_action: Vec<f64>,
+}
+
+impl PlacedObject {
+    /// Distance from the ball's centre to the object's action-independent zone geometry.
+    fn zone_distance(&self, x: f64, y: f64) -> f64 {
+        let p = (x - self.centre.0, y - self.centre.1);
+        match self.class {
+            ClassName::RotatingWall => trigger::rotating_wall_distance(p, self.half_size_or_radius),
+            ClassName::ArcWall => trigger::arc_distance(p, self.half_size_or_radius),
+        }
+    }
+
+    fn in_zone(&self, x: f64, y: f64, speed: f64) -> bool {
+        self.zone_distance(x, y) <= self.reach + trigger::margin(speed, DT_S)
+    }
+}
+
+/// A world ready to run episodes for one set of occupied slots.
+#[derive(Clone)]
+pub struct Template {
+    pub scene: SceneSpec,
+    physics: Physics,
+    ball: RigidBodyHandle,
+    ball_collider: ColliderHandle,
+    /// In the order triggers are served (ascending object id).
+    pub objects: Vec<PlacedObject>,
+}
+
+fn coeff_collider(builder: ColliderBuilder, friction: f64, restitution: f64) -> ColliderBuilder {
+    builder
+        .friction(friction as Real)
+        .restitution(restitution as Real)
+        .friction_combine_rule(CoefficientCombineRule::Multiply)
+        .restitution_combine_rule(CoefficientCombineRule::Multiply)
+}
+
+impl Template {
+    /// Builds the world with the given slots occupied, listed in trigger-service order.
+    pub fn new(scene: &SceneSpec, occupied: &[usize]) -> Template {
+        let mut physics = Physics::new(scene.gravity);
+        let th = scene.wall_thickness;
+        for seg in &scene.statics {
+            let body = physics.bodies.insert(RigidBodyBuilder::fixed());
+            let c = coeff_collider(
+                ColliderBuilder::segment(
+                    Vector::new(seg.a[0] as Real, seg.a[1] as Real),
+                    Vector::new(seg.b[0] as Real, seg.b[1] as Real),
+                ),
+                0.65,
+                0.65,
+            );
+            physics.colliders.insert_with_parent(c, body, &mut physics.bodies);
+        }
+        let mut objects = Vec::with_capacity(occupied.len());
+        for &slot_index in occupied {
+            let slot = &scene.slots[slot_index];
+            let default_action = slot.default_action();
+            let (f, e) = (default_action[0], default_action[1]);
+            let centre = Vector::new(slot.x as Real, slot.y as Real);
+            let (body, colliders, half, reach) = match slot.class {
+                ClassName::RotatingWall => {
+                    let body = physics.bodies.insert(
+                        RigidBodyBuilder::fixed().translation(centre).rotation(default_action[2] as Real),
+                    );
+                    let c = coeff_collider(ColliderBuilder::cuboid((slot.size / 2.0) as Real, (th / 2.0) as Real), f, e);
+                    let h = physics.colliders.insert_with_parent(c, body, &mut physics.bodies);
+                    (body, vec![h], slot.size / 2.0, scene.ball_radius + th / 2.0)
+                }
+                ClassName::ArcWall => {
+                    let r = slot.size;
+                    let n = scene.arc_segments;
+                    let body = physics.bodies.insert(
+                        RigidBodyBuilder::kinematic_velocity_based()
+                            .translation(centre)
+                            .angvel(default_action[2].to_radians() as Real),
+                    );
+                    let mut hs = Vec::with_capacity(n as usize);
+                    for i in 0..n {
+                        // Lower half ring: angles from π to 2π.
+                        let a0 = std::f64::consts::PI * (1.0 + f64::from(i) / f64::from(n));
+                        let a1 = std::f64::consts::PI * (1.0 + f64::from(i + 1) / f64::from(n));
+                        let (x0, y0) = (r * a0.cos(), r * a0.sin());
+                        let (x1, y1) = (r * a1.cos(), r * a1.sin());
+                        let len = ((x1 - x0).powi(2) + (y1 - y0).powi(2)).sqrt();
+                        let angle = (y1 - y0).atan2(x1 - x0);
+                        // Zero density: the kinematic body then spins about its own origin,
+                        // the arc's centre, not about the half ring's centre of mass.
+                        let c = coeff_collider(ColliderBuilder::cuboid((len / 2.0) as Real, (th / 2.0) as Real), f, e)
+                            .translation(Vector::new((0.5 * (x0 + x1)) as Real, (0.5 * (y0 + y1)) as Real))
+                            .rotation(angle as Real)
+                            .density(0.0);
+                        hs.push(physics.colliders.insert_with_parent(c, body, &mut physics.bodies));
+                    }
+                    (body, hs, r, scene.ball_radius + th / 2.0 + trigger::arc_sagitta(r, n))
+                }
+            };
+            objects.push(PlacedObject {
+                slot: slot_index,
+                class: slot.class,
+                centre: (slot.x, slot.y),
+                half_size_or_radius: half,
+                body,
+                colliders,
+                reach,
+                default_action,
+            });
+        }
+        // The ball is parked where the spawn region starts; each episode places it.
+        let ball = physics.bodies.insert(
+            RigidBodyBuilder::dynamic()
+                .translation(Vector::new(scene.spawn.x[0] as Real, scene.spawn.y[0] as Real))
+                .can_sleep(false),
+        );
+        let ball_collider = physics.colliders.insert_with_parent(
+            coeff_collider(ColliderBuilder::ball(scene.ball_radius as Real), 0.65, 0.65),
+            ball,
+            &mut physics.bodies,
+        );
+        Template { scene: scene.clone(), physics, ball, ball_collider, objects }
+    }
+}
+
+/// The ball's draw for one episode: start and attributes.
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub struct BallDraw {
+    pub x: f64,
+    pub y: f64,
+    pub vx: f64,
+    pub vy: f64,
+    pub omega: f64,
+    pub friction: f64,
+    pub restitution: f64,
+    pub mass: f64,
+}
+
+impl BallDraw {
+    /// The draw for `(world seed, episode index)`.
+    pub fn for_episode(scene: &SceneSpec, world_seed: u64, episode: u64) -> BallDraw {
+        let mut rng = seed::rng(world_seed, seed::stream::EPISODE, episode);
+        let s = &scene.spawn;
+        let mut u = |r: [f64; 2]| if r[0] < r[1] { rng.random_range(r[0]..=r[1]) } else { r[0] };
+        BallDraw {
+            x: u(s.x),
+            y: u(s.y),
+            vx: u(s.vx),
+            vy: u(s.vy),
+            omega: u(s.omega),
+            friction: u([BALL_COEFF_RANGE.0, BALL_COEFF_RANGE.1]),
+            restitution: u([BALL_COEFF_RANGE.0, BALL_COEFF_RANGE.1]),
+            mass: u([BALL_MASS_RANGE_KG.0, BALL_MASS_RANGE_KG.1]),
+        }
+    }
+}
+
+/// How an episode ended.
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub enum Termination {
+    Basket,
+    OutOfBounds,
+    StepCap,
+}
+
+impl Termination {
+    pub fn as_str(self) -> &'static str {
+        match self {
+            Termination::Basket => "basket",
+            Termination::OutOfBounds => "out-of-bounds",
+            Termination::StepCap => "step-cap",
+        }
+    }
+}
+
+/// One object's interaction this episode.
+#[derive(Clone, Debug, Default, PartialEq)]
+pub struct Interaction {
+    pub triggered: bool,
+    pub pre_state: Option<[f64; STATE_DIM]>,
+    /// `Some` when the object acted; the attributes it set.
+    pub action: Option<Vec<f64>>,
+    pub post_state: Option<[f64; POST_STATE_DIM]>,
+    active: bool,
+}
+
+/// What an episode needs next.
+#[derive(Debug, PartialEq)]
+pub enum Advance {
+    /// Object `index` (into `Template::objects`) must decide from this pre-interaction state;
+    /// call [`Episode::apply`] before advancing again.
+    Decide { index: usize, pre_state: [f64; STATE_DIM] },
+    Done,
+}
+
+/// The result of a finished episode.
+#[derive(Clone, Debug, PartialEq)]
+pub struct Outcome {
+    pub termination: Termination,
+    pub reward: f64,
+    pub min_distance: f64,
+    pub steps: u32,
+    pub interactions: Vec<Interaction>,
+}
+
+impl Outcome {
+    pub fn in_basket(&self) -> bool {
+        self.termination == Termination::Basket
+    }
+}
+
+/// One episode in progress. `Clone` lets a search branch at a decision point.
+#[derive(Clone)]
+pub struct Episode {
+    physics: Physics,
+    ball: RigidBodyHandle,
+    ball_collider: ColliderHandle,
+    objects: Vec<PlacedObject>,
+    scene_bounds: (f64, f64),
+    basket: crate::scene::Basket,
+    steps: u32,
+    min_distance: f64,
+    interactions: Vec<Interaction>,
+    /// Next object to test for a trigger before the next physics step.
+    next_check: usize,
+    awaiting: Option<usize>,
+    termination: Option<Termination>,
+    /// Positions of the ball after every step, when recording (tests and replay checks).
+    trace: Option<Vec<[f32; 5]>>,
+}
+
+impl Episode {
+    pub fn new(template: &Template, draw: &BallDraw) -> Episode {
+        let mut physics = template.physics.clone();
+        let scene = &template.scene;
+        if let Some(c) = physics.colliders.get_mut(template.ball_collider) {
+            c.set_friction(draw.friction as Real);
+            c.set_restitution(draw.restitution as Real);
+            let area = std::f64::consts::PI * scene.ball_radius * scene.ball_radius;
+            c.set_density((draw.mass / area) as Real);
+        }
+        if let Some(b) = physics.bodies.get_mut(template.ball) {
+            b.set_translation(Vector::new(draw.x as Real, draw.y as Real), true);
+            b.set_linvel(Vector::new(draw.vx as Real, draw.vy as Real), true);
+            b.set_angvel(draw.omega as Real, true);
+        }
+        let mut ep = Episode {
+            physics,
+            ball: template.ball,
+            ball_collider: template.ball_collider,
+            objects: template.objects.clone(),
+            scene_bounds: (scene.width, scene.height),
+            basket: scene.basket.clone(),
+            steps: 0,
+            min_distance: f64::INFINITY,
+            interactions: vec![Interaction::default(); template.objects.len()],
+            next_check: 0,
+            awaiting: None,
+            termination: None,
+            trace: None,
+        };
+        ep.observe();
+        ep
+    }
+
+    /// Records the ball's `[x, y, vx, vy, ω]` (as rapier holds them) after every step.
+    pub fn record_trace(&mut self) {
+        self.trace = Some(Vec::new());
+    }
+
+    pub fn trace(&self) -> Option<&[[f32; 5]]> {
+        self.trace.as_deref()
+    }
+
+    fn ball_raw(&self) -> (Vector, Vector, Real) {
+        let b = &self.physics.bodies[self.ball];
+        (b.translation(), b.linvel(), b.angvel())
+    }
+
+    /// The ball's pre-interaction features relative to object `index`.
+    fn pre_state(&self, index: usize) -> [f64; STATE_DIM] {
+        let (p, v, w) = self.ball_raw();
+        let c = &self.physics.colliders[self.ball_collider];
+        let o = &self.objects[index];
+        let (vx, vy) = (f64::from(v.x), f64::from(v.y));
+        [
+            f64::from(p.x) - o.centre.0,
+            f64::from(p.y) - o.centre.1,
+            vx,
+            vy,
+            f64::from(w),
+            vy.atan2(vx),
+            f64::from(c.friction()),
+            f64::from(c.restitution()),
+            f64::from(c.mass()),
+        ]
+    }
+
+    fn post_state(&self, index: usize) -> [f64; POST_STATE_DIM] {
+        let (p, v, w) = self.ball_raw();
+        let o = &self.objects[index];
+        let (vx, vy) = (f64::from(v.x), f64::from(v.y));
+        [vx, vy, f64::from(w), vy.atan2(vx), f64::from(p.x) - o.centre.0, f64::from(p.y) - o.centre.1]
+    }
+
+    /// Updates the closest distance and the termination from the ball's current position.
+    fn observe(&mut self) {
+        let (p, _, _) = self.ball_raw();
+        let (x, y) = (f64::from(p.x), f64::from(p.y));
+        let (bx, by) = self.basket.centre();
+        self.min_distance = self.min_distance.min(((x - bx).powi(2) + (y - by).powi(2)).sqrt());
+        if self.basket.contains(x, y) {
+            self.termination = Some(Termination::Basket);
+        } else if x < 0.0 || y < 0.0 || x > self.scene_bounds.0 || y > self.scene_bounds.1 {
+            self.termination = Some(Termination::OutOfBounds);
+        } else if self.steps >= STEP_CAP {
+            self.termination = Some(Termination::StepCap);
+        }
+    }
+
+    fn ball_touching_anything(&self) -> bool {
+        self.physics.narrow_phase.contact_pairs_with(self.ball_collider).any(|p| p.has_any_active_contact())
+    }
+
+    /// Runs until an object must decide or the episode is over.
+    pub fn advance(&mut self, pipeline: &mut PhysicsPipeline) -> Advance {
+        assert!(self.awaiting.is_none(), "Episode::advance called before apply() for a pending decision");
+        loop {
+            if self.termination.is_some() {
+                self.close_interactions();
+                return Advance::Done;
+            }
+            let (p, v, _) = self.ball_raw();
+            let (x, y) = (f64::from(p.x), f64::from(p.y));
+            let speed = f64::from(v.length());
+            while self.next_check < self.objects.len() {
+                let k = self.next_check;
+                self.next_check += 1;
+                if !self.interactions[k].triggered && self.objects[k].in_zone(x, y, speed) {
+                    let pre_state = self.pre_state(k);
+                    let it = &mut self.interactions[k];
+                    it.triggered = true;
+                    it.active = true;
+                    it.pre_state = Some(pre_state);
+                    self.awaiting = Some(k);
+                    return Advance::Decide { index: k, pre_state };
+                }
+            }
+            self.physics.step(pipeline);
+            self.steps += 1;
+            self.next_check = 0;
+            if let Some(trace) = &mut self.trace {
+                let (p, v, w) = (
+                    self.physics.bodies[self.ball].translation(),
+                    self.physics.bodies[self.ball].linvel(),
+                    self.physics.bodies[self.ball].angvel(),
+                );
+                trace.push([p.x, p.y, v.x, v.y, w]);
+            }
+            self.end_finished_interactions();
+            self.observe();
+        }
+    }
+
+    /// An interaction ends when the ball is outside the object's zone and touching nothing.
+    fn end_finished_interactions(&mut self) {
+        if !self.interactions.iter().any(|i| i.active) {
+            return;
+        }
+        let (p, v, _) = self.ball_raw();
+        let (x, y, speed) = (f64::from(p.x), f64::from(p.y), f64::from(v.length()));
+        let touching = self.ball_touching_anything();
+        for k in 0..self.objects.len() {
+            if self.interactions[k].active && !touching && !self.objects[k].in_zone(x, y, speed) {
+                let post = self.post_state(k);
+                let it = &mut self.interactions[k];
+                it.active = false;
+                it.post_state = Some(post);
+            }
+        }
+    }
+
+    fn close_interactions(&mut self) {
+        for k in 0..self.objects.len() {
+            if self.interactions[k].active {
+                let post = self.post_state(k);
+                let it = &mut self.interactions[k];
+                it.active = false;
+                it.post_state = Some(post);
+            }
+        }
+    }
+
+    /// Answers the pending decision: `Some(action)` sets the object's attributes (already
+    /// validated against its class box), `None` keeps its defaults (a failed decision).
+    pub fn apply(&mut self, action: Option<&[f64]>) {
+        let Some(k) = self.awaiting.take() else { return };
+        let Some(action) = action else { return };
+        let o = &self.objects[k];
+        for &h in &o.colliders {
+            if let Some(c) = self.physics.colliders.get_mut(h) {
+                c.set_friction(action[0] as Real);
+                c.set_restitution(action[1] as Real);
+            }
+        }
+        if let Some(b) = self.physics.bodies.get_mut(o.body) {
+            match o.class {
+                ClassName::RotatingWall => b.set_rotation(Rotation::from_angle(action[2] as Real), true),
+                ClassName::ArcWall => b.set_angvel(action[2].to_radians() as Real, true),
+            }
+        }
+        self.interactions[k].action = Some(action.to_vec());
+    }
+
+    pub fn is_done(&self) -> bool {
+        self.termination.is_some() && self.awaiting.is_none()
+    }
+
+    /// The outcome; `None` until [`Advance::Done`].
+    pub fn outcome(&self) -> Option<Outcome> {
+        let termination = self.termination?;
+        let reward = reward::reward(termination == Termination::Basket, self.min_distance);
+        Some(Outcome {
+            termination,
+            reward,
+            min_distance: self.min_distance,
+            steps: self.steps,
+            interactions: self.interactions.clone(),
+        })
+    }
+
+    pub fn steps(&self) -> u32 {
+        self.steps
+    }
+}
+
+/// Runs a whole episode with a synchronous policy `(object index, pre_state) -> Option<action>`.
+pub fn run_episode(
+    template: &Template,
+    draw: &BallDraw,
+    pipeline: &mut PhysicsPipeline,
+    mut policy: impl FnMut(usize, &[f64; STATE_DIM]) -> Option<Vec<f64>>,
+) -> Outcome {
+    let mut ep = Episode::new(template, draw);
+    loop {
+        match ep.advance(pipeline) {
+            Advance::Decide { index, pre_state } => {
+                let a = policy(index, &pre_state);
+                ep.apply(a.as_deref());
+            }
+            Advance::Done => break,
+        }
+    }
+    // advance() returned Done, so the termination is set.
+    ep.outcome().expect("episode finished")
+}

@@ -1,0 +1,339 @@
+//! Scene descriptions: the world's bounds, the basket, the ball's spawn region and the slots
+//! where active objects may stand, in a small TOML format, plus the built-in scenes of the
+//! paper's set-ups. A scene says *where* things can be; which slots are filled is decided at
+//! run time by the objects that join.
+
+use paprl_core::ClassName;
+use serde::{Deserialize, Serialize};
+
+/// Default world size, metres.
+pub const WORLD_SIZE_M: f64 = 20.0;
+pub const GRAVITY_M_S2: f64 = -9.81;
+pub const BALL_RADIUS_M: f64 = 0.3;
+pub const WALL_THICKNESS_M: f64 = 0.05;
+pub const ARC_SEGMENTS: u32 = 16;
+pub const BASKET_HEIGHT_M: f64 = 1.5;
+/// How close a `Join` position must be to a slot's centre to take that slot.
+pub const SLOT_MATCH_TOLERANCE_M: f64 = 0.25;
+
+/// A scene, as read from TOML or built in.
+#[derive(Clone, Debug, Serialize, Deserialize, PartialEq)]
+#[serde(deny_unknown_fields)]
+pub struct SceneSpec {
+    pub name: String,
+    #[serde(default = "world_size")]
+    pub width: f64,
+    #[serde(default = "world_size")]
+    pub height: f64,
+    #[serde(default = "gravity")]
+    pub gravity: f64,
+    #[serde(default = "ball_radius")]
+    pub ball_radius: f64,
+    #[serde(default = "wall_thickness")]
+    pub wall_thickness: f64,
+    #[serde(default = "arc_segments")]
+    pub arc_segments: u32,
+    pub basket: Basket,
+    pub spawn: Spawn,
+    /// Fixed segments (ground pieces, deflectors) that no object controls.
+    #[serde(default)]
+    pub statics: Vec<StaticSegment>,
+    #[serde(default)]
+    pub slots: Vec<SlotSpec>,
+}
+
+/// The basket region; the ball is in the basket when its centre is inside it.
+#[derive(Clone, Debug, Serialize, Deserialize, PartialEq)]
+#[serde(deny_unknown_fields)]
+pub struct Basket {
+    pub x0: f64,
+    pub x1: f64,
+    #[serde(default)]
+    pub y0: f64,
+    #[serde(default = "basket_height")]
+    pub y1: f64,
+}
+
+impl Basket {
+    pub fn centre(&self) -> (f64, f64) {
+        (0.5 * (self.x0 + self.x1), 0.5 * (self.y0 + self.y1))
+    }
+    pub fn contains(&self, x: f64, y: f64) -> bool {
+        x >= self.x0 && x <= self.x1 && y >= self.y0 && y <= self.y1
+    }
+}
+
+/// Ranges the ball's start is drawn from, uniformly, each episode.
+#[derive(Clone, Debug, Serialize, Deserialize, PartialEq)]
+#[serde(deny_unknown_fields)]
+pub struct Spawn {
+    pub x: [f64; 2],
+    #[serde(default = "spawn_y")]
+    pub y: [f64; 2],
+    /// m/s
+    #[serde(default = "spawn_v")]
+    pub vx: [f64; 2],
+    /// m/s
+    #[serde(default = "spawn_v")]
+    pub vy: [f64; 2],
+    /// rad/s
+    #[serde(default = "spawn_omega")]
+    pub omega: [f64; 2],
+}
+
+#[derive(Clone, Debug, Serialize, Deserialize, PartialEq)]
+#[serde(deny_unknown_fields)]
+pub struct StaticSegment {
+    pub a: [f64; 2],
+    pub b: [f64; 2],
+}
+
+/// A place where an object of `class` may stand.
+#[derive(Clone, Debug, Serialize, Deserialize, PartialEq)]
+#[serde(deny_unknown_fields)]
+pub struct SlotSpec {
+    pub class: ClassName,
+    pub x: f64,
+    pub y: f64,
+    /// Rotating wall: length, m. Arc wall: radius, m.
+    pub size: f64,
+    /// The attributes the object has when it does not act; the class box's centre by default.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub default: Option<Vec<f64>>,
+}
+
+impl SlotSpec {
+    pub fn default_action(&self) -> Vec<f64> {
+        self.default.clone().unwrap_or_else(|| self.class.action_box().midpoint())
+    }
+}
+
+fn world_size() -> f64 {
+    WORLD_SIZE_M
+}
+fn gravity() -> f64 {
+    GRAVITY_M_S2
+}
+fn ball_radius() -> f64 {
+    BALL_RADIUS_M
+}
+fn wall_thickness() -> f64 {
+    WALL_THICKNESS_M
+}
+fn arc_segments() -> u32 {
+    ARC_SEGMENTS
+}
+fn basket_height() -> f64 {
+    BASKET_HEIGHT_M
+}
+fn spawn_y() -> [f64; 2] {
+    [17.5, 19.0]
+}
+fn spawn_v() -> [f64; 2] {
+    [-0.5, 0.5]
+}
+fn spawn_omega() -> [f64; 2] {
+    [-1.0, 1.0]
+}
+
+/// Why a scene is not usable.
+#[derive(Debug, thiserror::Error)]
+pub enum SceneError {
+    #[error("unknown scene {0:?}; built-in scenes: {names}", names = BUILTIN_NAMES.join(", "))]
+    Unknown(String),
+    #[error("reading scene file {path}: {source}")]
+    Io { path: String, source: std::io::Error },
+    #[error("parsing scene file {path}: {source}")]
+    Parse { path: String, source: Box<toml::de::Error> },
+    #[error("scene {scene}: {field}: {reason}")]
+    Invalid { scene: String, field: String, reason: String },
+}
+
+pub const BUILTIN_NAMES: [&str; 5] = ["single-rotating", "single-arc", "two-rotating", "two-arc", "mixed"];
+
+impl SceneSpec {
+    /// A built-in scene by name, or a TOML file by path.
+    pub fn load(name_or_path: &str) -> Result<SceneSpec, SceneError> {
+        if let Some(s) = builtin(name_or_path) {
+            return Ok(s);
+        }
+        let path = std::path::Path::new(name_or_path);
+        if !path.exists() {
+            return Err(SceneError::Unknown(name_or_path.into()));
+        }
+        let text = std::fs::read_to_string(path)
+            .map_err(|source| SceneError::Io { path: name_or_path.into(), source })?;
+        let spec = SceneSpec::from_toml(&text)
+            .map_err(|source| SceneError::Parse { path: name_or_path.into(), source: Box::new(source) })?;
+        spec.validate()?;
+        Ok(spec)
+    }
+
+    pub fn from_toml(text: &str) -> Result<SceneSpec, toml::de::Error> {
+        toml::from_str(text)
+    }
+
+    pub fn to_toml(&self) -> String {
+        // Serialising plain data with string keys cannot fail.
+        toml::to_string_pretty(self).unwrap_or_default()
+    }
+
+    /// Checks every number is finite and every part lies where it can work.
+    pub fn validate(&self) -> Result<(), SceneError> {
+        let bad = |field: &str, reason: String| SceneError::Invalid {
+            scene: self.name.clone(),
+            field: field.into(),
+            reason,
+        };
+        let pos = |field: &str, v: f64| {
+            if v.is_finite() && v > 0.0 { Ok(()) } else { Err(bad(field, format!("{v} must be finite and > 0"))) }
+        };
+        pos("width", self.width)?;
+        pos("height", self.height)?;
+        pos("ball_radius", self.ball_radius)?;
+        pos("wall_thickness", self.wall_thickness)?;
+        if !(self.gravity.is_finite() && self.gravity < 0.0) {
+            return Err(bad("gravity", format!("{} must be finite and < 0 (m/s², downward)", self.gravity)));
+        }
+        if !(4..=128).contains(&self.arc_segments) {
+            return Err(bad("arc_segments", format!("{} is outside [4, 128]", self.arc_segments)));
+        }
+        let inside_x = |v: f64| v.is_finite() && (0.0..=self.width).contains(&v);
+        let inside_y = |v: f64| v.is_finite() && (0.0..=self.height).contains(&v);
+        let b = &self.basket;
+        if !(inside_x(b.x0) && inside_x(b.x1) && b.x0 < b.x1) {
+            return Err(bad("basket.x0/x1", format!("[{}, {}] must be ordered and inside [0, {}]", b.x0, b.x1, self.width)));
+        }
+        if !(inside_y(b.y0) && inside_y(b.y1) && b.y0 < b.y1) {
+            return Err(bad("basket.y0/y1", format!("[{}, {}] must be ordered and inside [0, {}]", b.y0, b.y1, self.height)));
+        }
+        let range = |field: &str, r: [f64; 2], ok: &dyn Fn(f64) -> bool| {
+            if ok(r[0]) && ok(r[1]) && r[0] <= r[1] {
+                Ok(())
+            } else {
+                Err(bad(field, format!("[{}, {}] must be finite, ordered and within the world", r[0], r[1])))
+            }
+        };
+        let s = &self.spawn;
+        range("spawn.x", s.x, &|v| inside_x(v))?;
+        range("spawn.y", s.y, &|v| inside_y(v))?;
+        range("spawn.vx", s.vx, &|v| v.is_finite())?;
+        range("spawn.vy", s.vy, &|v| v.is_finite())?;
+        range("spawn.omega", s.omega, &|v| v.is_finite())?;
+        for (i, seg) in self.statics.iter().enumerate() {
+            if !seg.a.iter().chain(&seg.b).all(|v| v.is_finite()) {
+                return Err(bad(&format!("statics[{i}]"), "coordinates must be finite".into()));
+            }
+        }
+        for (i, slot) in self.slots.iter().enumerate() {
+            if !(inside_x(slot.x) && inside_y(slot.y)) {
+                return Err(bad(&format!("slots[{i}]"), format!("centre ({}, {}) is outside the world", slot.x, slot.y)));
+            }
+            if !(slot.size.is_finite() && slot.size > 0.0 && slot.size <= self.width.max(self.height)) {
+                return Err(bad(&format!("slots[{i}].size"), format!("{} must be in (0, {}]", slot.size, self.width.max(self.height))));
+            }
+            let class = slot.class;
+            if let Some(d) = &slot.default {
+                class
+                    .action_box()
+                    .validate(class, d)
+                    .map_err(|e| bad(&format!("slots[{i}].default"), e.to_string()))?;
+            }
+        }
+        Ok(())
+    }
+}
+
+fn slot(class: ClassName, x: f64, y: f64, size: f64) -> SlotSpec {
+    SlotSpec { class, x, y, size, default: None }
+}
+
+fn scene(name: &str, spawn_x: [f64; 2], basket_x: [f64; 2], slots: Vec<SlotSpec>) -> SceneSpec {
+    SceneSpec {
+        name: name.into(),
+        width: WORLD_SIZE_M,
+        height: WORLD_SIZE_M,
+        gravity: GRAVITY_M_S2,
+        ball_radius: BALL_RADIUS_M,
+        wall_thickness: WALL_THICKNESS_M,
+        arc_segments: ARC_SEGMENTS,
+        basket: Basket { x0: basket_x[0], x1: basket_x[1], y0: 0.0, y1: BASKET_HEIGHT_M },
+        spawn: Spawn { x: spawn_x, y: spawn_y(), vx: spawn_v(), vy: spawn_v(), omega: spawn_omega() },
+        statics: Vec::new(),
+        slots,
+    }
+}
+
+/// The built-in scenes (DESIGN's measured layout, re-tuned for rapier where the README says).
+pub fn builtin(name: &str) -> Option<SceneSpec> {
+    use ClassName::{ArcWall as Arc, RotatingWall as Wall};
+    Some(match name {
+        "single-rotating" => scene(name, [6.0, 10.0], [16.0, 17.0], vec![slot(Wall, 8.0, 11.0, 5.0)]),
+        "single-arc" => scene(name, [8.6, 11.4], [5.0, 6.0], vec![slot(Arc, 10.0, 9.0, 2.0)]),
+        "two-rotating" => scene(
+            name,
+            [6.0, 8.0],
+            [15.0, 16.0],
+            vec![slot(Wall, 7.0, 14.0, 4.0), slot(Wall, 12.0, 8.0, 5.0)],
+        ),
+        "two-arc" => scene(name, [5.6, 8.4], [13.0, 14.5], vec![slot(Arc, 7.0, 13.5, 1.8), slot(Arc, 10.5, 7.0, 2.0)]),
+        "mixed" => scene(
+            name,
+            [4.0, 6.0],
+            [16.5, 17.5],
+            vec![slot(Wall, 5.0, 15.0, 3.5), slot(Arc, 10.0, 10.0, 1.8), slot(Wall, 14.0, 5.0, 4.0)],
+        ),
+        _ => return None,
+    })
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn builtins_are_valid_and_round_trip_through_toml() {
+        for name in BUILTIN_NAMES {
+            let s = builtin(name).unwrap();
+            s.validate().unwrap();
+            let back = SceneSpec::from_toml(&s.to_toml()).unwrap();
+            assert_eq!(back, s, "{name}");
+        }
+    }
+
+    #[test]
+    fn minimal_toml_takes_defaults() {
+        let s = SceneSpec::from_toml(
+            r#"
+            name = "mine"
+            basket = { x0 = 16.0, x1 = 17.0 }
+            spawn = { x = [6.0, 10.0] }
+            [[slots]]
+            class = "rotating-wall"
+            x = 8.0
+            y = 11.0
+            size = 5.0
+            "#,
+        )
+        .unwrap();
+        s.validate().unwrap();
+        assert_eq!(s.width, WORLD_SIZE_M);
+        assert_eq!(s.basket.y1, BASKET_HEIGHT_M);
+        assert_eq!(s.slots[0].default_action(), vec![0.65, 0.65, 0.0]);
+    }
+
+    #[test]
+    fn invalid_scenes_name_the_field() {
+        let mut s = builtin("single-arc").unwrap();
+        s.basket.x1 = 30.0;
+        assert!(s.validate().unwrap_err().to_string().contains("basket.x0/x1"));
+        let mut s = builtin("single-arc").unwrap();
+        s.slots[0].default = Some(vec![0.5, 0.5, 90.0]);
+        let e = s.validate().unwrap_err().to_string();
+        assert!(e.contains("slots[0].default") && e.contains("omega"), "{e}");
+        let mut s = builtin("single-arc").unwrap();
+        s.slots[0].size = f64::NAN;
+        assert!(s.validate().is_err());
+        assert!(matches!(SceneSpec::load("no-such-scene"), Err(SceneError::Unknown(_))));
+    }
+}
