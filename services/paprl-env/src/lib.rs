@@ -8,3 +8,9 @@ pub mod reward;
 pub mod scene;
 pub mod trigger;
 pub mod oracle;
+pub mod world;
+pub mod client;
+pub mod server;
+pub mod service;
+
+pub use server::{main_with, run, EnvArgs};

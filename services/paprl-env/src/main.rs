@@ -1,1 +1,8 @@
-fn main(){}
+//! `paprl-env`: parses flags and runs the environment server (all logic is in the library).
+
+use clap::Parser;
+
+#[tokio::main]
+async fn main() -> anyhow::Result<()> {
+    paprl_env::main_with(paprl_env::EnvArgs::parse()).await
+}

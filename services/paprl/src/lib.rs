@@ -1,1 +1,85 @@
+//! The `paprl` command line: `demo` (the whole system as local processes), `oracle`, `bench`,
+//! `serve env|agent` (the same `run()` the thin `paprl-env` / `paprl-agent` binaries call, so
+//! `paprl` can start every process of a world from itself), and small clients of a running
+//! environment (`objects`, `watch`, `run`, `leave`).
 
+pub mod bench;
+pub mod commands;
+pub mod demo;
+pub mod launch;
+pub mod report;
+
+use std::process::ExitCode;
+
+use clap::{Parser, Subcommand};
+
+#[derive(Parser, Debug)]
+#[command(name = "paprl", version, about = "Plug and Play, Model-Based RL: a world of object agents over gRPC")]
+pub struct Cli {
+    #[command(subcommand)]
+    pub cmd: Cmd,
+}
+
+#[derive(Subcommand, Debug)]
+pub enum Cmd {
+    /// Start an environment and one agent process per slot on loopback, run episodes, summarise.
+    Demo(demo::DemoArgs),
+    /// Best reachable reward per episode with the true simulator, next to random actions.
+    Oracle(commands::OracleArgs),
+    /// Benchmarks (not tests).
+    Bench {
+        #[command(subcommand)]
+        what: bench::BenchCmd,
+    },
+    /// Run a service in this process (what `paprl-env` / `paprl-agent` run).
+    Serve {
+        #[command(subcommand)]
+        what: ServeCmd,
+    },
+    /// List the objects joined to a running environment.
+    Objects(commands::EnvAddr),
+    /// Print the episodes a running environment plays, as they finish.
+    Watch(commands::WatchArgs),
+    /// Ask a running environment to run episodes, with progress and a summary.
+    Run(commands::RunArgs),
+    /// Make an object leave a running environment.
+    Leave(commands::LeaveArgs),
+}
+
+#[derive(Subcommand, Debug)]
+pub enum ServeCmd {
+    Env(paprl_env::EnvArgs),
+    Agent(paprl_agent::AgentArgs),
+}
+
+/// The whole `paprl` process; the `paprl` binary and the test harness binary both call it.
+pub fn main_entry() -> ExitCode {
+    let cli = Cli::parse();
+    let rt = match tokio::runtime::Builder::new_multi_thread().enable_all().build() {
+        Ok(rt) => rt,
+        Err(e) => {
+            eprintln!("error: cannot start the async runtime: {e}");
+            return ExitCode::FAILURE;
+        }
+    };
+    let r = rt.block_on(async move {
+        match cli.cmd {
+            Cmd::Serve { what: ServeCmd::Env(a) } => paprl_env::main_with(a).await,
+            Cmd::Serve { what: ServeCmd::Agent(a) } => paprl_agent::main_with(a).await,
+            Cmd::Demo(a) => demo::run(a).await,
+            Cmd::Oracle(a) => commands::oracle(a).await,
+            Cmd::Bench { what } => bench::run(what).await,
+            Cmd::Objects(a) => commands::objects(a).await,
+            Cmd::Watch(a) => commands::watch(a).await,
+            Cmd::Run(a) => commands::run_episodes(a).await,
+            Cmd::Leave(a) => commands::leave(a).await,
+        }
+    });
+    match r {
+        Ok(()) => ExitCode::SUCCESS,
+        Err(e) => {
+            eprintln!("error: {e:#}");
+            ExitCode::FAILURE
+        }
+    }
+}

@@ -1,1 +1,5 @@
-fn main(){}
+//! `paprl`: the command line (everything is in the library).
+
+fn main() -> std::process::ExitCode {
+    paprl::main_entry()
+}

@@ -1,0 +1,280 @@
+//! The agent core: one object's policy behind request validation, the once-per-episode
+//! bookkeeping (an `EndEpisode` must match a decision this agent made, once), and counters.
+//! `AgentHandle` is shared by the gRPC service and the in-process [`LocalLink`], so the two
+//! transports run exactly the same code.
+
+use std::collections::BTreeMap;
+use std::sync::{Arc, Mutex};
+
+use async_trait::async_trait;
+use paprl_core::features::{check_vector, ACTION_DIM, POST_STATE_DIM, STATE_DIM};
+use paprl_core::{ClassName, ObjectLink};
+use paprl_proto::v1::{DecideRequest, DecideResponse, DescribeResponse, EndEpisodeRequest};
+use tonic::Status;
+
+use crate::policy::{Policy, Transition};
+
+/// Decisions still waiting for their `EndEpisode` are kept up to this many (the oldest are
+/// forgotten), so a caller that never ends episodes cannot grow the agent without bound.
+pub const MAX_PENDING_DECISIONS: usize = 1024;
+
+#[derive(Debug, thiserror::Error)]
+pub enum AgentError {
+    #[error("{0}")]
+    InvalidArgument(String),
+    #[error("{0}")]
+    FailedPrecondition(String),
+}
+
+impl From<AgentError> for Status {
+    fn from(e: AgentError) -> Status {
+        match e {
+            AgentError::InvalidArgument(m) => Status::invalid_argument(m),
+            AgentError::FailedPrecondition(m) => Status::failed_precondition(m),
+        }
+    }
+}
+
+pub struct Agent {
+    class: ClassName,
+    policy: Box<dyn Policy>,
+    object_id: u64,
+    pending: BTreeMap<u64, (Vec<f64>, Vec<f64>)>,
+    last_action: Vec<f64>,
+    model_in_use: String,
+    trust_factor: f64,
+    decisions: u64,
+    episodes_ended: u64,
+    rejected_end_episodes: u64,
+}
+
+impl Agent {
+    pub fn new(class: ClassName, policy: Box<dyn Policy>) -> Agent {
+        Agent {
+            class,
+            policy,
+            object_id: 0,
+            pending: BTreeMap::new(),
+            last_action: class.action_box().midpoint(),
+            model_in_use: String::new(),
+            trust_factor: 0.0,
+            decisions: 0,
+            episodes_ended: 0,
+            rejected_end_episodes: 0,
+        }
+    }
+
+    pub fn class(&self) -> ClassName {
+        self.class
+    }
+
+    /// The id the environment gave this object (0 before it joined).
+    pub fn set_object_id(&mut self, id: u64) {
+        self.object_id = id;
+        self.pending.clear();
+    }
+
+    fn check_object(&self, got: u64) -> Result<(), AgentError> {
+        if self.object_id != 0 && got != self.object_id {
+            return Err(AgentError::FailedPrecondition(format!(
+                "object_id {got} is not this agent's object ({})",
+                self.object_id
+            )));
+        }
+        Ok(())
+    }
+
+    pub fn decide(&mut self, req: &DecideRequest) -> Result<DecideResponse, AgentError> {
+        self.check_object(req.object_id)?;
+        check_vector("pre_state", &req.pre_state, STATE_DIM).map_err(AgentError::InvalidArgument)?;
+        if self.pending.contains_key(&req.episode) {
+            return Err(AgentError::FailedPrecondition(format!(
+                "already decided for episode {}; an object acts at most once per episode",
+                req.episode
+            )));
+        }
+        let d = self.policy.act(req.episode, &req.pre_state);
+        if self.pending.len() >= MAX_PENDING_DECISIONS {
+            self.pending.pop_first();
+        }
+        self.pending.insert(req.episode, (req.pre_state.clone(), d.action.clone()));
+        self.decisions += 1;
+        self.last_action = d.action.clone();
+        self.model_in_use = d.model_in_use.clone();
+        self.trust_factor = d.trust_factor;
+        Ok(DecideResponse { action: d.action, model_in_use: d.model_in_use, trust_factor: d.trust_factor })
+    }
+
+    pub fn end_episode(&mut self, req: &EndEpisodeRequest) -> Result<(), AgentError> {
+        let r = self.validate_end(req);
+        if r.is_err() {
+            self.rejected_end_episodes += 1;
+            return r;
+        }
+        self.pending.remove(&req.episode);
+        self.policy.learn(&Transition {
+            episode: req.episode,
+            pre_state: req.pre_state.clone(),
+            action: req.action.clone(),
+            post_state: req.post_state.clone(),
+            reward: req.reward,
+        });
+        self.episodes_ended += 1;
+        Ok(())
+    }
+
+    fn validate_end(&self, req: &EndEpisodeRequest) -> Result<(), AgentError> {
+        self.check_object(req.object_id)?;
+        check_vector("pre_state", &req.pre_state, STATE_DIM).map_err(AgentError::InvalidArgument)?;
+        check_vector("action", &req.action, ACTION_DIM).map_err(AgentError::InvalidArgument)?;
+        check_vector("post_state", &req.post_state, POST_STATE_DIM).map_err(AgentError::InvalidArgument)?;
+        if !(req.reward.is_finite() && (0.0..=1.0).contains(&req.reward)) {
+            return Err(AgentError::InvalidArgument(format!("reward = {} is outside [0, 1]", req.reward)));
+        }
+        let Some((pre, action)) = self.pending.get(&req.episode) else {
+            return Err(AgentError::FailedPrecondition(format!(
+                "episode {} has no pending decision of this agent (never decided, or already ended)",
+                req.episode
+            )));
+        };
+        if *pre != req.pre_state || *action != req.action {
+            return Err(AgentError::InvalidArgument(format!(
+                "pre_state/action of episode {} differ from what this agent decided",
+                req.episode
+            )));
+        }
+        Ok(())
+    }
+
+    pub fn describe(&self) -> DescribeResponse {
+        DescribeResponse {
+            object_id: self.object_id,
+            class_name: self.class.as_str().into(),
+            method: self.policy.method().into(),
+            attributes: self.last_action.clone(),
+            action_space: self.class.action_box().to_proto(),
+            model_in_use: self.model_in_use.clone(),
+            trust_factor: self.trust_factor,
+            model_switches: 0,
+            decisions: self.decisions,
+            episodes_ended: self.episodes_ended,
+            rejected_end_episodes: self.rejected_end_episodes,
+            schema: Some(paprl_core::features::schema()),
+            endpoint: String::new(),
+        }
+    }
+}
+
+/// An agent shared by its transports, with the channel that reports its removal.
+pub struct AgentHandle {
+    agent: Mutex<Agent>,
+    removed: tokio::sync::watch::Sender<Option<(u64, String)>>,
+}
+
+impl AgentHandle {
+    pub fn new(agent: Agent) -> Arc<AgentHandle> {
+        let (removed, _) = tokio::sync::watch::channel(None);
+        Arc::new(AgentHandle { agent: Mutex::new(agent), removed })
+    }
+
+    /// The agent, locked. Policies compute under this std mutex: a decision is short CPU work
+    /// with no await inside, and one object serves one decision at a time anyway.
+    pub fn lock(&self) -> std::sync::MutexGuard<'_, Agent> {
+        self.agent.lock().unwrap_or_else(|p| p.into_inner())
+    }
+
+    pub fn notify_removed(&self, object_id: u64, reason: String) {
+        self.removed.send_replace(Some((object_id, reason)));
+    }
+
+    /// Fires when the environment says this object was removed.
+    pub fn removed(&self) -> tokio::sync::watch::Receiver<Option<(u64, String)>> {
+        self.removed.subscribe()
+    }
+}
+
+/// The in-process side of [`ObjectLink`]: the episode loop calls the agent directly.
+pub struct LocalLink {
+    pub handle: Arc<AgentHandle>,
+}
+
+#[async_trait]
+impl ObjectLink for LocalLink {
+    async fn decide(&self, req: DecideRequest) -> Result<DecideResponse, Status> {
+        Ok(self.handle.lock().decide(&req)?)
+    }
+
+    async fn end_episode(&self, req: EndEpisodeRequest) -> Result<(), Status> {
+        Ok(self.handle.lock().end_episode(&req)?)
+    }
+
+    async fn removed(&self, object_id: u64, reason: &str) {
+        self.handle.notify_removed(object_id, reason.to_string());
+    }
+
+    fn endpoint(&self) -> String {
+        "in-process".into()
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::policy::RandomPolicy;
+
+    fn agent() -> Agent {
+        Agent::new(ClassName::RotatingWall, Box::new(RandomPolicy::new(ClassName::RotatingWall, 1)))
+    }
+
+    fn decide(a: &mut Agent, episode: u64) -> DecideResponse {
+        a.decide(&DecideRequest { object_id: 1, episode, pre_state: vec![0.0; STATE_DIM] }).unwrap()
+    }
+
+    fn end(episode: u64, action: Vec<f64>) -> EndEpisodeRequest {
+        EndEpisodeRequest {
+            object_id: 1,
+            episode,
+            pre_state: vec![0.0; STATE_DIM],
+            action,
+            post_state: vec![0.0; POST_STATE_DIM],
+            reward: 0.5,
+            in_basket: false,
+        }
+    }
+
+    #[test]
+    fn once_per_episode_on_both_sides() {
+        let mut a = agent();
+        let d = decide(&mut a, 3);
+        assert!(matches!(
+            a.decide(&DecideRequest { object_id: 1, episode: 3, pre_state: vec![0.0; STATE_DIM] }),
+            Err(AgentError::FailedPrecondition(_))
+        ));
+        a.end_episode(&end(3, d.action.clone())).unwrap();
+        assert!(matches!(a.end_episode(&end(3, d.action)), Err(AgentError::FailedPrecondition(_))));
+        assert_eq!(a.describe().episodes_ended, 1);
+        assert_eq!(a.describe().rejected_end_episodes, 1);
+    }
+
+    #[test]
+    fn bad_input_is_refused_and_changes_nothing() {
+        let mut a = agent();
+        let d = decide(&mut a, 0);
+        let before = a.describe();
+        let bad_dims = DecideRequest { object_id: 1, episode: 1, pre_state: vec![0.0; 3] };
+        assert!(a.decide(&bad_dims).unwrap_err().to_string().contains("pre_state has 3 values; expected 9"));
+        let nan = DecideRequest { object_id: 1, episode: 1, pre_state: vec![f64::NAN; STATE_DIM] };
+        assert!(a.decide(&nan).unwrap_err().to_string().contains("not finite"));
+        let mut r = end(0, d.action.clone());
+        r.reward = 1.5;
+        assert!(a.end_episode(&r).unwrap_err().to_string().contains("reward = 1.5 is outside [0, 1]"));
+        let mut r = end(0, d.action.clone());
+        r.post_state.pop();
+        assert!(a.end_episode(&r).unwrap_err().to_string().contains("post_state"));
+        assert!(matches!(a.end_episode(&end(99, d.action.clone())), Err(AgentError::FailedPrecondition(_))));
+        let after = a.describe();
+        assert_eq!((before.decisions, before.episodes_ended), (after.decisions, after.episodes_ended));
+        // The genuine outcome is still accepted.
+        a.end_episode(&end(0, d.action)).unwrap();
+    }
+}

@@ -1,0 +1,232 @@
+//! The agent process: flags, serving `ObjectAgent` (with health and reflection), joining the
+//! environment with backoff, leaving on SIGTERM / ctrl-c, and exiting (or rejoining) when the
+//! environment removes the object.
+
+use std::future::Future;
+use std::path::PathBuf;
+use std::sync::Arc;
+use std::time::Duration;
+
+use anyhow::{bail, Context};
+use clap::{Parser, ValueEnum};
+use paprl_core::ClassName;
+use paprl_proto::v1::environment_client::EnvironmentClient;
+use paprl_proto::v1::object_agent_server::ObjectAgentServer;
+use paprl_proto::v1::{JoinRequest, LeaveRequest, Vec2};
+use tokio::net::TcpListener;
+use tokio_util::sync::CancellationToken;
+
+use crate::agent::{Agent, AgentHandle};
+use crate::policy::{FixedPolicy, Policy, RandomPolicy};
+use crate::service::AgentService;
+
+#[derive(Clone, Copy, Debug, PartialEq, Eq, ValueEnum)]
+pub enum Method {
+    /// Uniform-random actions from the class's box.
+    Random,
+    /// The same action every episode (`--action`, or the box's centre).
+    Fixed,
+}
+
+impl Method {
+    pub fn as_str(self) -> &'static str {
+        match self {
+            Method::Random => "random",
+            Method::Fixed => "fixed",
+        }
+    }
+}
+
+fn parse_class(s: &str) -> Result<ClassName, String> {
+    s.parse().map_err(|e: paprl_core::class::UnknownClass| e.to_string())
+}
+
+fn parse_floats(s: &str) -> Result<Vec<f64>, String> {
+    s.split(',')
+        .map(|p| p.trim().parse::<f64>().map_err(|e| format!("{p:?}: {e}")))
+        .collect()
+}
+
+fn parse_xy(s: &str) -> Result<(f64, f64), String> {
+    match parse_floats(s)?.as_slice() {
+        [x, y] if x.is_finite() && y.is_finite() => Ok((*x, *y)),
+        _ => Err(format!("{s:?}: expected X,Y (two finite numbers, metres)")),
+    }
+}
+
+/// Flags of `paprl-agent` (and `paprl serve agent`); each also reads a `PAPRL_…` variable.
+#[derive(Parser, Debug, Clone)]
+#[command(name = "paprl-agent", about = "PaPRL object agent: serves ObjectAgent for one active object")]
+pub struct AgentArgs {
+    /// The environment server to join.
+    #[arg(long, env = "PAPRL_ENV", default_value = "127.0.0.1:50051")]
+    pub env: String,
+    /// The object's class: rotating-wall or arc-wall.
+    #[arg(long, env = "PAPRL_CLASS", value_parser = parse_class)]
+    pub class: ClassName,
+    /// Stand at the slot centred at X,Y (metres); without it, the next free slot of the class.
+    #[arg(long, env = "PAPRL_AT", value_parser = parse_xy, allow_hyphen_values = true)]
+    pub at: Option<(f64, f64)>,
+    #[arg(long, env = "PAPRL_METHOD", value_enum, default_value_t = Method::Random)]
+    pub method: Method,
+    /// With --method fixed: the action, comma-separated (rotating-wall f,e,theta_rad; arc-wall f,e,omega_deg_s).
+    #[arg(long, env = "PAPRL_ACTION", value_parser = parse_floats, allow_hyphen_values = true)]
+    pub action: Option<Vec<f64>>,
+    /// Address to listen on; port 0 picks a free port.
+    #[arg(long, env = "PAPRL_LISTEN", default_value = "127.0.0.1:0")]
+    pub listen: String,
+    /// The address the environment should dial (default: the bound listen address).
+    #[arg(long, env = "PAPRL_ADVERTISE")]
+    pub advertise: Option<String>,
+    /// Write the bound host:port to this file once listening.
+    #[arg(long, env = "PAPRL_PORT_FILE")]
+    pub port_file: Option<PathBuf>,
+    #[arg(long, env = "PAPRL_SEED", default_value_t = 0)]
+    pub seed: u64,
+    /// When the environment removes the object, join again instead of exiting.
+    #[arg(long, env = "PAPRL_REJOIN")]
+    pub rejoin: bool,
+    /// Give up joining after this many seconds (0: keep trying).
+    #[arg(long, env = "PAPRL_JOIN_TIMEOUT_S", default_value_t = 0)]
+    pub join_timeout_s: u64,
+}
+
+impl AgentArgs {
+    pub fn policy(&self) -> anyhow::Result<Box<dyn Policy>> {
+        Ok(match self.method {
+            Method::Random => Box::new(RandomPolicy::new(self.class, self.seed)),
+            Method::Fixed => {
+                let b = self.class.action_box();
+                let a = self.action.clone().unwrap_or_else(|| b.midpoint());
+                b.validate(self.class, &a).with_context(|| "--action")?;
+                Box::new(FixedPolicy::new(a))
+            }
+        })
+    }
+}
+
+async fn join_once(args: &AgentArgs, advertise: &str) -> Result<u64, tonic::Status> {
+    let mut client = EnvironmentClient::connect(paprl_core::server::to_uri(&args.env))
+        .await
+        .map_err(|e| tonic::Status::unavailable(e.to_string()))?;
+    let resp = client
+        .join(JoinRequest {
+            class_name: args.class.as_str().into(),
+            position: args.at.map(|(x, y)| Vec2 { x, y }),
+            endpoint: advertise.to_string(),
+            schema: Some(paprl_core::features::schema()),
+            method: args.method.as_str().into(),
+        })
+        .await?
+        .into_inner();
+    Ok(resp.object_id)
+}
+
+/// Joins with exponential backoff while the environment is unreachable; a refusal is final.
+async fn join_with_backoff(args: &AgentArgs, advertise: &str, token: &CancellationToken) -> anyhow::Result<u64> {
+    let started = std::time::Instant::now();
+    let mut delay = Duration::from_millis(100);
+    loop {
+        match join_once(args, advertise).await {
+            Ok(id) => return Ok(id),
+            Err(s) if matches!(s.code(), tonic::Code::Unavailable | tonic::Code::DeadlineExceeded | tonic::Code::Unknown) => {
+                tracing::info!(env = %args.env, error = %s.message(), retry_in = ?delay, "environment not reachable yet");
+            }
+            Err(s) => bail!("the environment refused Join: {}: {}", s.code(), s.message()),
+        }
+        if args.join_timeout_s > 0 && started.elapsed() > Duration::from_secs(args.join_timeout_s) {
+            bail!("could not reach the environment at {} within {} s", args.env, args.join_timeout_s);
+        }
+        tokio::select! {
+            _ = token.cancelled() => bail!("stopped before joining"),
+            _ = tokio::time::sleep(delay) => {}
+        }
+        delay = (delay * 2).min(Duration::from_secs(2));
+    }
+}
+
+async fn leave(env: &str, object_id: u64) {
+    let attempt = async {
+        let mut c = EnvironmentClient::connect(paprl_core::server::to_uri(env)).await.ok()?;
+        c.leave(LeaveRequest { object_id }).await.ok()
+    };
+    match tokio::time::timeout(Duration::from_secs(2), attempt).await {
+        Ok(Some(_)) => tracing::info!(object_id, "left the environment"),
+        _ => tracing::warn!(object_id, "could not tell the environment this object leaves"),
+    }
+}
+
+/// Serves the agent on `listener`, joins, and runs until `shutdown` or removal.
+pub async fn run(
+    listener: TcpListener,
+    args: AgentArgs,
+    shutdown: impl Future<Output = ()> + Send + 'static,
+) -> anyhow::Result<()> {
+    let local = listener.local_addr()?;
+    let advertise = args.advertise.clone().unwrap_or_else(|| local.to_string());
+    if advertise.starts_with("0.0.0.0") || advertise.starts_with("[::]") {
+        tracing::warn!(%advertise, "advertising an unspecified address; pass --advertise HOST:PORT the environment can dial");
+    }
+    let handle = AgentHandle::new(Agent::new(args.class, args.policy()?));
+    let token = CancellationToken::new();
+    let (router, _health) = paprl_core::server::router_with_standard_services("paprl.v1.ObjectAgent").await;
+    let svc = ObjectAgentServer::new(AgentService::new(handle.clone(), advertise.clone()));
+    let t = token.clone();
+    let server = tokio::spawn(
+        router.add_service(svc).serve_with_incoming_shutdown(paprl_core::server::incoming(listener), async move {
+            t.cancelled().await
+        }),
+    );
+    let t = token.clone();
+    let signal = tokio::spawn(async move {
+        shutdown.await;
+        t.cancel();
+    });
+
+    let outcome = serve_membership(&args, &advertise, &handle, &token).await;
+    token.cancel();
+    signal.abort();
+    server.await.context("agent server task")??;
+    outcome
+}
+
+async fn serve_membership(args: &AgentArgs, advertise: &str, handle: &Arc<AgentHandle>, token: &CancellationToken) -> anyhow::Result<()> {
+    let mut removed = handle.removed();
+    loop {
+        let id = join_with_backoff(args, advertise, token).await?;
+        handle.lock().set_object_id(id);
+        tracing::info!(object_id = id, class = %args.class, method = args.method.as_str(), env = %args.env, %advertise, "joined");
+        loop {
+            tokio::select! {
+                _ = token.cancelled() => {
+                    leave(&args.env, id).await;
+                    return Ok(());
+                }
+                changed = removed.changed() => {
+                    if changed.is_err() {
+                        return Ok(());
+                    }
+                    let notice = removed.borrow_and_update().clone();
+                    if let Some((rid, reason)) = notice {
+                        if rid == id {
+                            tracing::info!(object_id = id, %reason, "the environment removed this object");
+                            break;
+                        }
+                    }
+                }
+            }
+        }
+        if !args.rejoin {
+            return Ok(());
+        }
+        tracing::info!("rejoining (--rejoin)");
+    }
+}
+
+/// The whole `paprl-agent` process.
+pub async fn main_with(args: AgentArgs) -> anyhow::Result<()> {
+    paprl_core::server::init_tracing();
+    let (listener, local) = paprl_core::server::bind(&args.listen, args.port_file.as_deref()).await?;
+    tracing::info!(listen = %local, config = ?args, "paprl-agent serving");
+    run(listener, args, paprl_core::server::shutdown_signal()).await
+}

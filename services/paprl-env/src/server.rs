@@ -1,0 +1,143 @@
+//! The environment server's entry point: flags, and `run(listener, config, shutdown)` which
+//! serves `Environment` with health and reflection, drives `--autorun`, and on shutdown tells
+//! every agent it was removed.
+
+use std::future::Future;
+use std::path::PathBuf;
+use std::sync::Arc;
+use std::time::Duration;
+
+use clap::Parser;
+use paprl_proto::v1::environment_server::EnvironmentServer;
+use tokio::net::TcpListener;
+use tokio_util::sync::CancellationToken;
+
+use crate::scene::SceneSpec;
+use crate::service::EnvService;
+use crate::world::{World, WorldConfig};
+
+/// Flags of `paprl-env` (and `paprl serve env`); each also reads a `PAPRL_…` variable.
+#[derive(Parser, Debug, Clone)]
+#[command(name = "paprl-env", about = "PaPRL environment server: the rapier2d scene and the episode loop")]
+pub struct EnvArgs {
+    /// Address to listen on; port 0 picks a free port (the bound address is logged).
+    #[arg(long, env = "PAPRL_LISTEN", default_value = "127.0.0.1:50051")]
+    pub listen: String,
+    /// Write the bound host:port to this file once listening.
+    #[arg(long, env = "PAPRL_PORT_FILE")]
+    pub port_file: Option<PathBuf>,
+    /// World seed: every episode's randomness derives from (seed, episode index).
+    #[arg(long, env = "PAPRL_SEED", default_value_t = 0)]
+    pub seed: u64,
+    /// Built-in scene name (single-rotating, single-arc, two-rotating, two-arc, mixed) or a TOML file.
+    #[arg(long, env = "PAPRL_SCENE", default_value = "single-rotating")]
+    pub scene: String,
+    /// Run episodes continuously whenever an object is joined (RunEpisodes is then refused).
+    #[arg(long, env = "PAPRL_AUTORUN")]
+    pub autorun: bool,
+    /// With --autorun: pause between episodes, milliseconds.
+    #[arg(long, env = "PAPRL_EPISODE_INTERVAL_MS", default_value_t = 0)]
+    pub episode_interval_ms: u64,
+    /// Deadline of one Decide call, milliseconds.
+    #[arg(long, env = "PAPRL_DECIDE_TIMEOUT_MS", default_value_t = 1000)]
+    pub decide_timeout_ms: u64,
+    /// Deadline of one EndEpisode call, milliseconds.
+    #[arg(long, env = "PAPRL_END_EPISODE_TIMEOUT_MS", default_value_t = 5000)]
+    pub end_episode_timeout_ms: u64,
+    /// Consecutive failed calls after which an object is removed.
+    #[arg(long, env = "PAPRL_MAX_FAILURES", default_value_t = 3, value_parser = clap::value_parser!(u32).range(1..))]
+    pub max_failures: u32,
+    /// Most objects the world holds at once.
+    #[arg(long, env = "PAPRL_MAX_OBJECTS", default_value_t = 16)]
+    pub max_objects: usize,
+    /// Most episodes one RunEpisodes call may ask for.
+    #[arg(long, env = "PAPRL_MAX_EPISODES_PER_CALL", default_value_t = 100_000)]
+    pub max_episodes_per_call: u32,
+    /// Results buffered per WatchEpisodes watcher before the oldest are dropped.
+    #[arg(long, env = "PAPRL_WATCH_BUFFER", default_value_t = 1024)]
+    pub watch_buffer: usize,
+    /// Largest gRPC message accepted, bytes.
+    #[arg(long, env = "PAPRL_MAX_MESSAGE_BYTES", default_value_t = 4 << 20)]
+    pub max_message_bytes: usize,
+}
+
+impl EnvArgs {
+    pub fn world_config(&self) -> WorldConfig {
+        WorldConfig {
+            seed: self.seed,
+            decide_timeout: Duration::from_millis(self.decide_timeout_ms),
+            end_episode_timeout: Duration::from_millis(self.end_episode_timeout_ms),
+            max_consecutive_failures: self.max_failures,
+            max_objects: self.max_objects,
+            max_episodes_per_call: self.max_episodes_per_call,
+            watch_buffer: self.watch_buffer,
+        }
+    }
+}
+
+/// Serves the environment on `listener` until `shutdown` resolves.
+pub async fn run(
+    listener: TcpListener,
+    args: EnvArgs,
+    scene: SceneSpec,
+    shutdown: impl Future<Output = ()> + Send + 'static,
+) -> anyhow::Result<()> {
+    let world = World::new(scene, args.world_config());
+    let token = CancellationToken::new();
+    let (router, _health) = paprl_core::server::router_with_standard_services("paprl.v1.Environment").await;
+    let svc = EnvironmentServer::new(EnvService::new(world.clone(), args.autorun, token.clone()))
+        .max_decoding_message_size(args.max_message_bytes)
+        .max_encoding_message_size(args.max_message_bytes);
+    let autorun = args.autorun.then(|| tokio::spawn(autorun_loop(world.clone(), token.clone(), args.episode_interval_ms)));
+    let t = token.clone();
+    let signal = async move {
+        shutdown.await;
+        t.cancel();
+    };
+    router.add_service(svc).serve_with_incoming_shutdown(paprl_core::server::incoming(listener), signal).await?;
+    if let Some(h) = autorun {
+        let _ = h.await;
+    }
+    world.remove_all("environment shutting down");
+    // Give the best-effort Removed notices a moment to leave.
+    tokio::time::sleep(Duration::from_millis(200)).await;
+    Ok(())
+}
+
+async fn autorun_loop(world: Arc<World>, token: CancellationToken, interval_ms: u64) {
+    tracing::info!("autorun: episodes run whenever an object is joined");
+    loop {
+        if token.is_cancelled() {
+            return;
+        }
+        if world.object_count() == 0 {
+            tokio::select! {
+                _ = token.cancelled() => return,
+                _ = world.membership_changed() => continue,
+                // Notify may fire between the count and the wait; poll now and then too.
+                _ = tokio::time::sleep(Duration::from_millis(500)) => continue,
+            }
+        }
+        let mut runner = world.runner().await;
+        let r = world.run_episode(&mut runner).await;
+        drop(runner);
+        tracing::info!(episode = r.episode, reward = r.reward, in_basket = r.in_basket, "episode");
+        if interval_ms > 0 {
+            tokio::select! {
+                _ = token.cancelled() => return,
+                _ = tokio::time::sleep(Duration::from_millis(interval_ms)) => {}
+            }
+        } else {
+            tokio::task::yield_now().await;
+        }
+    }
+}
+
+/// The whole `paprl-env` process: tracing, scene, bind, serve until SIGTERM / ctrl-c.
+pub async fn main_with(args: EnvArgs) -> anyhow::Result<()> {
+    paprl_core::server::init_tracing();
+    let scene = SceneSpec::load(&args.scene)?;
+    let (listener, local) = paprl_core::server::bind(&args.listen, args.port_file.as_deref()).await?;
+    tracing::info!(listen = %local, scene = %scene.name, seed = args.seed, autorun = args.autorun, config = ?args, "paprl-env serving");
+    run(listener, args, scene, paprl_core::server::shutdown_signal()).await
+}

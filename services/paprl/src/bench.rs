@@ -1,0 +1,77 @@
+//! `paprl bench physics`: headless episodes and physics steps per second on one core, per
+//! built-in scene, with uniform-random actions. A benchmark, not a test.
+
+use std::time::Instant;
+
+use clap::{Args, Subcommand};
+use paprl_core::seed;
+use paprl_env::physics::{run_episode, BallDraw, Template};
+use paprl_env::scene::{SceneSpec, BUILTIN_NAMES};
+use rand::Rng;
+use rapier2d::prelude::PhysicsPipeline;
+
+#[derive(Subcommand, Debug)]
+pub enum BenchCmd {
+    /// Episodes/s and steps/s of the rapier2d platform on one core.
+    Physics(PhysicsBench),
+}
+
+#[derive(Args, Debug)]
+pub struct PhysicsBench {
+    /// Built-in scene, TOML file, or `all`.
+    #[arg(long, default_value = "all")]
+    pub scene: String,
+    #[arg(long, default_value_t = 3000)]
+    pub episodes: u64,
+    #[arg(long, default_value_t = 0)]
+    pub seed: u64,
+}
+
+pub async fn run(cmd: BenchCmd) -> anyhow::Result<()> {
+    match cmd {
+        BenchCmd::Physics(b) => tokio::task::spawn_blocking(move || physics(b)).await?,
+    }
+}
+
+fn physics(b: PhysicsBench) -> anyhow::Result<()> {
+    let scenes: Vec<SceneSpec> = if b.scene == "all" {
+        BUILTIN_NAMES.iter().map(|n| SceneSpec::load(n)).collect::<Result<_, _>>()?
+    } else {
+        vec![SceneSpec::load(&b.scene)?]
+    };
+    println!("{:<16} {:>9} {:>12} {:>13} {:>12} {:>8}", "scene", "episodes", "episodes/s", "steps/episode", "steps/s", "basket");
+    for scene in scenes {
+        let template = Template::new(&scene, &(0..scene.slots.len()).collect::<Vec<_>>());
+        let mut pipeline = PhysicsPipeline::new();
+        // Warm-up: page in code and data before timing.
+        for e in 0..50 {
+            let draw = BallDraw::for_episode(&scene, b.seed, e);
+            run_episode(&template, &draw, &mut pipeline, |_, _| None);
+        }
+        let mut steps = 0u64;
+        let mut baskets = 0u64;
+        let t0 = Instant::now();
+        for e in 0..b.episodes {
+            let draw = BallDraw::for_episode(&scene, b.seed, e);
+            let mut rng = seed::rng(b.seed, seed::stream::ORACLE, e);
+            let o = run_episode(&template, &draw, &mut pipeline, |k, _| {
+                let bx = template.objects[k].class.action_box();
+                let u: Vec<f64> = (0..bx.len()).map(|_| rng.random::<f64>()).collect();
+                Some(bx.from_unit(&u))
+            });
+            steps += u64::from(o.steps);
+            baskets += u64::from(o.in_basket());
+        }
+        let secs = t0.elapsed().as_secs_f64();
+        println!(
+            "{:<16} {:>9} {:>12.0} {:>13.1} {:>12.0} {:>7.1}%",
+            scene.name,
+            b.episodes,
+            b.episodes as f64 / secs,
+            steps as f64 / b.episodes as f64,
+            steps as f64 / secs,
+            100.0 * baskets as f64 / b.episodes as f64
+        );
+    }
+    Ok(())
+}

@@ -1,0 +1,216 @@
+//! Small commands: the oracle report, and clients of a running environment (`objects`,
+//! `watch`, `run`, `leave`).
+
+use std::io::Write as _;
+use std::path::PathBuf;
+use std::time::Instant;
+
+use anyhow::Context;
+use clap::Args;
+use futures::StreamExt;
+use paprl_env::oracle;
+use paprl_env::physics::Template;
+use paprl_env::scene::{SceneSpec, BUILTIN_NAMES};
+use paprl_proto::v1::environment_client::EnvironmentClient;
+use paprl_proto::v1::{LeaveRequest, ListObjectsRequest, RunEpisodesRequest, WatchEpisodesRequest};
+use tonic::transport::Channel;
+
+use crate::report::{csv_row, Summary, CSV_HEADER};
+
+#[derive(Args, Debug)]
+pub struct EnvAddr {
+    /// The environment server.
+    #[arg(long, env = "PAPRL_ENV", default_value = "127.0.0.1:50051")]
+    pub env: String,
+}
+
+pub async fn connect(env: &str) -> anyhow::Result<EnvironmentClient<Channel>> {
+    EnvironmentClient::connect(paprl_core::server::to_uri(env))
+        .await
+        .with_context(|| format!("connecting to the environment at {env}"))
+}
+
+pub async fn objects(a: EnvAddr) -> anyhow::Result<()> {
+    let mut c = connect(&a.env).await?;
+    let objs = c.list_objects(ListObjectsRequest {}).await?.into_inner().objects;
+    println!("{:>6}  {:<14} {:>4}  {:<14} {:<8} {:<8} {:>9} {:>8} {:<6} {:>6}  endpoint", "id", "class", "slot", "position", "method", "state", "decisions", "failures", "model", "trust");
+    for o in objs {
+        let p = o.position.unwrap_or_default();
+        println!(
+            "{:>6}  {:<14} {:>4}  {:<14} {:<8} {:<8} {:>9} {:>8} {:<6} {:>6.3}  {}",
+            o.object_id, o.class_name, o.slot, format!("({}, {})", p.x, p.y), o.method, o.state, o.decisions, o.failures, o.model_in_use, o.trust_factor, o.endpoint
+        );
+    }
+    Ok(())
+}
+
+#[derive(Args, Debug)]
+pub struct WatchArgs {
+    #[command(flatten)]
+    pub env: EnvAddr,
+    /// Stop after this many episodes (0: until interrupted).
+    #[arg(long, default_value_t = 0)]
+    pub count: u64,
+}
+
+pub async fn watch(a: WatchArgs) -> anyhow::Result<()> {
+    let mut c = connect(&a.env.env).await?;
+    let mut stream = c.watch_episodes(WatchEpisodesRequest {}).await?.into_inner();
+    let mut seen = 0;
+    println!("{CSV_HEADER},dropped");
+    while let Some(msg) = stream.next().await {
+        let msg = msg?;
+        if let Some(r) = msg.result {
+            println!("{},{}", csv_row(&r), msg.dropped);
+            seen += 1;
+        }
+        if a.count > 0 && seen >= a.count {
+            break;
+        }
+    }
+    Ok(())
+}
+
+#[derive(Args, Debug)]
+pub struct RunArgs {
+    #[command(flatten)]
+    pub env: EnvAddr,
+    #[arg(long, default_value_t = 100)]
+    pub episodes: u32,
+    /// Also write every episode as CSV here.
+    #[arg(long)]
+    pub csv: Option<PathBuf>,
+}
+
+pub async fn run_episodes(a: RunArgs) -> anyhow::Result<()> {
+    let mut c = connect(&a.env.env).await?;
+    let summary = stream_episodes(&mut c, a.episodes, a.csv.as_deref()).await?;
+    print!("{}", summary.table(100));
+    Ok(())
+}
+
+/// Runs `episodes` through RunEpisodes with a progress bar; ctrl-c stops after the current one.
+pub async fn stream_episodes(c: &mut EnvironmentClient<Channel>, episodes: u32, csv: Option<&std::path::Path>) -> anyhow::Result<Summary> {
+    let mut csv = match csv {
+        Some(p) => {
+            let mut f = std::fs::File::create(p).with_context(|| format!("creating {}", p.display()))?;
+            writeln!(f, "{CSV_HEADER}")?;
+            Some(f)
+        }
+        None => None,
+    };
+    let mut stream = c.run_episodes(RunEpisodesRequest { episodes }).await?.into_inner();
+    let bar = indicatif::ProgressBar::new(u64::from(episodes));
+    bar.set_style(
+        indicatif::ProgressStyle::with_template("{bar:40} {pos}/{len} episodes  {per_sec}  eta {eta}  {msg}")
+            .unwrap_or_else(|_| indicatif::ProgressStyle::default_bar()),
+    );
+    let mut summary = Summary::default();
+    loop {
+        tokio::select! {
+            _ = tokio::signal::ctrl_c() => {
+                bar.abandon_with_message("interrupted");
+                break;
+            }
+            next = stream.next() => match next {
+                None => break,
+                Some(r) => {
+                    let r = r?;
+                    if let Some(f) = csv.as_mut() {
+                        writeln!(f, "{}", csv_row(&r))?;
+                    }
+                    summary.push(r);
+                    bar.set_message(format!("basket {:.0}%  mean reward {:.3}", 100.0 * summary.basket_rate(), summary.mean_reward()));
+                    bar.inc(1);
+                }
+            }
+        }
+    }
+    bar.finish_and_clear();
+    Ok(summary)
+}
+
+#[derive(Args, Debug)]
+pub struct LeaveArgs {
+    #[command(flatten)]
+    pub env: EnvAddr,
+    pub object_id: u64,
+}
+
+pub async fn leave(a: LeaveArgs) -> anyhow::Result<()> {
+    let mut c = connect(&a.env.env).await?;
+    c.leave(LeaveRequest { object_id: a.object_id }).await?;
+    println!("object {} leaves at the next episode boundary", a.object_id);
+    Ok(())
+}
+
+#[derive(Args, Debug)]
+pub struct OracleArgs {
+    /// A built-in scene, a TOML file, or `all` for every built-in scene.
+    #[arg(long, default_value = "all")]
+    pub scene: String,
+    #[arg(long, default_value_t = 250)]
+    pub episodes: u64,
+    /// Episodes' worth of simulation the search may spend per episode.
+    #[arg(long, default_value_t = 300)]
+    pub budget: usize,
+    #[arg(long, default_value_t = 0)]
+    pub seed: u64,
+    /// Worker threads (episodes are independent; results do not depend on it).
+    #[arg(long, default_value_t = std::thread::available_parallelism().map_or(1, |n| n.get()))]
+    pub threads: usize,
+    /// Also write the table as CSV here.
+    #[arg(long)]
+    pub csv: Option<PathBuf>,
+}
+
+pub async fn oracle(a: OracleArgs) -> anyhow::Result<()> {
+    let scenes: Vec<SceneSpec> = if a.scene == "all" {
+        BUILTIN_NAMES.iter().map(|n| SceneSpec::load(n)).collect::<Result<_, _>>()?
+    } else {
+        vec![SceneSpec::load(&a.scene)?]
+    };
+    let header = "scene,episodes,budget,oracle_basket_pct,oracle_mean_reward,random_basket_pct,random_mean_reward,defaults_basket_pct,replay_mismatches,seconds";
+    let mut rows = Vec::new();
+    println!("{:<16} {:>8} {:>14} {:>12} {:>14} {:>12} {:>9} {:>8}", "scene", "episodes", "oracle basket", "oracle mean", "random basket", "random mean", "mismatch", "seconds");
+    for scene in scenes {
+        let template = Template::new(&scene, &(0..scene.slots.len()).collect::<Vec<_>>());
+        let bar = indicatif::ProgressBar::new(a.episodes);
+        bar.set_message(scene.name.clone());
+        let t0 = Instant::now();
+        let (episodes, budget, seed, threads) = (a.episodes, a.budget, a.seed, a.threads);
+        let b2 = bar.clone();
+        let t = template.clone();
+        let r = tokio::task::spawn_blocking(move || oracle::evaluate(&t, seed, episodes, budget, threads, &|| b2.inc(1))).await?;
+        bar.finish_and_clear();
+        let secs = t0.elapsed().as_secs_f64();
+        println!(
+            "{:<16} {:>8} {:>12.1} % {:>12.3} {:>12.1} % {:>12.3} {:>9} {:>8.1}",
+            scene.name,
+            r.episodes,
+            100.0 * r.oracle_rate(),
+            r.oracle_mean(),
+            100.0 * r.random_rate(),
+            r.random_mean(),
+            r.replay_mismatches,
+            secs
+        );
+        rows.push(format!(
+            "{},{},{},{:.2},{:.4},{:.2},{:.4},{:.2},{},{:.2}",
+            scene.name,
+            r.episodes,
+            a.budget,
+            100.0 * r.oracle_rate(),
+            r.oracle_mean(),
+            100.0 * r.random_rate(),
+            r.random_mean(),
+            100.0 * r.defaults_basket as f64 / r.episodes.max(1) as f64,
+            r.replay_mismatches,
+            secs
+        ));
+    }
+    if let Some(p) = a.csv {
+        std::fs::write(&p, format!("{header}\n{}\n", rows.join("\n"))).with_context(|| format!("writing {}", p.display()))?;
+    }
+    Ok(())
+}

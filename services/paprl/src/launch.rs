@@ -1,0 +1,112 @@
+//! Starting PaPRL services as child processes of this binary (`paprl serve …`), waiting until
+//! their health check says SERVING, and stopping them: SIGTERM, a grace period, then SIGKILL.
+//! Used by `paprl demo` and by the integration tests.
+
+use std::path::{Path, PathBuf};
+use std::process::Stdio;
+use std::time::{Duration, Instant};
+
+use anyhow::{bail, Context};
+use tokio::process::{Child, Command};
+use tonic_health::pb::health_check_response::ServingStatus;
+use tonic_health::pb::health_client::HealthClient;
+use tonic_health::pb::HealthCheckRequest;
+
+/// How long a child may take to bind and report its address.
+pub const START_TIMEOUT: Duration = Duration::from_secs(20);
+/// How long a child may take to exit after SIGTERM before it is killed.
+pub const STOP_GRACE: Duration = Duration::from_secs(5);
+
+/// A running child service.
+pub struct Service {
+    pub name: String,
+    pub addr: String,
+    pub child: Child,
+    pub log: PathBuf,
+}
+
+/// Starts `exe serve <args…> --listen 127.0.0.1:0 --port-file …` with its stderr in
+/// `dir/<name>.log`, and waits for its address. Inherited `PAPRL_*` variables are removed:
+/// the child gets explicit flags only (a shared `PAPRL_LISTEN` or `PAPRL_SEED` would collide).
+pub async fn spawn(exe: &Path, dir: &Path, name: &str, args: &[String]) -> anyhow::Result<Service> {
+    let port_file = dir.join(format!("{name}.port"));
+    let log = dir.join(format!("{name}.log"));
+    let _ = std::fs::remove_file(&port_file);
+    let mut cmd = Command::new(exe);
+    cmd.arg("serve").args(args).arg("--listen").arg("127.0.0.1:0").arg("--port-file").arg(&port_file);
+    for (k, _) in std::env::vars() {
+        if k.starts_with("PAPRL_") {
+            cmd.env_remove(&k);
+        }
+    }
+    let log_file = std::fs::File::create(&log).with_context(|| format!("creating {}", log.display()))?;
+    cmd.stdin(Stdio::null()).stdout(Stdio::null()).stderr(log_file).kill_on_drop(true);
+    let mut child = cmd.spawn().with_context(|| format!("starting {} serve {}", exe.display(), args.join(" ")))?;
+    let started = Instant::now();
+    loop {
+        if let Ok(addr) = std::fs::read_to_string(&port_file) {
+            if !addr.is_empty() {
+                return Ok(Service { name: name.into(), addr, child, log });
+            }
+        }
+        if let Some(status) = child.try_wait()? {
+            bail!("{name} exited with {status} before listening; see {}", log.display());
+        }
+        if started.elapsed() > START_TIMEOUT {
+            bail!("{name} did not report its address within {START_TIMEOUT:?}; see {}", log.display());
+        }
+        tokio::time::sleep(Duration::from_millis(20)).await;
+    }
+}
+
+/// Waits until `addr` answers the standard health check with SERVING for `service`.
+pub async fn wait_healthy(addr: &str, service: &str, timeout: Duration) -> anyhow::Result<()> {
+    let started = Instant::now();
+    let uri = paprl_core::server::to_uri(addr);
+    loop {
+        let probe = async {
+            let ch = tonic::transport::Endpoint::from_shared(uri.clone()).ok()?.connect().await.ok()?;
+            let mut c = HealthClient::new(ch);
+            let r = c.check(HealthCheckRequest { service: service.into() }).await.ok()?;
+            Some(r.into_inner().status == ServingStatus::Serving as i32)
+        };
+        if let Ok(Some(true)) = tokio::time::timeout(Duration::from_secs(1), probe).await {
+            return Ok(());
+        }
+        if started.elapsed() > timeout {
+            bail!("{addr} did not report {service} SERVING within {timeout:?}");
+        }
+        tokio::time::sleep(Duration::from_millis(25)).await;
+    }
+}
+
+impl Service {
+    /// SIGTERM, then SIGKILL after the grace period; returns whether it exited by itself.
+    pub async fn stop(&mut self) -> bool {
+        if let Ok(Some(_)) = self.child.try_wait() {
+            return true;
+        }
+        if let Some(pid) = self.child.id() {
+            let _ = nix::sys::signal::kill(nix::unistd::Pid::from_raw(pid as i32), nix::sys::signal::Signal::SIGTERM);
+        }
+        match tokio::time::timeout(STOP_GRACE, self.child.wait()).await {
+            Ok(_) => true,
+            Err(_) => {
+                let _ = self.child.kill().await;
+                false
+            }
+        }
+    }
+
+    /// SIGKILL at once (for failure tests).
+    pub async fn kill(&mut self) {
+        let _ = self.child.kill().await;
+    }
+}
+
+/// Stops every service, agents before the environment.
+pub async fn stop_all(services: &mut [Service]) {
+    for s in services.iter_mut().rev() {
+        s.stop().await;
+    }
+}
