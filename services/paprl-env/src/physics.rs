@@ -22,6 +22,11 @@ use crate::trigger;
 pub const DT_S: f64 = 1.0 / 60.0;
 /// Episodes end after this many steps.
 pub const STEP_CAP: u32 = 600;
+/// Free-flight fast path: extra clearance beyond two steps of travel, metres (rapier's
+/// prediction distance is a few millimetres).
+pub const FREE_FLIGHT_MARGIN_M: f64 = 0.1;
+/// Speed gained from gravity within a step, bounded generously, m/s.
+pub const FREE_FLIGHT_GRAVITY_SLACK_M_S: f64 = 0.5;
 
 /// Every part of a rapier world that an episode mutates; `Clone` so that episodes (and the
 /// oracle's branches) start from an identical state. The pipeline is a reusable workspace and
@@ -56,6 +61,49 @@ impl Physics {
             multibody_joints: MultibodyJointSet::new(),
             soft_bodies: SoftBodySet::new(),
             ccd: CCDSolver::new(),
+        }
+    }
+
+    /// Advances the world by one step while nothing touches the ball, with rapier's own
+    /// recurrences and without running the pipeline: `k` substeps (`h = dt/k`) of
+    /// `v += g·h; x += v·h` for the ball, and of the linearised rotation update for each
+    /// spinning kinematic body. Tested bit-identical to `PhysicsPipeline::step` for the ball's
+    /// position and velocity and the arcs' rotation (`free_flight_matches_rapier`). The ball's own
+    /// orientation is left as it is: a ball's contacts do not depend on it.
+    fn free_step(&mut self, ball: RigidBodyHandle, kinematic: &[RigidBodyHandle]) {
+        let substeps = self.params.num_solver_iterations.max(1);
+        let h = self.params.dt / substeps as Real;
+        let g = self.gravity;
+        for &k in kinematic {
+            if let Some(b) = self.bodies.get_mut(k) {
+                let w = b.angvel();
+                if w == 0.0 {
+                    continue;
+                }
+                let mut r = *b.rotation();
+                for _ in 0..substeps {
+                    let d = w * h;
+                    let (c, s) = (r.re - d * r.im, r.im + d * r.re);
+                    r = Rotation::from_cos_sin_unchecked(c, s);
+                    r.normalize_mut();
+                }
+                b.set_rotation(r, false);
+            }
+        }
+        if let Some(b) = self.bodies.get_mut(ball) {
+            // The velocity increment exactly as rapier forms it: force = g·m·scale, then
+            // force·m⁻¹·h (not g·h, which rounds differently for most masses).
+            let inv_mass = b.mass_properties().effective_inv_mass;
+            let mass = inv_mass.map(|x| if x == 0.0 { 0.0 } else { 1.0 / x });
+            let force = Vector::ZERO + g * mass * b.gravity_scale();
+            let incr = force * inv_mass * h;
+            let (mut x, mut v) = (b.translation(), b.linvel());
+            for _ in 0..substeps {
+                v += incr;
+                x += v * h;
+            }
+            b.set_linvel(v, false);
+            b.set_translation(x, false);
         }
     }
 
@@ -166,9 +214,14 @@ impl Template {
                     let body = physics.bodies.insert(
                         RigidBodyBuilder::kinematic_velocity_based()
                             .translation(centre)
+                            // Explicit mass properties centred on the origin: otherwise the body
+                            // turns about the half ring's centroid and swings off its centre.
+                            .additional_mass_properties(MassProperties::new(Vector::ZERO, 1.0, 1.0))
                             .angvel(default_action[2].to_radians() as Real),
                     );
-                    let mut hs = Vec::with_capacity(n as usize);
+                    // One compound collider of `n` thin boxes along the lower half ring: one
+                    // broad-phase entry instead of `n` (about 2x faster arc scenes).
+                    let mut parts = Vec::with_capacity(n as usize);
                     for i in 0..n {
                         // Lower half ring: angles from π to 2π.
                         let a0 = std::f64::consts::PI * (1.0 + f64::from(i) / f64::from(n));
@@ -177,14 +230,16 @@ impl Template {
                         let (x1, y1) = (r * a1.cos(), r * a1.sin());
                         let len = ((x1 - x0).powi(2) + (y1 - y0).powi(2)).sqrt();
                         let angle = (y1 - y0).atan2(x1 - x0);
-                        // Zero density: the kinematic body then spins about its own origin,
-                        // the arc's centre, not about the half ring's centre of mass.
-                        let c = coeff_collider(ColliderBuilder::cuboid((len / 2.0) as Real, (th / 2.0) as Real), f, e)
-                            .translation(Vector::new((0.5 * (x0 + x1)) as Real, (0.5 * (y0 + y1)) as Real))
-                            .rotation(angle as Real)
-                            .density(0.0);
-                        hs.push(physics.colliders.insert_with_parent(c, body, &mut physics.bodies));
+                        let pose = Pose::new(
+                            Vector::new((0.5 * (x0 + x1)) as Real, (0.5 * (y0 + y1)) as Real),
+                            angle as Real,
+                        );
+                        parts.push((pose, SharedShape::cuboid((len / 2.0) as Real, (th / 2.0) as Real)));
                     }
+                    // Zero density: the colliders add no mass, so the body's centre of mass stays
+                    // the one set above, at the arc's centre.
+                    let c = coeff_collider(ColliderBuilder::compound(parts), f, e).density(0.0);
+                    let hs = vec![physics.colliders.insert_with_parent(c, body, &mut physics.bodies)];
                     (body, hs, r, scene.ball_radius + th / 2.0 + trigger::arc_sagitta(r, n))
                 }
             };
@@ -291,6 +346,8 @@ pub struct Outcome {
     pub reward: f64,
     pub min_distance: f64,
     pub steps: u32,
+    /// Of `steps`, those taken by the free-flight fast path.
+    pub free_steps: u32,
     pub interactions: Vec<Interaction>,
 }
 
@@ -318,6 +375,15 @@ pub struct Episode {
     termination: Option<Termination>,
     /// Positions of the ball after every step, when recording (tests and replay checks).
     trace: Option<Vec<[f32; 5]>>,
+    /// Fixed segments, for the free-flight clearance test.
+    statics: Vec<((f64, f64), (f64, f64))>,
+    /// Bodies that move by themselves (arcs), advanced by the free-flight path too.
+    kinematic: Vec<RigidBodyHandle>,
+    /// Per object: an arc that was set spinning this episode.
+    spinning: Vec<bool>,
+    ball_radius: f64,
+    free_steps: u32,
+    fast_forward: bool,
 }
 
 impl Episode {
@@ -331,6 +397,8 @@ impl Episode {
             c.set_density((draw.mass / area) as Real);
         }
         if let Some(b) = physics.bodies.get_mut(template.ball) {
+            // Mass properties now, not at the first pipeline step: a free-flight step may come first.
+            b.recompute_mass_properties_from_colliders(&physics.colliders);
             b.set_translation(Vector::new(draw.x as Real, draw.y as Real), true);
             b.set_linvel(Vector::new(draw.vx as Real, draw.vy as Real), true);
             b.set_angvel(draw.omega as Real, true);
@@ -349,6 +417,16 @@ impl Episode {
             awaiting: None,
             termination: None,
             trace: None,
+            statics: scene.statics.iter().map(|g| ((g.a[0], g.a[1]), (g.b[0], g.b[1]))).collect(),
+            spinning: template
+                .objects
+                .iter()
+                .map(|o| o.class == ClassName::ArcWall && o.default_action[2] != 0.0)
+                .collect(),
+            kinematic: template.objects.iter().filter(|o| o.class == ClassName::ArcWall).map(|o| o.body).collect(),
+            ball_radius: scene.ball_radius,
+            free_steps: 0,
+            fast_forward: true,
         };
         ep.observe();
         ep
@@ -437,7 +515,13 @@ impl Episode {
                     return Advance::Decide { index: k, pre_state };
                 }
             }
-            self.physics.step(pipeline);
+            let free = self.fast_forward && self.is_free(x, y, speed);
+            if free {
+                self.physics.free_step(self.ball, &self.kinematic);
+                self.free_steps += 1;
+            } else {
+                self.physics.step(pipeline);
+            }
             self.steps += 1;
             self.next_check = 0;
             if let Some(trace) = &mut self.trace {
@@ -448,19 +532,61 @@ impl Episode {
                 );
                 trace.push([p.x, p.y, v.x, v.y, w]);
             }
-            self.end_finished_interactions();
+            self.end_finished_interactions(free);
             self.observe();
         }
     }
 
+    /// Whether nothing can touch the ball during the next step: its clearance from every
+    /// object (every pose a wall may take; an arc at rest, or the full circle a spinning arc
+    /// sweeps) and every static segment exceeds two steps of travel plus a margin far beyond
+    /// rapier's prediction distance, so a pipeline step would generate no contact and reduce
+    /// to free flight.
+    fn is_free(&self, x: f64, y: f64, speed: f64) -> bool {
+        let travel = 2.0 * (speed + FREE_FLIGHT_GRAVITY_SLACK_M_S) * DT_S + FREE_FLIGHT_MARGIN_M;
+        let objects_clear = self.objects.iter().zip(&self.spinning).all(|(o, &spinning)| {
+            let d = if spinning {
+                let rho = ((x - o.centre.0).powi(2) + (y - o.centre.1).powi(2)).sqrt();
+                (rho - o.half_size_or_radius).abs()
+            } else {
+                o.zone_distance(x, y)
+            };
+            d - o.reach > travel
+        });
+        let r = self.ball_radius;
+        objects_clear
+            && self.statics.iter().all(|&(a, b)| trigger::point_segment_distance((x, y), a, b) - r > travel)
+    }
+
+    /// Disables the free-flight fast path (every step through rapier), for comparisons.
+    pub fn set_fast_forward(&mut self, on: bool) {
+        self.fast_forward = on;
+    }
+
+    /// The rotation angle (rad) of object `index`'s body.
+    pub fn object_angle(&self, index: usize) -> f32 {
+        self.physics.bodies[self.objects[index].body].rotation().angle()
+    }
+
+    /// Whether the ball touches anything now (as of the last pipeline step).
+    pub fn ball_in_contact(&self) -> bool {
+        self.ball_touching_anything()
+    }
+
+    /// Steps taken by the free-flight fast path so far.
+    pub fn free_steps(&self) -> u32 {
+        self.free_steps
+    }
+
     /// An interaction ends when the ball is outside the object's zone and touching nothing.
-    fn end_finished_interactions(&mut self) {
+    fn end_finished_interactions(&mut self, free: bool) {
         if !self.interactions.iter().any(|i| i.active) {
             return;
         }
         let (p, v, _) = self.ball_raw();
         let (x, y, speed) = (f64::from(p.x), f64::from(p.y), f64::from(v.length()));
-        let touching = self.ball_touching_anything();
+        // After a free step the narrow phase is stale, but the clearance test proved no contact.
+        let touching = !free && self.ball_touching_anything();
         for k in 0..self.objects.len() {
             if self.interactions[k].active && !touching && !self.objects[k].in_zone(x, y, speed) {
                 let post = self.post_state(k);
@@ -497,7 +623,10 @@ impl Episode {
         if let Some(b) = self.physics.bodies.get_mut(o.body) {
             match o.class {
                 ClassName::RotatingWall => b.set_rotation(Rotation::from_angle(action[2] as Real), true),
-                ClassName::ArcWall => b.set_angvel(action[2].to_radians() as Real, true),
+                ClassName::ArcWall => {
+                    b.set_angvel(action[2].to_radians() as Real, true);
+                    self.spinning[k] = action[2] != 0.0;
+                }
             }
         }
         self.interactions[k].action = Some(action.to_vec());
@@ -516,6 +645,7 @@ impl Episode {
             reward,
             min_distance: self.min_distance,
             steps: self.steps,
+            free_steps: self.free_steps,
             interactions: self.interactions.clone(),
         })
     }
@@ -544,4 +674,189 @@ pub fn run_episode(
     }
     // advance() returned Done, so the termination is set.
     ep.outcome().expect("episode finished")
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::scene::{builtin, SceneSpec};
+
+    fn all_slots(s: &SceneSpec) -> Template {
+        Template::new(s, &(0..s.slots.len()).collect::<Vec<_>>())
+    }
+
+    fn random_action(t: &Template, k: usize, rng: &mut rand_chacha::ChaCha8Rng) -> Vec<f64> {
+        let b = t.objects[k].class.action_box();
+        let u: Vec<f64> = (0..b.len()).map(|_| rng.random::<f64>()).collect();
+        b.from_unit(&u)
+    }
+
+    /// Runs with a trace, fast path on or off, with actions from `seed`.
+    fn traced(t: &Template, draw: &BallDraw, fast: bool, seed_value: u64) -> (Outcome, Vec<[f32; 5]>) {
+        let mut pipeline = PhysicsPipeline::new();
+        let mut rng = seed::rng(seed_value, 99, 0);
+        let mut ep = Episode::new(t, draw);
+        ep.set_fast_forward(fast);
+        ep.record_trace();
+        while let Advance::Decide { index, .. } = ep.advance(&mut pipeline) {
+            let a = random_action(t, index, &mut rng);
+            ep.apply(Some(&a));
+        }
+        (ep.outcome().unwrap(), ep.trace().unwrap().to_vec())
+    }
+
+    #[test]
+    fn free_flight_matches_rapier() {
+        // An arc spinning by default far from a ball that falls straight out of the world:
+        // every step is free flight, and the fast path must equal rapier bit for bit.
+        let mut s = builtin("single-arc").unwrap();
+        s.slots[0].x = 3.0;
+        s.slots[0].y = 3.0;
+        s.slots[0].size = 1.0;
+        s.slots[0].default = Some(vec![0.6, 0.6, 40.0]);
+        s.spawn.x = [15.0, 15.5];
+        let t = all_slots(&s);
+        let mut pipeline = PhysicsPipeline::new();
+        for e in 0..40 {
+            let draw = BallDraw::for_episode(&s, 3, e);
+            let mut fast = Episode::new(&t, &draw);
+            let mut slow = Episode::new(&t, &draw);
+            slow.set_fast_forward(false);
+            fast.record_trace();
+            slow.record_trace();
+            assert_eq!(fast.advance(&mut pipeline), Advance::Done);
+            assert_eq!(slow.advance(&mut pipeline), Advance::Done);
+            assert!(fast.free_steps() > 50, "fast path unused: {}", fast.free_steps());
+            assert_eq!(slow.free_steps(), 0);
+            assert_eq!(fast.trace(), slow.trace(), "episode {e}: ball trajectories differ");
+            assert_eq!(fast.object_angle(0).to_bits(), slow.object_angle(0).to_bits(), "arc rotation differs");
+            assert_eq!(fast.outcome().unwrap().reward, slow.outcome().unwrap().reward);
+        }
+    }
+
+    #[test]
+    fn same_seed_same_actions_same_trajectory() {
+        for name in crate::scene::BUILTIN_NAMES {
+            let s = builtin(name).unwrap();
+            let t = all_slots(&s);
+            for e in 0..10 {
+                let draw = BallDraw::for_episode(&s, 11, e);
+                let (o1, t1) = traced(&t, &draw, true, e);
+                let (o2, t2) = traced(&t, &draw, true, e);
+                assert_eq!(o1, o2, "{name} episode {e}");
+                assert_eq!(t1, t2, "{name} episode {e}");
+                assert_eq!(o1.reward.to_bits(), o2.reward.to_bits());
+            }
+        }
+        // Different seeds do differ.
+        let s = builtin("single-rotating").unwrap();
+        assert_ne!(BallDraw::for_episode(&s, 1, 0), BallDraw::for_episode(&s, 2, 0));
+    }
+
+    #[test]
+    fn a_branch_cloned_at_a_decision_equals_a_straight_run() {
+        let s = builtin("two-rotating").unwrap();
+        let t = all_slots(&s);
+        let mut pipeline = PhysicsPipeline::new();
+        let draw = BallDraw::for_episode(&s, 5, 1);
+        let mut ep = Episode::new(&t, &draw);
+        let Advance::Decide { index, .. } = ep.advance(&mut pipeline) else { panic!("no decision") };
+        let a = t.objects[index].class.action_box().midpoint();
+        let mut branch = ep.clone();
+        branch.apply(Some(&a));
+        while let Advance::Decide { .. } = branch.advance(&mut pipeline) {
+            branch.apply(None);
+        }
+        let straight = run_episode(&t, &draw, &mut pipeline, |k, _| (k == index).then(|| a.clone()));
+        assert_eq!(branch.outcome().unwrap(), straight);
+    }
+
+    #[test]
+    fn trigger_fires_before_contact_and_independently_of_the_action() {
+        let mut pipeline = PhysicsPipeline::new();
+        for name in crate::scene::BUILTIN_NAMES {
+            let s = builtin(name).unwrap();
+            let t = all_slots(&s);
+            let mut decided = 0;
+            for e in 0..40 {
+                let draw = BallDraw::for_episode(&s, 2, e);
+                // The same episode with opposite extreme actions: every pre-state is the same up
+                // to the first decision, and at each decision the ball touches nothing.
+                let mut firsts = Vec::new();
+                for extreme in [0.0, 1.0] {
+                    let mut ep = Episode::new(&t, &draw);
+                    let mut first = None;
+                    while let Advance::Decide { index, pre_state } = ep.advance(&mut pipeline) {
+                        assert!(!ep.ball_in_contact(), "{name} e{e}: ball already touching at the trigger");
+                        let o = &t.objects[index];
+                        let d = o.zone_distance(pre_state[0] + o.centre.0, pre_state[1] + o.centre.1);
+                        assert!(d > o.reach, "{name} e{e}: ball within reach of a pose at the trigger");
+                        first.get_or_insert((index, pre_state));
+                        let a = o.class.action_box().from_unit(&[extreme; 3]);
+                        ep.apply(Some(&a));
+                        decided += 1;
+                    }
+                    firsts.push(first);
+                }
+                assert_eq!(firsts[0], firsts[1], "{name} e{e}: first decision depends on the action");
+            }
+            assert!(decided > 40, "{name}: objects were hardly ever triggered ({decided})");
+        }
+    }
+
+    #[test]
+    fn each_object_decides_at_most_once_per_episode() {
+        let mut pipeline = PhysicsPipeline::new();
+        for name in crate::scene::BUILTIN_NAMES {
+            let s = builtin(name).unwrap();
+            let t = all_slots(&s);
+            for e in 0..60 {
+                let draw = BallDraw::for_episode(&s, 4, e);
+                let mut counts = vec![0; t.objects.len()];
+                let o = run_episode(&t, &draw, &mut pipeline, |k, _| {
+                    counts[k] += 1;
+                    None
+                });
+                assert!(counts.iter().all(|&c| c <= 1), "{name} e{e}: {counts:?}");
+                for (c, it) in counts.iter().zip(&o.interactions) {
+                    assert_eq!(*c == 1, it.triggered);
+                    // Every interaction that started has ended with a post-state.
+                    assert_eq!(it.pre_state.is_some(), it.post_state.is_some());
+                }
+            }
+        }
+    }
+
+    #[test]
+    fn empty_slots_are_not_in_the_world() {
+        let s = builtin("single-rotating").unwrap();
+        let empty = Template::new(&s, &[]);
+        let full = all_slots(&s);
+        assert!(empty.objects.is_empty());
+        let mut pipeline = PhysicsPipeline::new();
+        let mut differ = 0;
+        for e in 0..20 {
+            let draw = BallDraw::for_episode(&s, 1, e);
+            let a = run_episode(&empty, &draw, &mut pipeline, |_, _| panic!("nothing to decide"));
+            // With nothing to hit the ball falls out of the world.
+            assert_eq!(a.termination, Termination::OutOfBounds);
+            let b = run_episode(&full, &draw, &mut pipeline, |_, _| None);
+            differ += usize::from(a.steps != b.steps);
+        }
+        assert!(differ > 10, "the wall changed only {differ} of 20 episodes");
+    }
+
+    #[test]
+    fn actions_change_the_outcome_and_reward_follows_the_formula() {
+        let s = builtin("single-rotating").unwrap();
+        let t = all_slots(&s);
+        let mut pipeline = PhysicsPipeline::new();
+        let draw = BallDraw::for_episode(&s, 0, 0);
+        let lo = run_episode(&t, &draw, &mut pipeline, |k, _| Some(t.objects[k].class.action_box().from_unit(&[0.5, 0.5, 0.0])));
+        let hi = run_episode(&t, &draw, &mut pipeline, |k, _| Some(t.objects[k].class.action_box().from_unit(&[0.5, 0.5, 1.0])));
+        assert_ne!(lo.min_distance, hi.min_distance);
+        for o in [lo, hi] {
+            assert_eq!(o.reward, reward::reward(o.in_basket(), o.min_distance));
+        }
+    }
 }

@@ -25,6 +25,9 @@ pub struct PhysicsBench {
     pub episodes: u64,
     #[arg(long, default_value_t = 0)]
     pub seed: u64,
+    /// Timed repetitions per scene; the median is reported (this machine's timings vary).
+    #[arg(long, default_value_t = 5)]
+    pub repeats: usize,
 }
 
 pub async fn run(cmd: BenchCmd) -> anyhow::Result<()> {
@@ -39,7 +42,10 @@ fn physics(b: PhysicsBench) -> anyhow::Result<()> {
     } else {
         vec![SceneSpec::load(&b.scene)?]
     };
-    println!("{:<16} {:>9} {:>12} {:>13} {:>12} {:>8}", "scene", "episodes", "episodes/s", "steps/episode", "steps/s", "basket");
+    println!(
+        "{:<16} {:>9} {:>12} {:>13} {:>12} {:>11} {:>8}",
+        "scene", "episodes", "episodes/s", "steps/episode", "steps/s", "free steps", "basket"
+    );
     for scene in scenes {
         let template = Template::new(&scene, &(0..scene.slots.len()).collect::<Vec<_>>());
         let mut pipeline = PhysicsPipeline::new();
@@ -48,28 +54,36 @@ fn physics(b: PhysicsBench) -> anyhow::Result<()> {
             let draw = BallDraw::for_episode(&scene, b.seed, e);
             run_episode(&template, &draw, &mut pipeline, |_, _| None);
         }
-        let mut steps = 0u64;
-        let mut baskets = 0u64;
-        let t0 = Instant::now();
-        for e in 0..b.episodes {
-            let draw = BallDraw::for_episode(&scene, b.seed, e);
-            let mut rng = seed::rng(b.seed, seed::stream::ORACLE, e);
-            let o = run_episode(&template, &draw, &mut pipeline, |k, _| {
-                let bx = template.objects[k].class.action_box();
-                let u: Vec<f64> = (0..bx.len()).map(|_| rng.random::<f64>()).collect();
-                Some(bx.from_unit(&u))
-            });
-            steps += u64::from(o.steps);
-            baskets += u64::from(o.in_basket());
+        let mut rates = Vec::with_capacity(b.repeats.max(1));
+        let (mut steps, mut free, mut baskets) = (0u64, 0u64, 0u64);
+        for _ in 0..b.repeats.max(1) {
+            (steps, free, baskets) = (0, 0, 0);
+            let t0 = Instant::now();
+            for e in 0..b.episodes {
+                let draw = BallDraw::for_episode(&scene, b.seed, e);
+                let mut rng = seed::rng(b.seed, seed::stream::ORACLE, e);
+                let o = run_episode(&template, &draw, &mut pipeline, |k, _| {
+                    let bx = template.objects[k].class.action_box();
+                    let u: Vec<f64> = (0..bx.len()).map(|_| rng.random::<f64>()).collect();
+                    Some(bx.from_unit(&u))
+                });
+                steps += u64::from(o.steps);
+                free += u64::from(o.free_steps);
+                baskets += u64::from(o.in_basket());
+            }
+            rates.push(b.episodes as f64 / t0.elapsed().as_secs_f64());
         }
-        let secs = t0.elapsed().as_secs_f64();
+        rates.sort_by(f64::total_cmp);
+        let eps = rates[rates.len() / 2];
+        let steps_per_episode = steps as f64 / b.episodes as f64;
         println!(
-            "{:<16} {:>9} {:>12.0} {:>13.1} {:>12.0} {:>7.1}%",
+            "{:<16} {:>9} {:>12.0} {:>13.1} {:>12.0} {:>10.1}% {:>7.1}%",
             scene.name,
             b.episodes,
-            b.episodes as f64 / secs,
-            steps as f64 / b.episodes as f64,
-            steps as f64 / secs,
+            eps,
+            steps_per_episode,
+            eps * steps_per_episode,
+            100.0 * free as f64 / steps.max(1) as f64,
             100.0 * baskets as f64 / b.episodes as f64
         );
     }
