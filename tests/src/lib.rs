@@ -1,1 +1,120 @@
+//! Helpers for the integration tests: servers started in this process on `127.0.0.1:0`
+//! (`InProcessEnv`, `InProcessAgent`), processes started from the test binary (through
+//! `paprl::launch`), and `eventually`, a bounded poll instead of sleeps.
 
+use std::future::Future;
+use std::time::{Duration, Instant};
+
+use clap::Parser;
+use paprl_proto::v1::environment_client::EnvironmentClient;
+use paprl_proto::v1::object_agent_client::ObjectAgentClient;
+use tokio::sync::oneshot;
+use tokio::task::JoinHandle;
+use tonic::transport::Channel;
+
+pub use paprl::launch;
+
+/// Polls `check` every 20 ms until it returns `Some`, for at most `timeout`.
+pub async fn eventually<T, F, Fut>(what: &str, timeout: Duration, mut check: F) -> T
+where
+    F: FnMut() -> Fut,
+    Fut: Future<Output = Option<T>>,
+{
+    let started = Instant::now();
+    loop {
+        if let Some(v) = check().await {
+            return v;
+        }
+        assert!(started.elapsed() < timeout, "timed out after {timeout:?} waiting for {what}");
+        tokio::time::sleep(Duration::from_millis(20)).await;
+    }
+}
+
+pub const TIMEOUT: Duration = Duration::from_secs(30);
+
+/// An environment server running in this process.
+pub struct InProcessEnv {
+    pub addr: String,
+    stop: Option<oneshot::Sender<()>>,
+    task: Option<JoinHandle<anyhow::Result<()>>>,
+}
+
+impl InProcessEnv {
+    /// Starts `paprl-env` with these flags (`--listen` is always 127.0.0.1:0).
+    pub async fn start(flags: &[&str]) -> InProcessEnv {
+        let mut argv = vec!["paprl-env"];
+        argv.extend_from_slice(flags);
+        let args = paprl_env::EnvArgs::try_parse_from(argv).expect("env flags");
+        let scene = paprl_env::scene::SceneSpec::load(&args.scene).expect("scene");
+        let (listener, local) = paprl_core::server::bind("127.0.0.1:0", None).await.expect("bind");
+        let (tx, rx) = oneshot::channel();
+        let task = tokio::spawn(paprl_env::run(listener, args, scene, async move {
+            let _ = rx.await;
+        }));
+        let addr = local.to_string();
+        launch::wait_healthy(&addr, "paprl.v1.Environment", TIMEOUT).await.expect("env healthy");
+        InProcessEnv { addr, stop: Some(tx), task: Some(task) }
+    }
+
+    pub async fn client(&self) -> EnvironmentClient<Channel> {
+        EnvironmentClient::connect(format!("http://{}", self.addr)).await.expect("connect env")
+    }
+
+    pub async fn stop(mut self) {
+        if let Some(tx) = self.stop.take() {
+            let _ = tx.send(());
+        }
+        if let Some(t) = self.task.take() {
+            let _ = tokio::time::timeout(TIMEOUT, t).await.expect("env stops in time");
+        }
+    }
+}
+
+/// An agent server running in this process (it joins the env like the process would).
+pub struct InProcessAgent {
+    pub addr: String,
+    stop: Option<oneshot::Sender<()>>,
+    pub task: Option<JoinHandle<anyhow::Result<()>>>,
+}
+
+impl InProcessAgent {
+    /// Starts `paprl-agent` with these flags (`--listen` is always 127.0.0.1:0).
+    pub async fn start(flags: &[&str]) -> InProcessAgent {
+        let mut argv = vec!["paprl-agent"];
+        argv.extend_from_slice(flags);
+        let args = paprl_agent::AgentArgs::try_parse_from(argv).expect("agent flags");
+        let (listener, local) = paprl_core::server::bind("127.0.0.1:0", None).await.expect("bind");
+        let (tx, rx) = oneshot::channel();
+        let task = tokio::spawn(paprl_agent::run(listener, args, async move {
+            let _ = rx.await;
+        }));
+        let addr = local.to_string();
+        launch::wait_healthy(&addr, "paprl.v1.ObjectAgent", TIMEOUT).await.expect("agent healthy");
+        InProcessAgent { addr, stop: Some(tx), task: Some(task) }
+    }
+
+    pub async fn client(&self) -> ObjectAgentClient<Channel> {
+        ObjectAgentClient::connect(format!("http://{}", self.addr)).await.expect("connect agent")
+    }
+
+    pub async fn stop(mut self) {
+        if let Some(tx) = self.stop.take() {
+            let _ = tx.send(());
+        }
+        if let Some(t) = self.task.take() {
+            let _ = tokio::time::timeout(TIMEOUT, t).await.expect("agent stops in time");
+        }
+    }
+}
+
+/// Waits until the environment lists exactly `n` objects; returns their ids.
+pub async fn wait_objects(env: &mut EnvironmentClient<Channel>, n: usize) -> Vec<u64> {
+    eventually(&format!("{n} joined objects"), TIMEOUT, || {
+        let mut env = env.clone();
+        async move {
+            let objs = env.list_objects(paprl_proto::v1::ListObjectsRequest {}).await.ok()?.into_inner().objects;
+            (objs.len() == n).then(|| objs.iter().map(|o| o.object_id).collect())
+        }
+    })
+    .await
+}

@@ -7,7 +7,7 @@ use std::collections::BTreeMap;
 use std::sync::{Arc, Mutex};
 
 use async_trait::async_trait;
-use paprl_core::features::{check_vector, ACTION_DIM, POST_STATE_DIM, STATE_DIM};
+use paprl_core::features::{ACTION_DIM, POST_STATE_DIM, STATE_DIM, check_vector};
 use paprl_core::{ClassName, ObjectLink};
 use paprl_proto::v1::{DecideRequest, DecideResponse, DescribeResponse, EndEpisodeRequest};
 use tonic::Status;

@@ -7,4 +7,4 @@ pub mod policy;
 pub mod server;
 pub mod service;
 
-pub use server::{main_with, run, AgentArgs, Method};
+pub use server::{AgentArgs, Method, main_with, run};

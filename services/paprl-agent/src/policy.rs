@@ -2,7 +2,7 @@
 //! what it learns from the outcome. The reference policies (`random`, `fixed`) learn nothing;
 //! the learning methods plug in behind the same trait.
 
-use paprl_core::{seed, ActionBox, ClassName};
+use paprl_core::{ActionBox, ClassName, seed};
 use rand::Rng;
 
 /// One observed interaction and its global reward.

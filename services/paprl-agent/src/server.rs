@@ -7,7 +7,7 @@ use std::path::PathBuf;
 use std::sync::Arc;
 use std::time::Duration;
 
-use anyhow::{bail, Context};
+use anyhow::{Context, bail};
 use clap::{Parser, ValueEnum};
 use paprl_core::ClassName;
 use paprl_proto::v1::environment_client::EnvironmentClient;
@@ -42,9 +42,15 @@ fn parse_class(s: &str) -> Result<ClassName, String> {
 }
 
 fn parse_floats(s: &str) -> Result<Vec<f64>, String> {
-    s.split(',')
-        .map(|p| p.trim().parse::<f64>().map_err(|e| format!("{p:?}: {e}")))
-        .collect()
+    s.split(',').map(|p| p.trim().parse::<f64>().map_err(|e| format!("{p:?}: {e}"))).collect()
+}
+
+/// A comma-separated vector flag (clap would read a bare `Vec` as a repeated flag).
+#[derive(Clone, Debug, PartialEq)]
+pub struct Floats(pub Vec<f64>);
+
+fn parse_action(s: &str) -> Result<Floats, String> {
+    parse_floats(s).map(Floats)
 }
 
 fn parse_xy(s: &str) -> Result<(f64, f64), String> {
@@ -70,8 +76,8 @@ pub struct AgentArgs {
     #[arg(long, env = "PAPRL_METHOD", value_enum, default_value_t = Method::Random)]
     pub method: Method,
     /// With --method fixed: the action, comma-separated (rotating-wall f,e,theta_rad; arc-wall f,e,omega_deg_s).
-    #[arg(long, env = "PAPRL_ACTION", value_parser = parse_floats, allow_hyphen_values = true)]
-    pub action: Option<Vec<f64>>,
+    #[arg(long, env = "PAPRL_ACTION", value_parser = parse_action, allow_hyphen_values = true)]
+    pub action: Option<Floats>,
     /// Address to listen on; port 0 picks a free port.
     #[arg(long, env = "PAPRL_LISTEN", default_value = "127.0.0.1:0")]
     pub listen: String,
@@ -97,7 +103,7 @@ impl AgentArgs {
             Method::Random => Box::new(RandomPolicy::new(self.class, self.seed)),
             Method::Fixed => {
                 let b = self.class.action_box();
-                let a = self.action.clone().unwrap_or_else(|| b.midpoint());
+                let a = self.action.clone().map_or_else(|| b.midpoint(), |f| f.0);
                 b.validate(self.class, &a).with_context(|| "--action")?;
                 Box::new(FixedPolicy::new(a))
             }
@@ -129,7 +135,12 @@ async fn join_with_backoff(args: &AgentArgs, advertise: &str, token: &Cancellati
     loop {
         match join_once(args, advertise).await {
             Ok(id) => return Ok(id),
-            Err(s) if matches!(s.code(), tonic::Code::Unavailable | tonic::Code::DeadlineExceeded | tonic::Code::Unknown) => {
+            Err(s)
+                if matches!(
+                    s.code(),
+                    tonic::Code::Unavailable | tonic::Code::DeadlineExceeded | tonic::Code::Unknown
+                ) =>
+            {
                 tracing::info!(env = %args.env, error = %s.message(), retry_in = ?delay, "environment not reachable yet");
             }
             Err(s) => bail!("the environment refused Join: {}: {}", s.code(), s.message()),
@@ -173,9 +184,9 @@ pub async fn run(
     let svc = ObjectAgentServer::new(AgentService::new(handle.clone(), advertise.clone()));
     let t = token.clone();
     let server = tokio::spawn(
-        router.add_service(svc).serve_with_incoming_shutdown(paprl_core::server::incoming(listener), async move {
-            t.cancelled().await
-        }),
+        router
+            .add_service(svc)
+            .serve_with_incoming_shutdown(paprl_core::server::incoming(listener), async move { t.cancelled().await }),
     );
     let t = token.clone();
     let signal = tokio::spawn(async move {
@@ -190,7 +201,12 @@ pub async fn run(
     outcome
 }
 
-async fn serve_membership(args: &AgentArgs, advertise: &str, handle: &Arc<AgentHandle>, token: &CancellationToken) -> anyhow::Result<()> {
+async fn serve_membership(
+    args: &AgentArgs,
+    advertise: &str,
+    handle: &Arc<AgentHandle>,
+    token: &CancellationToken,
+) -> anyhow::Result<()> {
     let mut removed = handle.removed();
     loop {
         let id = join_with_backoff(args, advertise, token).await?;

@@ -8,6 +8,15 @@ fn main() {
     let t = Template::new(&s, &(0..s.slots.len()).collect::<Vec<_>>());
     let t0 = std::time::Instant::now();
     let r = oracle::evaluate(&t, 1, eps, budget, 2, &|| {});
-    println!("{name}: oracle {:.0}% random {:.0}% defaults {} mean {:.3}/{:.3} leaves {} mismatches {} in {:?}",
-        100.0*r.oracle_rate(), 100.0*r.random_rate(), r.defaults_basket, r.oracle_mean(), r.random_mean(), r.leaves, r.replay_mismatches, t0.elapsed());
+    println!(
+        "{name}: oracle {:.0}% random {:.0}% defaults {} mean {:.3}/{:.3} leaves {} mismatches {} in {:?}",
+        100.0 * r.oracle_rate(),
+        100.0 * r.random_rate(),
+        r.defaults_basket,
+        r.oracle_mean(),
+        r.random_mean(),
+        r.leaves,
+        r.replay_mismatches,
+        t0.elapsed()
+    );
 }

@@ -3,14 +3,14 @@
 //! (`world`), its gRPC face (`service`), the gRPC client of each agent (`client`), the oracle
 //! (`oracle`) and the server entry point (`run`). Learning lives in `paprl-agent`.
 
+pub mod client;
+pub mod oracle;
 pub mod physics;
 pub mod reward;
 pub mod scene;
-pub mod trigger;
-pub mod oracle;
-pub mod world;
-pub mod client;
 pub mod server;
 pub mod service;
+pub mod trigger;
+pub mod world;
 
-pub use server::{main_with, run, EnvArgs};
+pub use server::{EnvArgs, main_with, run};

@@ -13,7 +13,7 @@ use rand::Rng;
 use rand_chacha::ChaCha8Rng;
 use rapier2d::prelude::PhysicsPipeline;
 
-use crate::physics::{run_episode, Advance, BallDraw, Episode, Template};
+use crate::physics::{Advance, BallDraw, Episode, Template, run_episode};
 
 /// The best actions found for one episode.
 #[derive(Clone, Debug)]
@@ -80,7 +80,8 @@ fn explore(
 pub fn search(template: &Template, draw: &BallDraw, budget: usize, rng: &mut ChaCha8Rng) -> Found {
     let mut pipeline = PhysicsPipeline::new();
     let n = branching(budget, template.objects.len());
-    let mut best = Found { reward: f64::NEG_INFINITY, in_basket: false, actions: vec![None; template.objects.len()], leaves: 0 };
+    let mut best =
+        Found { reward: f64::NEG_INFINITY, in_basket: false, actions: vec![None; template.objects.len()], leaves: 0 };
     let mut actions = vec![None; template.objects.len()];
     explore(template, Episode::new(template, draw), n, &mut pipeline, rng, &mut actions, &mut best);
     best
@@ -158,7 +159,9 @@ pub fn evaluate(
                         if check.reward != found.reward {
                             r.replay_mismatches += 1;
                         }
-                        let random = run_episode(template, &draw, &mut pipeline, |k, _| Some(random_action(template, k, &mut rng)));
+                        let random = run_episode(template, &draw, &mut pipeline, |k, _| {
+                            Some(random_action(template, k, &mut rng))
+                        });
                         let defaults = run_episode(template, &draw, &mut pipeline, |_, _| None);
                         r.episodes += 1;
                         r.leaves += found.leaves;

@@ -8,9 +8,9 @@
 //! one episode (contact caches, broad-phase state) can leak into the next: an episode's
 //! trajectory depends only on the scene, the occupied slots, its seed and the actions.
 
+use paprl_core::ClassName;
 use paprl_core::features::{BALL_COEFF_RANGE, BALL_MASS_RANGE_KG, POST_STATE_DIM, STATE_DIM};
 use paprl_core::seed;
-use paprl_core::ClassName;
 use rand::Rng;
 use rapier2d::prelude::*;
 
@@ -201,10 +201,11 @@ impl Template {
             let centre = Vector::new(slot.x as Real, slot.y as Real);
             let (body, colliders, half, reach) = match slot.class {
                 ClassName::RotatingWall => {
-                    let body = physics.bodies.insert(
-                        RigidBodyBuilder::fixed().translation(centre).rotation(default_action[2] as Real),
-                    );
-                    let c = coeff_collider(ColliderBuilder::cuboid((slot.size / 2.0) as Real, (th / 2.0) as Real), f, e);
+                    let body = physics
+                        .bodies
+                        .insert(RigidBodyBuilder::fixed().translation(centre).rotation(default_action[2] as Real));
+                    let c =
+                        coeff_collider(ColliderBuilder::cuboid((slot.size / 2.0) as Real, (th / 2.0) as Real), f, e);
                     let h = physics.colliders.insert_with_parent(c, body, &mut physics.bodies);
                     (body, vec![h], slot.size / 2.0, scene.ball_radius + th / 2.0)
                 }
@@ -230,10 +231,8 @@ impl Template {
                         let (x1, y1) = (r * a1.cos(), r * a1.sin());
                         let len = ((x1 - x0).powi(2) + (y1 - y0).powi(2)).sqrt();
                         let angle = (y1 - y0).atan2(x1 - x0);
-                        let pose = Pose::new(
-                            Vector::new((0.5 * (x0 + x1)) as Real, (0.5 * (y0 + y1)) as Real),
-                            angle as Real,
-                        );
+                        let pose =
+                            Pose::new(Vector::new((0.5 * (x0 + x1)) as Real, (0.5 * (y0 + y1)) as Real), angle as Real);
                         parts.push((pose, SharedShape::cuboid((len / 2.0) as Real, (th / 2.0) as Real)));
                     }
                     // Zero density: the colliders add no mass, so the body's centre of mass stays
@@ -335,7 +334,10 @@ pub struct Interaction {
 pub enum Advance {
     /// Object `index` (into `Template::objects`) must decide from this pre-interaction state;
     /// call [`Episode::apply`] before advancing again.
-    Decide { index: usize, pre_state: [f64; STATE_DIM] },
+    Decide {
+        index: usize,
+        pre_state: [f64; STATE_DIM],
+    },
     Done,
 }
 
@@ -554,8 +556,7 @@ impl Episode {
             d - o.reach > travel
         });
         let r = self.ball_radius;
-        objects_clear
-            && self.statics.iter().all(|&(a, b)| trigger::point_segment_distance((x, y), a, b) - r > travel)
+        objects_clear && self.statics.iter().all(|&(a, b)| trigger::point_segment_distance((x, y), a, b) - r > travel)
     }
 
     /// Disables the free-flight fast path (every step through rapier), for comparisons.
@@ -679,7 +680,7 @@ pub fn run_episode(
 #[cfg(test)]
 mod tests {
     use super::*;
-    use crate::scene::{builtin, SceneSpec};
+    use crate::scene::{SceneSpec, builtin};
 
     fn all_slots(s: &SceneSpec) -> Template {
         Template::new(s, &(0..s.slots.len()).collect::<Vec<_>>())
@@ -852,8 +853,12 @@ mod tests {
         let t = all_slots(&s);
         let mut pipeline = PhysicsPipeline::new();
         let draw = BallDraw::for_episode(&s, 0, 0);
-        let lo = run_episode(&t, &draw, &mut pipeline, |k, _| Some(t.objects[k].class.action_box().from_unit(&[0.5, 0.5, 0.0])));
-        let hi = run_episode(&t, &draw, &mut pipeline, |k, _| Some(t.objects[k].class.action_box().from_unit(&[0.5, 0.5, 1.0])));
+        let lo = run_episode(&t, &draw, &mut pipeline, |k, _| {
+            Some(t.objects[k].class.action_box().from_unit(&[0.5, 0.5, 0.0]))
+        });
+        let hi = run_episode(&t, &draw, &mut pipeline, |k, _| {
+            Some(t.objects[k].class.action_box().from_unit(&[0.5, 0.5, 1.0]))
+        });
         assert_ne!(lo.min_distance, hi.min_distance);
         for o in [lo, hi] {
             assert_eq!(o.reward, reward::reward(o.in_basket(), o.min_distance));

@@ -161,8 +161,8 @@ impl SceneSpec {
         if !path.exists() {
             return Err(SceneError::Unknown(name_or_path.into()));
         }
-        let text = std::fs::read_to_string(path)
-            .map_err(|source| SceneError::Io { path: name_or_path.into(), source })?;
+        let text =
+            std::fs::read_to_string(path).map_err(|source| SceneError::Io { path: name_or_path.into(), source })?;
         let spec = SceneSpec::from_toml(&text)
             .map_err(|source| SceneError::Parse { path: name_or_path.into(), source: Box::new(source) })?;
         spec.validate()?;
@@ -180,11 +180,8 @@ impl SceneSpec {
 
     /// Checks every number is finite and every part lies where it can work.
     pub fn validate(&self) -> Result<(), SceneError> {
-        let bad = |field: &str, reason: String| SceneError::Invalid {
-            scene: self.name.clone(),
-            field: field.into(),
-            reason,
-        };
+        let bad =
+            |field: &str, reason: String| SceneError::Invalid { scene: self.name.clone(), field: field.into(), reason };
         let pos = |field: &str, v: f64| {
             if v.is_finite() && v > 0.0 { Ok(()) } else { Err(bad(field, format!("{v} must be finite and > 0"))) }
         };
@@ -202,10 +199,16 @@ impl SceneSpec {
         let inside_y = |v: f64| v.is_finite() && (0.0..=self.height).contains(&v);
         let b = &self.basket;
         if !(inside_x(b.x0) && inside_x(b.x1) && b.x0 < b.x1) {
-            return Err(bad("basket.x0/x1", format!("[{}, {}] must be ordered and inside [0, {}]", b.x0, b.x1, self.width)));
+            return Err(bad(
+                "basket.x0/x1",
+                format!("[{}, {}] must be ordered and inside [0, {}]", b.x0, b.x1, self.width),
+            ));
         }
         if !(inside_y(b.y0) && inside_y(b.y1) && b.y0 < b.y1) {
-            return Err(bad("basket.y0/y1", format!("[{}, {}] must be ordered and inside [0, {}]", b.y0, b.y1, self.height)));
+            return Err(bad(
+                "basket.y0/y1",
+                format!("[{}, {}] must be ordered and inside [0, {}]", b.y0, b.y1, self.height),
+            ));
         }
         let range = |field: &str, r: [f64; 2], ok: &dyn Fn(f64) -> bool| {
             if ok(r[0]) && ok(r[1]) && r[0] <= r[1] {
@@ -227,10 +230,16 @@ impl SceneSpec {
         }
         for (i, slot) in self.slots.iter().enumerate() {
             if !(inside_x(slot.x) && inside_y(slot.y)) {
-                return Err(bad(&format!("slots[{i}]"), format!("centre ({}, {}) is outside the world", slot.x, slot.y)));
+                return Err(bad(
+                    &format!("slots[{i}]"),
+                    format!("centre ({}, {}) is outside the world", slot.x, slot.y),
+                ));
             }
             if !(slot.size.is_finite() && slot.size > 0.0 && slot.size <= self.width.max(self.height)) {
-                return Err(bad(&format!("slots[{i}].size"), format!("{} must be in (0, {}]", slot.size, self.width.max(self.height))));
+                return Err(bad(
+                    &format!("slots[{i}].size"),
+                    format!("{} must be in (0, {}]", slot.size, self.width.max(self.height)),
+                ));
             }
             let class = slot.class;
             if let Some(d) = &slot.default {
@@ -270,12 +279,9 @@ pub fn builtin(name: &str) -> Option<SceneSpec> {
     Some(match name {
         "single-rotating" => scene(name, [6.0, 10.0], [16.0, 17.0], vec![slot(Wall, 8.0, 11.0, 5.0)]),
         "single-arc" => scene(name, [8.6, 11.4], [5.0, 6.0], vec![slot(Arc, 10.0, 9.0, 2.0)]),
-        "two-rotating" => scene(
-            name,
-            [6.0, 8.0],
-            [15.0, 16.0],
-            vec![slot(Wall, 7.0, 14.0, 4.0), slot(Wall, 12.0, 8.0, 5.0)],
-        ),
+        "two-rotating" => {
+            scene(name, [6.0, 8.0], [15.0, 16.0], vec![slot(Wall, 7.0, 14.0, 4.0), slot(Wall, 12.0, 8.0, 5.0)])
+        }
         "two-arc" => scene(name, [5.6, 8.4], [13.0, 14.5], vec![slot(Arc, 7.0, 13.5, 1.8), slot(Arc, 10.5, 7.0, 2.0)]),
         "mixed" => scene(
             name,

@@ -88,7 +88,8 @@ pub async fn run(
     let svc = EnvironmentServer::new(EnvService::new(world.clone(), args.autorun, token.clone()))
         .max_decoding_message_size(args.max_message_bytes)
         .max_encoding_message_size(args.max_message_bytes);
-    let autorun = args.autorun.then(|| tokio::spawn(autorun_loop(world.clone(), token.clone(), args.episode_interval_ms)));
+    let autorun =
+        args.autorun.then(|| tokio::spawn(autorun_loop(world.clone(), token.clone(), args.episode_interval_ms)));
     let t = token.clone();
     let signal = async move {
         shutdown.await;

@@ -6,8 +6,8 @@ use std::pin::Pin;
 use std::sync::Arc;
 
 use futures::Stream;
-use paprl_core::features;
 use paprl_core::ClassName;
+use paprl_core::features;
 use paprl_proto::v1::environment_server::Environment;
 use paprl_proto::v1::*;
 use tokio_util::sync::CancellationToken;
@@ -48,16 +48,24 @@ fn validate_join(req: &JoinRequest, world: &World) -> Result<JoinSpec, Status> {
     if req.class_name.is_empty() {
         return Err(Status::invalid_argument("class_name is required; expected one of: rotating-wall, arc-wall"));
     }
-    let class: ClassName =
-        req.class_name.parse().map_err(|e: paprl_core::class::UnknownClass| Status::invalid_argument(format!("class_name: {e}")))?;
+    let class: ClassName = req
+        .class_name
+        .parse()
+        .map_err(|e: paprl_core::class::UnknownClass| Status::invalid_argument(format!("class_name: {e}")))?;
     if req.endpoint.is_empty() {
         return Err(Status::invalid_argument("endpoint is required: host:port of the agent's ObjectAgent service"));
     }
     if req.endpoint.len() > MAX_ENDPOINT_LEN {
-        return Err(Status::invalid_argument(format!("endpoint is {} bytes; at most {MAX_ENDPOINT_LEN}", req.endpoint.len())));
+        return Err(Status::invalid_argument(format!(
+            "endpoint is {} bytes; at most {MAX_ENDPOINT_LEN}",
+            req.endpoint.len()
+        )));
     }
     if req.method.len() > MAX_METHOD_LEN {
-        return Err(Status::invalid_argument(format!("method is {} bytes; at most {MAX_METHOD_LEN}", req.method.len())));
+        return Err(Status::invalid_argument(format!(
+            "method is {} bytes; at most {MAX_METHOD_LEN}",
+            req.method.len()
+        )));
     }
     let Some(schema) = &req.schema else {
         return Err(Status::invalid_argument(format!(
@@ -89,7 +97,8 @@ fn validate_join(req: &JoinRequest, world: &World) -> Result<JoinSpec, Status> {
         }
     };
     let cfg = world.config();
-    let link = GrpcLink::new(&req.endpoint, cfg.decide_timeout, cfg.end_episode_timeout).map_err(Status::invalid_argument)?;
+    let link =
+        GrpcLink::new(&req.endpoint, cfg.decide_timeout, cfg.end_episode_timeout).map_err(Status::invalid_argument)?;
     Ok(JoinSpec { class, position, method: req.method.clone(), link: Arc::new(link) })
 }
 
@@ -145,14 +154,21 @@ impl Environment for EnvService {
 
     type RunEpisodesStream = BoxStream<EpisodeResult>;
 
-    async fn run_episodes(&self, request: Request<RunEpisodesRequest>) -> Result<Response<Self::RunEpisodesStream>, Status> {
+    async fn run_episodes(
+        &self,
+        request: Request<RunEpisodesRequest>,
+    ) -> Result<Response<Self::RunEpisodesStream>, Status> {
         let n = request.into_inner().episodes;
         let max = self.world.config().max_episodes_per_call;
         if n == 0 || n > max {
-            return Err(Status::invalid_argument(format!("episodes = {n}; allowed 1..={max} (--max-episodes-per-call)")));
+            return Err(Status::invalid_argument(format!(
+                "episodes = {n}; allowed 1..={max} (--max-episodes-per-call)"
+            )));
         }
         if self.autorun {
-            return Err(Status::failed_precondition("this environment runs episodes itself (--autorun); watch them with WatchEpisodes"));
+            return Err(Status::failed_precondition(
+                "this environment runs episodes itself (--autorun); watch them with WatchEpisodes",
+            ));
         }
         let Some(mut runner) = self.world.try_runner() else {
             return Err(Status::failed_precondition("another RunEpisodes call is running; one at a time"));
@@ -179,7 +195,10 @@ impl Environment for EnvService {
 
     type WatchEpisodesStream = BoxStream<WatchEpisodesResponse>;
 
-    async fn watch_episodes(&self, _: Request<WatchEpisodesRequest>) -> Result<Response<Self::WatchEpisodesStream>, Status> {
+    async fn watch_episodes(
+        &self,
+        _: Request<WatchEpisodesRequest>,
+    ) -> Result<Response<Self::WatchEpisodesStream>, Status> {
         let rx = self.world.subscribe();
         let shutdown = self.shutdown.clone();
         let stream = futures::stream::unfold((rx, shutdown), |(mut rx, shutdown)| async move {

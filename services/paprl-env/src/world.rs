@@ -8,14 +8,12 @@ use std::sync::{Arc, Mutex};
 use std::time::Duration;
 
 use paprl_core::{ClassName, ObjectLink};
-use paprl_proto::v1::{
-    DecideRequest, EndEpisodeRequest, EpisodeResult, ObjectInfo, ObjectOutcome, SlotInfo, Vec2,
-};
+use paprl_proto::v1::{DecideRequest, EndEpisodeRequest, EpisodeResult, ObjectInfo, ObjectOutcome, SlotInfo, Vec2};
 use rapier2d::prelude::PhysicsPipeline;
 use tokio::sync::broadcast;
 
 use crate::physics::{Advance, BallDraw, Episode, Template};
-use crate::scene::{SceneSpec, SLOT_MATCH_TOLERANCE_M};
+use crate::scene::{SLOT_MATCH_TOLERANCE_M, SceneSpec};
 
 /// Limits and deadlines of a world; every one is a server flag.
 #[derive(Clone, Debug)]
@@ -202,8 +200,10 @@ impl World {
                         ((s.x - x).powi(2) + (s.y - y).powi(2)).sqrt() <= SLOT_MATCH_TOLERANCE_M
                     });
                     let Some(i) = found else {
-                        let centres: Vec<String> =
-                            of_class.iter().map(|&i| format!("({}, {})", self.scene.slots[i].x, self.scene.slots[i].y)).collect();
+                        let centres: Vec<String> = of_class
+                            .iter()
+                            .map(|&i| format!("({}, {})", self.scene.slots[i].x, self.scene.slots[i].y))
+                            .collect();
                         return Err(WorldError::InvalidArgument(format!(
                             "position: no {} slot within {SLOT_MATCH_TOLERANCE_M} m of ({x}, {y}); its slots are at {}",
                             spec.class,
@@ -510,7 +510,10 @@ impl World {
                     notices.push((
                         e.link,
                         e.id,
-                        format!("{} consecutive failed calls (--max-failures {})", e.consecutive_failures, self.cfg.max_consecutive_failures),
+                        format!(
+                            "{} consecutive failed calls (--max-failures {})",
+                            e.consecutive_failures, self.cfg.max_consecutive_failures
+                        ),
                     ));
                 }
             }

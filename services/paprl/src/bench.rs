@@ -5,8 +5,8 @@ use std::time::Instant;
 
 use clap::{Args, Subcommand};
 use paprl_core::seed;
-use paprl_env::physics::{run_episode, BallDraw, Template};
-use paprl_env::scene::{SceneSpec, BUILTIN_NAMES};
+use paprl_env::physics::{BallDraw, Template, run_episode};
+use paprl_env::scene::{BUILTIN_NAMES, SceneSpec};
 use rand::Rng;
 use rapier2d::prelude::PhysicsPipeline;
 

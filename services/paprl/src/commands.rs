@@ -10,12 +10,12 @@ use clap::Args;
 use futures::StreamExt;
 use paprl_env::oracle;
 use paprl_env::physics::Template;
-use paprl_env::scene::{SceneSpec, BUILTIN_NAMES};
+use paprl_env::scene::{BUILTIN_NAMES, SceneSpec};
 use paprl_proto::v1::environment_client::EnvironmentClient;
 use paprl_proto::v1::{LeaveRequest, ListObjectsRequest, RunEpisodesRequest, WatchEpisodesRequest};
 use tonic::transport::Channel;
 
-use crate::report::{csv_row, Summary, CSV_HEADER};
+use crate::report::{CSV_HEADER, Summary, csv_row};
 
 #[derive(Args, Debug)]
 pub struct EnvAddr {
@@ -33,12 +33,25 @@ pub async fn connect(env: &str) -> anyhow::Result<EnvironmentClient<Channel>> {
 pub async fn objects(a: EnvAddr) -> anyhow::Result<()> {
     let mut c = connect(&a.env).await?;
     let objs = c.list_objects(ListObjectsRequest {}).await?.into_inner().objects;
-    println!("{:>6}  {:<14} {:>4}  {:<14} {:<8} {:<8} {:>9} {:>8} {:<6} {:>6}  endpoint", "id", "class", "slot", "position", "method", "state", "decisions", "failures", "model", "trust");
+    println!(
+        "{:>6}  {:<14} {:>4}  {:<14} {:<8} {:<8} {:>9} {:>8} {:<6} {:>6}  endpoint",
+        "id", "class", "slot", "position", "method", "state", "decisions", "failures", "model", "trust"
+    );
     for o in objs {
         let p = o.position.unwrap_or_default();
         println!(
             "{:>6}  {:<14} {:>4}  {:<14} {:<8} {:<8} {:>9} {:>8} {:<6} {:>6.3}  {}",
-            o.object_id, o.class_name, o.slot, format!("({}, {})", p.x, p.y), o.method, o.state, o.decisions, o.failures, o.model_in_use, o.trust_factor, o.endpoint
+            o.object_id,
+            o.class_name,
+            o.slot,
+            format!("({}, {})", p.x, p.y),
+            o.method,
+            o.state,
+            o.decisions,
+            o.failures,
+            o.model_in_use,
+            o.trust_factor,
+            o.endpoint
         );
     }
     Ok(())
@@ -90,7 +103,11 @@ pub async fn run_episodes(a: RunArgs) -> anyhow::Result<()> {
 }
 
 /// Runs `episodes` through RunEpisodes with a progress bar; ctrl-c stops after the current one.
-pub async fn stream_episodes(c: &mut EnvironmentClient<Channel>, episodes: u32, csv: Option<&std::path::Path>) -> anyhow::Result<Summary> {
+pub async fn stream_episodes(
+    c: &mut EnvironmentClient<Channel>,
+    episodes: u32,
+    csv: Option<&std::path::Path>,
+) -> anyhow::Result<Summary> {
     let mut csv = match csv {
         Some(p) => {
             let mut f = std::fs::File::create(p).with_context(|| format!("creating {}", p.display()))?;
@@ -172,7 +189,10 @@ pub async fn oracle(a: OracleArgs) -> anyhow::Result<()> {
     };
     let header = "scene,episodes,budget,oracle_basket_pct,oracle_mean_reward,random_basket_pct,random_mean_reward,defaults_basket_pct,replay_mismatches,seconds";
     let mut rows = Vec::new();
-    println!("{:<16} {:>8} {:>14} {:>12} {:>14} {:>12} {:>9} {:>8}", "scene", "episodes", "oracle basket", "oracle mean", "random basket", "random mean", "mismatch", "seconds");
+    println!(
+        "{:<16} {:>8} {:>14} {:>12} {:>14} {:>12} {:>9} {:>8}",
+        "scene", "episodes", "oracle basket", "oracle mean", "random basket", "random mean", "mismatch", "seconds"
+    );
     for scene in scenes {
         let template = Template::new(&scene, &(0..scene.slots.len()).collect::<Vec<_>>());
         let bar = indicatif::ProgressBar::new(a.episodes);
@@ -181,7 +201,9 @@ pub async fn oracle(a: OracleArgs) -> anyhow::Result<()> {
         let (episodes, budget, seed, threads) = (a.episodes, a.budget, a.seed, a.threads);
         let b2 = bar.clone();
         let t = template.clone();
-        let r = tokio::task::spawn_blocking(move || oracle::evaluate(&t, seed, episodes, budget, threads, &|| b2.inc(1))).await?;
+        let r =
+            tokio::task::spawn_blocking(move || oracle::evaluate(&t, seed, episodes, budget, threads, &|| b2.inc(1)))
+                .await?;
         bar.finish_and_clear();
         let secs = t0.elapsed().as_secs_f64();
         println!(
@@ -210,7 +232,8 @@ pub async fn oracle(a: OracleArgs) -> anyhow::Result<()> {
         ));
     }
     if let Some(p) = a.csv {
-        std::fs::write(&p, format!("{header}\n{}\n", rows.join("\n"))).with_context(|| format!("writing {}", p.display()))?;
+        std::fs::write(&p, format!("{header}\n{}\n", rows.join("\n")))
+            .with_context(|| format!("writing {}", p.display()))?;
     }
     Ok(())
 }

@@ -5,7 +5,7 @@
 
 use std::time::{Duration, Instant};
 
-use anyhow::{bail, Context};
+use anyhow::{Context, bail};
 use clap::Args;
 use paprl_env::scene::SceneSpec;
 use paprl_proto::v1::ListObjectsRequest;
@@ -62,7 +62,8 @@ async fn drive(
     services: &mut Vec<Service>,
 ) -> anyhow::Result<()> {
     let t0 = Instant::now();
-    let env_args: Vec<String> = ["env", "--scene", &a.scene, "--seed", &a.seed.to_string()].iter().map(|s| s.to_string()).collect();
+    let env_args: Vec<String> =
+        ["env", "--scene", &a.scene, "--seed", &a.seed.to_string()].iter().map(|s| s.to_string()).collect();
     services.push(launch::spawn(exe, dir, "env", &env_args).await?);
     let env_addr = services[0].addr.clone();
     launch::wait_healthy(&env_addr, "paprl.v1.Environment", launch::START_TIMEOUT).await?;
@@ -87,7 +88,14 @@ async fn drive(
         let name = format!("agent-{i}");
         let s = launch::spawn(exe, dir, &name, &args).await?;
         launch::wait_healthy(&s.addr, "paprl.v1.ObjectAgent", launch::START_TIMEOUT).await?;
-        eprintln!("agent {i}      {}  {} at ({}, {})  pid {}", s.addr, slot.class, slot.x, slot.y, s.child.id().unwrap_or(0));
+        eprintln!(
+            "agent {i}      {}  {} at ({}, {})  pid {}",
+            s.addr,
+            slot.class,
+            slot.x,
+            slot.y,
+            s.child.id().unwrap_or(0)
+        );
         services.push(s);
     }
     let mut client = crate::commands::connect(&env_addr).await?;
@@ -102,11 +110,22 @@ async fn drive(
         }
         tokio::time::sleep(Duration::from_millis(25)).await;
     }
-    eprintln!("{} processes up in {:.1} s; running {} episodes", services.len(), t0.elapsed().as_secs_f64(), a.episodes);
+    eprintln!(
+        "{} processes up in {:.1} s; running {} episodes",
+        services.len(),
+        t0.elapsed().as_secs_f64(),
+        a.episodes
+    );
     let t1 = Instant::now();
     let summary = crate::commands::stream_episodes(&mut client, a.episodes, None).await?;
     let secs = t1.elapsed().as_secs_f64();
-    println!("\nscene {}  method {}  seed {}  ({:.0} episodes/s over gRPC)\n", scene.name, a.method.as_str(), a.seed, summary.results.len() as f64 / secs.max(1e-9));
+    println!(
+        "\nscene {}  method {}  seed {}  ({:.0} episodes/s over gRPC)\n",
+        scene.name,
+        a.method.as_str(),
+        a.seed,
+        summary.results.len() as f64 / secs.max(1e-9)
+    );
     print!("{}", summary.table(100));
     Ok(())
 }

@@ -51,7 +51,8 @@ impl Summary {
             }
         }
         if !per_object.is_empty() {
-            let _ = writeln!(s, "\n{:>6}  {:<14} {:>9} {:>7} {:>8}", "object", "class", "triggered", "acted", "failures");
+            let _ =
+                writeln!(s, "\n{:>6}  {:<14} {:>9} {:>7} {:>8}", "object", "class", "triggered", "acted", "failures");
             for (id, (class, t, a, f)) in per_object {
                 let _ = writeln!(s, "{id:>6}  {class:<14} {t:>9} {a:>7} {f:>8}");
             }

@@ -1,0 +1,80 @@
+//! The ObjectAgent service over loopback gRPC: bad input is refused with precise codes and
+//! leaves the agent's counters (and, later, its models) untouched.
+
+use paprl_proto::v1::*;
+use paprl_tests::*;
+use tonic::Code;
+
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn bad_decide_and_end_episode_are_refused() {
+    let env = InProcessEnv::start(&["--scene", "single-rotating"]).await;
+    let agent = InProcessAgent::start(&[
+        "--env",
+        &env.addr,
+        "--class",
+        "rotating-wall",
+        "--method",
+        "fixed",
+        "--action",
+        "0.5,0.6,-0.1",
+    ])
+    .await;
+    let mut e = env.client().await;
+    let id = wait_objects(&mut e, 1).await[0];
+    let mut a = agent.client().await;
+    // The agent records its id when the Join answer reaches it, just after the env lists it.
+    let before = eventually("the agent knows its id", TIMEOUT, || {
+        let mut a = a.clone();
+        async move { a.describe(DescribeRequest {}).await.ok().map(|r| r.into_inner()).filter(|d| d.object_id == id) }
+    })
+    .await;
+    assert_eq!(before.method, "fixed");
+
+    let code = |r: Result<tonic::Response<DecideResponse>, tonic::Status>| r.unwrap_err();
+    let s = code(a.decide(DecideRequest { object_id: id, episode: 0, pre_state: vec![0.0; 4] }).await);
+    assert_eq!(s.code(), Code::InvalidArgument);
+    assert!(s.message().contains("pre_state has 4 values; expected 9"), "{}", s.message());
+    let mut nan = vec![0.0; 9];
+    nan[2] = f64::INFINITY;
+    let s = code(a.decide(DecideRequest { object_id: id, episode: 0, pre_state: nan }).await);
+    assert!(s.code() == Code::InvalidArgument && s.message().contains("pre_state[2] = inf is not finite"), "{s:?}");
+    let s = code(a.decide(DecideRequest { object_id: id + 7, episode: 0, pre_state: vec![0.0; 9] }).await);
+    assert_eq!(s.code(), Code::FailedPrecondition);
+
+    let end = |episode: u64, reward: f64| EndEpisodeRequest {
+        object_id: id,
+        episode,
+        pre_state: vec![0.0; 9],
+        action: vec![0.5, 0.6, -0.1],
+        post_state: vec![0.0; 6],
+        reward,
+        in_basket: false,
+    };
+    let s = a.end_episode(end(3, 0.5)).await.unwrap_err();
+    assert!(s.code() == Code::FailedPrecondition && s.message().contains("episode 3 has no pending decision"), "{s:?}");
+    let d = a.decide(DecideRequest { object_id: id, episode: 3, pre_state: vec![0.0; 9] }).await.unwrap().into_inner();
+    assert_eq!(d.action, vec![0.5, 0.6, -0.1]);
+    let s = a.end_episode(end(3, 1.5)).await.unwrap_err();
+    assert!(s.code() == Code::InvalidArgument && s.message().contains("reward = 1.5 is outside [0, 1]"), "{s:?}");
+    let mut wrong = end(3, 0.5);
+    wrong.action = vec![0.5, 0.5, 0.0];
+    assert_eq!(a.end_episode(wrong).await.unwrap_err().code(), Code::InvalidArgument);
+    let mut short = end(3, 0.5);
+    short.post_state = vec![0.0; 2];
+    assert_eq!(a.end_episode(short).await.unwrap_err().code(), Code::InvalidArgument);
+    let mid = a.describe(DescribeRequest {}).await.unwrap().into_inner();
+    assert_eq!(mid.episodes_ended, 0, "a refused EndEpisode was taken");
+    assert_eq!(mid.decisions, 1);
+    a.end_episode(end(3, 0.5)).await.unwrap();
+    assert_eq!(
+        a.end_episode(end(3, 0.5)).await.unwrap_err().code(),
+        Code::FailedPrecondition,
+        "a second EndEpisode for one episode"
+    );
+    let after = a.describe(DescribeRequest {}).await.unwrap().into_inner();
+    assert_eq!(after.episodes_ended, 1);
+    let s = a.removed(RemovedRequest { object_id: id + 1, reason: "x".into() }).await.unwrap_err();
+    assert_eq!(s.code(), Code::FailedPrecondition);
+    agent.stop().await;
+    env.stop().await;
+}

@@ -1,0 +1,90 @@
+//! Same seed and same agent behaviour ⇒ bit-identical episodes, whether the world runs in one
+//! process (agents called directly) or over loopback gRPC (env server + agent servers); and an
+//! episode's randomness depends only on (seed, episode index), so 50 + 50 episodes equal 100.
+
+use std::sync::Arc;
+
+use futures::StreamExt;
+use paprl_agent::agent::{Agent, AgentHandle, LocalLink};
+use paprl_agent::policy::RandomPolicy;
+use paprl_env::world::{JoinSpec, World};
+use paprl_proto::v1::*;
+use paprl_tests::*;
+
+const SEED: u64 = 17;
+const EPISODES: u32 = 60;
+const AGENT_SEEDS: [u64; 3] = [101, 202, 303];
+
+fn scene() -> paprl_env::scene::SceneSpec {
+    paprl_env::scene::builtin("mixed").unwrap()
+}
+
+async fn in_process() -> Vec<EpisodeResult> {
+    let args =
+        <paprl_env::EnvArgs as clap::Parser>::try_parse_from(["paprl-env", "--seed", &SEED.to_string()]).unwrap();
+    let world = World::new(scene(), args.world_config());
+    for (slot, seed) in scene().slots.iter().zip(AGENT_SEEDS) {
+        let handle = AgentHandle::new(Agent::new(slot.class, Box::new(RandomPolicy::new(slot.class, seed))));
+        let j = world
+            .join(JoinSpec {
+                class: slot.class,
+                position: Some((slot.x, slot.y)),
+                method: "random".into(),
+                link: Arc::new(LocalLink { handle: handle.clone() }),
+            })
+            .unwrap();
+        handle.lock().set_object_id(j.object_id);
+    }
+    let mut runner = world.runner().await;
+    let mut out = Vec::new();
+    for _ in 0..EPISODES {
+        out.push(world.run_episode(&mut runner).await);
+    }
+    out
+}
+
+async fn over_grpc(batches: &[u32]) -> Vec<EpisodeResult> {
+    let env = InProcessEnv::start(&["--scene", "mixed", "--seed", &SEED.to_string()]).await;
+    let mut c = env.client().await;
+    let mut agents = Vec::new();
+    for (i, (slot, seed)) in scene().slots.iter().zip(AGENT_SEEDS).enumerate() {
+        let at = format!("{},{}", slot.x, slot.y);
+        let class = slot.class.as_str();
+        let seed = seed.to_string();
+        agents.push(InProcessAgent::start(&["--env", &env.addr, "--class", class, "--at", &at, "--seed", &seed]).await);
+        // Join one at a time so object ids follow the slots, as in the in-process run.
+        wait_objects(&mut c, i + 1).await;
+    }
+    let mut out = Vec::new();
+    for &n in batches {
+        let mut s = c.run_episodes(RunEpisodesRequest { episodes: n }).await.unwrap().into_inner();
+        while let Some(r) = s.next().await {
+            out.push(r.unwrap());
+        }
+    }
+    for a in agents {
+        a.stop().await;
+    }
+    env.stop().await;
+    out
+}
+
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn in_process_and_grpc_give_identical_episodes() {
+    let local = in_process().await;
+    let remote = over_grpc(&[EPISODES]).await;
+    assert_eq!(local.len(), remote.len());
+    let acted: usize = local.iter().map(|r| r.objects.iter().filter(|o| o.acted).count()).sum();
+    assert!(acted > 60, "objects hardly acted ({acted}); the comparison would be vacuous");
+    for (a, b) in local.iter().zip(&remote) {
+        assert_eq!(a, b, "episode {} differs", a.episode);
+        assert_eq!(a.reward.to_bits(), b.reward.to_bits());
+    }
+}
+
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn fifty_plus_fifty_equals_one_hundred() {
+    let whole = over_grpc(&[60]).await;
+    let split = over_grpc(&[25, 35]).await;
+    assert_eq!(whole, split);
+}

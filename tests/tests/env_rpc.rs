@@ -1,0 +1,206 @@
+//! The Environment service over loopback gRPC: validation of every RPC (precise codes, messages
+//! naming the field, nothing changed by a refusal), one RunEpisodes at a time, WatchEpisodes,
+//! reflection v1 and v1alpha, health.
+
+use futures::StreamExt;
+use paprl_proto::v1::*;
+use paprl_tests::*;
+use tonic::Code;
+
+fn join_req(class: &str, endpoint: &str) -> JoinRequest {
+    JoinRequest {
+        class_name: class.into(),
+        position: None,
+        endpoint: endpoint.into(),
+        schema: Some(paprl_core::features::schema()),
+        method: "random".into(),
+    }
+}
+
+async fn objects(c: &mut environment_client::EnvironmentClient<tonic::transport::Channel>) -> Vec<ObjectInfo> {
+    c.list_objects(ListObjectsRequest {}).await.unwrap().into_inner().objects
+}
+
+fn expect(r: Result<impl std::fmt::Debug, tonic::Status>, code: Code, needle: &str) {
+    let s = r.expect_err("request should have been refused");
+    assert_eq!(s.code(), code, "{s:?}");
+    assert!(s.message().contains(needle), "message {:?} lacks {needle:?}", s.message());
+}
+
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn bad_requests_are_refused_precisely_and_change_nothing() {
+    let env =
+        InProcessEnv::start(&["--scene", "two-rotating", "--max-objects", "3", "--max-episodes-per-call", "50"]).await;
+    let mut c = env.client().await;
+    // One legitimate object so "unchanged" means something.
+    let ok = c.join(join_req("rotating-wall", "127.0.0.1:1")).await.unwrap().into_inner();
+    assert_eq!(ok.object_id, 1);
+    let before = objects(&mut c).await;
+
+    expect(c.join(JoinRequest::default()).await, Code::InvalidArgument, "class_name is required");
+    expect(c.join(join_req("wall", "127.0.0.1:1")).await, Code::InvalidArgument, "class_name: unknown class \"wall\"");
+    expect(c.join(join_req("rotating-wall", "")).await, Code::InvalidArgument, "endpoint is required");
+    expect(c.join(join_req("rotating-wall", &"x".repeat(300))).await, Code::InvalidArgument, "endpoint is 300 bytes");
+    expect(c.join(join_req("rotating-wall", "not a uri")).await, Code::InvalidArgument, "endpoint");
+    let mut r = join_req("rotating-wall", "127.0.0.1:1");
+    r.schema = None;
+    expect(c.join(r).await, Code::InvalidArgument, "schema is required");
+    let mut r = join_req("rotating-wall", "127.0.0.1:1");
+    r.schema.as_mut().unwrap().state_dim = 7;
+    expect(c.join(r).await, Code::InvalidArgument, "schema.state_dim = 7; this environment requires 9");
+    let mut r = join_req("rotating-wall", "127.0.0.1:1");
+    r.position = Some(Vec2 { x: f64::NAN, y: 1.0 });
+    expect(c.join(r).await, Code::InvalidArgument, "must be finite");
+    let mut r = join_req("rotating-wall", "127.0.0.1:1");
+    r.position = Some(Vec2 { x: 3.0, y: 3.0 });
+    expect(c.join(r).await, Code::InvalidArgument, "no rotating-wall slot within 0.25 m of (3, 3)");
+    let mut r = join_req("rotating-wall", "127.0.0.1:1");
+    r.position = Some(Vec2 { x: 7.0, y: 14.0 });
+    expect(c.join(r).await, Code::FailedPrecondition, "is taken");
+    expect(c.join(join_req("arc-wall", "127.0.0.1:1")).await, Code::FailedPrecondition, "has no arc-wall slot");
+    expect(c.leave(LeaveRequest { object_id: 0 }).await, Code::InvalidArgument, "object_id is required");
+    expect(c.leave(LeaveRequest { object_id: 42 }).await, Code::NotFound, "object_id 42");
+    expect(
+        c.run_episodes(RunEpisodesRequest { episodes: 0 }).await,
+        Code::InvalidArgument,
+        "episodes = 0; allowed 1..=50",
+    );
+    expect(c.run_episodes(RunEpisodesRequest { episodes: 51 }).await, Code::InvalidArgument, "allowed 1..=50");
+
+    assert_eq!(objects(&mut c).await, before, "a refused request changed the object table");
+    let scene = c.get_scene(GetSceneRequest {}).await.unwrap().into_inner();
+    assert_eq!(scene.next_episode, 0, "a refused RunEpisodes ran episodes");
+
+    // Fill the last slot, then the limits: no slot left, then too many objects.
+    c.join(join_req("rotating-wall", "127.0.0.1:1")).await.unwrap();
+    expect(
+        c.join(join_req("rotating-wall", "127.0.0.1:1")).await,
+        Code::FailedPrecondition,
+        "every rotating-wall slot",
+    );
+    let env2 = InProcessEnv::start(&["--scene", "two-rotating", "--max-objects", "1"]).await;
+    let mut c2 = env2.client().await;
+    c2.join(join_req("rotating-wall", "127.0.0.1:1")).await.unwrap();
+    expect(c2.join(join_req("rotating-wall", "127.0.0.1:1")).await, Code::ResourceExhausted, "--max-objects");
+    env2.stop().await;
+    env.stop().await;
+}
+
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn scene_lists_slots_and_round_trips_as_toml() {
+    let env = InProcessEnv::start(&["--scene", "mixed", "--seed", "9"]).await;
+    let mut c = env.client().await;
+    let s = c.get_scene(GetSceneRequest {}).await.unwrap().into_inner();
+    assert_eq!(s.name, "mixed");
+    assert_eq!(s.seed, 9);
+    assert_eq!(s.slots.len(), 3);
+    assert!(s.slots.iter().all(|sl| sl.object_id == 0));
+    let parsed = paprl_env::scene::SceneSpec::from_toml(&s.scene_toml).unwrap();
+    assert_eq!(parsed, paprl_env::scene::builtin("mixed").unwrap());
+    env.stop().await;
+}
+
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn one_run_at_a_time_and_watchers_see_every_episode() {
+    let env = InProcessEnv::start(&["--scene", "single-rotating"]).await;
+    let agent = InProcessAgent::start(&["--env", &env.addr, "--class", "rotating-wall", "--seed", "1"]).await;
+    let mut c = env.client().await;
+    wait_objects(&mut c, 1).await;
+    let mut watch = c.watch_episodes(WatchEpisodesRequest {}).await.unwrap().into_inner();
+    let mut run = c.run_episodes(RunEpisodesRequest { episodes: 30 }).await.unwrap().into_inner();
+    let first = run.next().await.unwrap().unwrap();
+    assert_eq!(first.episode, 0);
+    expect(c.run_episodes(RunEpisodesRequest { episodes: 1 }).await, Code::FailedPrecondition, "one at a time");
+    let mut n = 1;
+    while let Some(r) = run.next().await {
+        let r = r.unwrap();
+        assert_eq!(r.episode, n);
+        n += 1;
+    }
+    assert_eq!(n, 30);
+    for i in 0..30 {
+        let w = watch.next().await.unwrap().unwrap();
+        assert_eq!(w.dropped, 0);
+        assert_eq!(w.result.unwrap().episode, i);
+    }
+    // Once the first call is done, the next one runs, continuing the episode index.
+    let mut run = c.run_episodes(RunEpisodesRequest { episodes: 2 }).await.unwrap().into_inner();
+    assert_eq!(run.next().await.unwrap().unwrap().episode, 30);
+    drop(run);
+    agent.stop().await;
+    env.stop().await;
+}
+
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn a_slow_watcher_is_told_what_it_missed() {
+    let env = InProcessEnv::start(&["--scene", "single-rotating", "--watch-buffer", "4"]).await;
+    let mut c = env.client().await;
+    let mut watch = c.watch_episodes(WatchEpisodesRequest {}).await.unwrap().into_inner();
+    // No object: episodes are just the ball falling, fast. The watcher reads nothing meanwhile;
+    // 2000 results overflow HTTP/2's 64 KiB flow-control window, so the server must drop.
+    let mut run = c.run_episodes(RunEpisodesRequest { episodes: 2000 }).await.unwrap().into_inner();
+    while let Some(r) = run.next().await {
+        r.unwrap();
+    }
+    let mut got = Vec::new();
+    let mut dropped = 0;
+    while got.len() + (dropped as usize) < 2000 {
+        let w = tokio::time::timeout(TIMEOUT, watch.next()).await.unwrap().unwrap().unwrap();
+        dropped += w.dropped;
+        got.push(w.result.unwrap().episode);
+    }
+    assert!(dropped > 0, "nothing dropped with a buffer of 4");
+    assert_eq!(got.len() + dropped as usize, 2000);
+    assert_eq!(*got.last().unwrap(), 1999);
+    assert!(got.windows(2).all(|w| w[0] < w[1]), "results out of order");
+    env.stop().await;
+}
+
+async fn reflected_services(addr: &str, v1alpha: bool) -> Vec<String> {
+    use tonic_reflection::pb::{v1, v1alpha as va};
+    let uri = format!("http://{addr}");
+    if v1alpha {
+        let ch = tonic::transport::Endpoint::from_shared(uri).unwrap().connect().await.unwrap();
+        let mut c = va::server_reflection_client::ServerReflectionClient::new(ch);
+        let req = va::ServerReflectionRequest {
+            host: String::new(),
+            message_request: Some(va::server_reflection_request::MessageRequest::ListServices(String::new())),
+        };
+        let mut s = c.server_reflection_info(futures::stream::iter([req])).await.unwrap().into_inner();
+        match s.next().await.unwrap().unwrap().message_response.unwrap() {
+            va::server_reflection_response::MessageResponse::ListServicesResponse(l) => {
+                l.service.into_iter().map(|s| s.name).collect()
+            }
+            other => panic!("{other:?}"),
+        }
+    } else {
+        let ch = tonic::transport::Endpoint::from_shared(uri).unwrap().connect().await.unwrap();
+        let mut c = v1::server_reflection_client::ServerReflectionClient::new(ch);
+        let req = v1::ServerReflectionRequest {
+            host: String::new(),
+            message_request: Some(v1::server_reflection_request::MessageRequest::ListServices(String::new())),
+        };
+        let mut s = c.server_reflection_info(futures::stream::iter([req])).await.unwrap().into_inner();
+        match s.next().await.unwrap().unwrap().message_response.unwrap() {
+            v1::server_reflection_response::MessageResponse::ListServicesResponse(l) => {
+                l.service.into_iter().map(|s| s.name).collect()
+            }
+            other => panic!("{other:?}"),
+        }
+    }
+}
+
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn reflection_lists_the_services_on_env_and_agent() {
+    let env = InProcessEnv::start(&["--scene", "single-arc"]).await;
+    let agent = InProcessAgent::start(&["--env", &env.addr, "--class", "arc-wall"]).await;
+    for v1alpha in [false, true] {
+        let on_env = reflected_services(&env.addr, v1alpha).await;
+        assert!(on_env.iter().any(|s| s == "paprl.v1.Environment"), "{on_env:?}");
+        assert!(on_env.iter().any(|s| s == "grpc.health.v1.Health"), "{on_env:?}");
+        let on_agent = reflected_services(&agent.addr, v1alpha).await;
+        assert!(on_agent.iter().any(|s| s == "paprl.v1.ObjectAgent"), "{on_agent:?}");
+    }
+    agent.stop().await;
+    env.stop().await;
+}

@@ -1,0 +1,168 @@
+//! The system as people run it: `paprl-env` and `paprl-agent` as separate OS processes on
+//! loopback (started from the test binary, ready when health says SERVING), exactly one
+//! `EndEpisode` per acted episode, join and leave between episodes, SIGTERM and SIGKILL.
+
+use std::path::Path;
+
+use futures::StreamExt;
+use paprl_proto::v1::*;
+use paprl_tests::launch::{self, Service};
+use paprl_tests::*;
+
+const EXE: &str = env!("CARGO_BIN_EXE_paprl-under-test");
+
+async fn start_env(dir: &Path, extra: &[&str]) -> Service {
+    let mut args = vec!["env".to_string(), "--scene".into(), "two-rotating".into(), "--seed".into(), "5".into()];
+    args.extend(extra.iter().map(|s| s.to_string()));
+    let env = launch::spawn(Path::new(EXE), dir, "env", &args).await.expect("env starts");
+    launch::wait_healthy(&env.addr, "paprl.v1.Environment", TIMEOUT).await.expect("env healthy");
+    env
+}
+
+async fn start_agent(dir: &Path, name: &str, env: &str, at: &str, seed: u64) -> Service {
+    let args: Vec<String> = [
+        "agent",
+        "--env",
+        env,
+        "--class",
+        "rotating-wall",
+        "--at",
+        at,
+        "--method",
+        "random",
+        "--seed",
+        &seed.to_string(),
+    ]
+    .iter()
+    .map(|s| s.to_string())
+    .collect();
+    let a = launch::spawn(Path::new(EXE), dir, name, &args).await.expect("agent starts");
+    launch::wait_healthy(&a.addr, "paprl.v1.ObjectAgent", TIMEOUT).await.expect("agent healthy");
+    a
+}
+
+async fn run(c: &mut environment_client::EnvironmentClient<tonic::transport::Channel>, n: u32) -> Vec<EpisodeResult> {
+    let mut s = c.run_episodes(RunEpisodesRequest { episodes: n }).await.unwrap().into_inner();
+    let mut out = Vec::new();
+    while let Some(r) = s.next().await {
+        out.push(r.unwrap());
+    }
+    out
+}
+
+async fn describe(addr: &str) -> DescribeResponse {
+    let mut c = object_agent_client::ObjectAgentClient::connect(format!("http://{addr}")).await.unwrap();
+    c.describe(DescribeRequest {}).await.unwrap().into_inner()
+}
+
+async fn wait_exit(s: &mut Service) -> std::process::ExitStatus {
+    tokio::time::timeout(TIMEOUT, s.child.wait()).await.expect("process exits in time").unwrap()
+}
+
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn every_acting_object_gets_exactly_one_end_episode_per_episode() {
+    let dir = tempfile::tempdir().unwrap();
+    let mut env = start_env(dir.path(), &[]).await;
+    let mut a1 = start_agent(dir.path(), "a1", &env.addr, "7,14", 1).await;
+    let mut a2 = start_agent(dir.path(), "a2", &env.addr, "12,8", 2).await;
+    let mut c = connect_env(&env.addr).await;
+    let ids = wait_objects(&mut c, 2).await;
+    let mut watch = c.watch_episodes(WatchEpisodesRequest {}).await.unwrap().into_inner();
+
+    let results = run(&mut c, 100).await;
+    assert_eq!(results.len(), 100);
+    assert_eq!(results.iter().map(|r| r.episode).collect::<Vec<_>>(), (0..100).collect::<Vec<_>>());
+    for (agent, id) in [(&a1, ids[0]), (&a2, ids[1])] {
+        let acted = results.iter().filter(|r| r.objects.iter().any(|o| o.object_id == id && o.acted)).count() as u64;
+        let d = describe(&agent.addr).await;
+        assert_eq!(d.object_id, id);
+        assert!(acted > 0, "object {id} never acted");
+        assert_eq!(d.decisions, acted, "object {id}: decisions");
+        assert_eq!(d.episodes_ended, acted, "object {id}: one EndEpisode per acted episode");
+        assert_eq!(d.rejected_end_episodes, 0, "object {id}: a duplicate or unknown EndEpisode arrived");
+    }
+    // The first wall is hit in every episode of this scene's spawn region.
+    assert!(results.iter().all(|r| r.objects.iter().any(|o| o.object_id == ids[0] && o.acted)));
+    // WatchEpisodes saw the same episodes.
+    for want in &results {
+        let w = tokio::time::timeout(TIMEOUT, watch.next()).await.unwrap().unwrap().unwrap();
+        assert_eq!(w.result.as_ref(), Some(want));
+    }
+    for s in [&mut a1, &mut a2] {
+        assert!(s.stop().await, "agent did not exit on SIGTERM");
+    }
+    // Agents that exit on SIGTERM leave the world.
+    wait_objects(&mut c, 0).await;
+    assert!(env.stop().await, "env did not exit on SIGTERM");
+}
+
+async fn connect_env(addr: &str) -> environment_client::EnvironmentClient<tonic::transport::Channel> {
+    environment_client::EnvironmentClient::connect(format!("http://{addr}")).await.unwrap()
+}
+
+fn ids_in(r: &EpisodeResult) -> Vec<u64> {
+    r.objects.iter().map(|o| o.object_id).collect()
+}
+
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn join_and_leave_between_episodes() {
+    let dir = tempfile::tempdir().unwrap();
+    let mut env = start_env(dir.path(), &[]).await;
+    let mut a1 = start_agent(dir.path(), "a1", &env.addr, "7,14", 1).await;
+    let mut a2 = start_agent(dir.path(), "a2", &env.addr, "12,8", 2).await;
+    let mut c = connect_env(&env.addr).await;
+    let ids = wait_objects(&mut c, 2).await;
+    assert!(run(&mut c, 10).await.iter().all(|r| ids_in(r) == ids));
+
+    // Leave: the object is gone from the next episode, and its agent is told and exits.
+    c.leave(LeaveRequest { object_id: ids[0] }).await.unwrap();
+    let after = run(&mut c, 10).await;
+    assert!(after.iter().all(|r| ids_in(r) == vec![ids[1]]), "left object still in episodes");
+    assert!(wait_exit(&mut a1).await.success(), "agent 1 did not exit cleanly after removal");
+
+    // Join: a new process takes the free slot with a new id, from the next episode on.
+    let mut a3 = start_agent(dir.path(), "a3", &env.addr, "7,14", 3).await;
+    let now = wait_objects(&mut c, 2).await;
+    let new_id = *now.iter().find(|&&i| i != ids[1]).unwrap();
+    assert!(new_id > ids[1], "ids are never reused");
+    let later = run(&mut c, 10).await;
+    assert_eq!(later[0].episode, 20);
+    assert!(later.iter().all(|r| ids_in(r) == vec![ids[1], new_id]));
+    for s in [&mut a2, &mut a3, &mut env] {
+        assert!(s.stop().await);
+    }
+}
+
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn an_agent_killed_mid_run_does_not_stop_the_world() {
+    let dir = tempfile::tempdir().unwrap();
+    let mut env = start_env(dir.path(), &["--max-failures", "2", "--decide-timeout-ms", "500"]).await;
+    let mut a1 = start_agent(dir.path(), "a1", &env.addr, "7,14", 1).await;
+    let mut a2 = start_agent(dir.path(), "a2", &env.addr, "12,8", 2).await;
+    let mut c = connect_env(&env.addr).await;
+    let ids = wait_objects(&mut c, 2).await;
+    let mut s = c.run_episodes(RunEpisodesRequest { episodes: 150 }).await.unwrap().into_inner();
+    let mut results = Vec::new();
+    while let Some(r) = tokio::time::timeout(TIMEOUT, s.next()).await.expect("the world stalled") {
+        results.push(r.unwrap());
+        if results.len() == 30 {
+            a2.kill().await;
+        }
+    }
+    assert_eq!(results.len(), 150, "the run stopped early");
+    let removed_at =
+        results.iter().position(|r| r.removed.contains(&ids[1])).expect("the killed object was never removed");
+    assert!(removed_at >= 30);
+    let failures =
+        results[30..=removed_at].iter().filter(|r| r.objects.iter().any(|o| o.object_id == ids[1] && o.failed)).count();
+    assert_eq!(failures, 2, "removed after --max-failures consecutive failures");
+    assert!(results[removed_at + 1..].iter().all(|r| ids_in(r) == vec![ids[0]]));
+    // The survivor (hit first in every episode) kept acting to the end, and got one EndEpisode for each of its decisions.
+    let d = describe(&a1.addr).await;
+    assert_eq!(d.decisions, d.episodes_ended);
+    assert!(results[120..].iter().any(|r| r.objects.iter().any(|o| o.object_id == ids[0] && o.acted)));
+    assert_eq!(c.list_objects(ListObjectsRequest {}).await.unwrap().into_inner().objects.len(), 1);
+    for s in [&mut a1, &mut env] {
+        assert!(s.stop().await);
+    }
+}
