@@ -185,3 +185,34 @@ pub fn evaluate(
     }
     total
 }
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::scene::{builtin, BUILTIN_NAMES};
+
+    /// DESIGN's bar, on every built-in scene: the oracle puts the ball in the basket in at least
+    /// 60 % of episodes, uniform-random actions in at most 15 %; and every best branch replays
+    /// to the same reward from the episode start. (Seeded, so the figures are exact, not noisy.)
+    #[test]
+    fn every_builtin_scene_is_solvable_but_not_trivial() {
+        for name in BUILTIN_NAMES {
+            let s = builtin(name).unwrap();
+            let t = Template::new(&s, &(0..s.slots.len()).collect::<Vec<_>>());
+            let r = evaluate(&t, 1, 100, 300, 2, &|| {});
+            assert_eq!(r.episodes, 100);
+            assert_eq!(r.replay_mismatches, 0, "{name}: the oracle's best branch did not replay");
+            assert!(r.oracle_rate() >= 0.60, "{name}: oracle {:.2}", r.oracle_rate());
+            assert!(r.random_rate() <= 0.15, "{name}: random {:.2}", r.random_rate());
+            assert!(r.oracle_mean() > r.random_mean());
+        }
+    }
+
+    #[test]
+    fn branching_spends_the_budget_over_the_objects() {
+        assert_eq!(branching(300, 1), 300);
+        assert_eq!(branching(300, 2), 18);
+        assert_eq!(branching(300, 3), 7);
+        assert_eq!(branching(300, 0), 1);
+    }
+}

@@ -22,9 +22,9 @@ use crate::trigger;
 pub const DT_S: f64 = 1.0 / 60.0;
 /// Episodes end after this many steps.
 pub const STEP_CAP: u32 = 600;
-/// Free-flight fast path: extra clearance beyond two steps of travel, metres (rapier's
-/// prediction distance is a few millimetres).
-pub const FREE_FLIGHT_MARGIN_M: f64 = 0.1;
+/// Free-flight fast path: extra clearance beyond one step of travel, metres — twice rapier's
+/// default prediction distance (0.02 m), within which alone its narrow phase makes contacts.
+pub const FREE_FLIGHT_MARGIN_M: f64 = 0.04;
 /// Speed gained from gravity within a step, bounded generously, m/s.
 pub const FREE_FLIGHT_GRAVITY_SLACK_M_S: f64 = 0.5;
 
@@ -541,11 +541,11 @@ impl Episode {
 
     /// Whether nothing can touch the ball during the next step: its clearance from every
     /// object (every pose a wall may take; an arc at rest, or the full circle a spinning arc
-    /// sweeps) and every static segment exceeds two steps of travel plus a margin far beyond
-    /// rapier's prediction distance, so a pipeline step would generate no contact and reduce
-    /// to free flight.
+    /// sweeps) and every static segment exceeds one step of travel plus twice rapier's
+    /// prediction distance, so a pipeline step would generate no contact and reduce to free
+    /// flight.
     fn is_free(&self, x: f64, y: f64, speed: f64) -> bool {
-        let travel = 2.0 * (speed + FREE_FLIGHT_GRAVITY_SLACK_M_S) * DT_S + FREE_FLIGHT_MARGIN_M;
+        let travel = (speed + FREE_FLIGHT_GRAVITY_SLACK_M_S) * DT_S + FREE_FLIGHT_MARGIN_M;
         let objects_clear = self.objects.iter().zip(&self.spinning).all(|(o, &spinning)| {
             let d = if spinning {
                 let rho = ((x - o.centre.0).powi(2) + (y - o.centre.1).powi(2)).sqrt();
