@@ -37,6 +37,8 @@ impl From<AgentError> for Status {
 
 pub struct Agent {
     class: ClassName,
+    /// Where checkpoints go, and every how many ended episodes.
+    checkpoints: Option<(std::path::PathBuf, u64)>,
     policy: Box<dyn Policy>,
     object_id: u64,
     pending: BTreeMap<u64, (Vec<f64>, Vec<f64>)>,
@@ -52,6 +54,7 @@ impl Agent {
     pub fn new(class: ClassName, policy: Box<dyn Policy>) -> Agent {
         Agent {
             class,
+            checkpoints: None,
             policy,
             object_id: 0,
             pending: BTreeMap::new(),
@@ -66,6 +69,78 @@ impl Agent {
 
     pub fn class(&self) -> ClassName {
         self.class
+    }
+
+    /// The checkpoint file inside a state directory.
+    pub fn checkpoint_path(dir: &std::path::Path) -> std::path::PathBuf {
+        dir.join("agent.safetensors")
+    }
+
+    /// Checkpoints into `dir` every `every` ended episodes (and on [`Agent::checkpoint`]);
+    /// resumes from the checkpoint there if one exists.
+    pub fn with_state_dir(mut self, dir: std::path::PathBuf, every: u64) -> Result<Agent, String> {
+        let path = Self::checkpoint_path(&dir);
+        if path.exists() {
+            self.restore(&path)?;
+            tracing::info!(path = %path.display(), episodes_ended = self.episodes_ended, "resumed from checkpoint");
+        }
+        self.checkpoints = Some((dir, every.max(1)));
+        Ok(self)
+    }
+
+    /// Writes the checkpoint now (no-op without a state dir).
+    pub fn checkpoint(&self) -> Result<(), String> {
+        let Some((dir, _)) = &self.checkpoints else { return Ok(()) };
+        let mut tensors = Vec::new();
+        let mut meta = std::collections::HashMap::new();
+        if let Some(l) = self.policy.as_learner() {
+            tensors = l.tensors().map_err(|e| e.to_string())?;
+            meta.insert("learner".into(), serde_json::to_string(&l.meta()).map_err(|e| e.to_string())?);
+        }
+        let counters = Counters {
+            class: self.class,
+            method: self.policy.method().into(),
+            decisions: self.decisions,
+            episodes_ended: self.episodes_ended,
+            rejected_end_episodes: self.rejected_end_episodes,
+            last_action: self.last_action.clone(),
+        };
+        meta.insert("agent".into(), serde_json::to_string(&counters).map_err(|e| e.to_string())?);
+        meta.insert("schema_version".into(), paprl_core::features::SCHEMA_VERSION.to_string());
+        let bytes = crate::checkpoint::encode(&tensors, meta).map_err(|e| e.to_string())?;
+        crate::checkpoint::write_atomic(&Self::checkpoint_path(dir), &bytes).map_err(|e| e.to_string())
+    }
+
+    fn restore(&mut self, path: &std::path::Path) -> Result<(), String> {
+        let f = crate::checkpoint::read(path).map_err(|e| format!("{}: {e}", path.display()))?;
+        let counters: Counters =
+            serde_json::from_str(f.metadata.get("agent").ok_or("checkpoint lacks agent counters")?)
+                .map_err(|e| format!("{}: agent counters: {e}", path.display()))?;
+        if counters.class != self.class || counters.method != self.policy.method() {
+            return Err(format!(
+                "{} holds a {} {} agent; this one is {} {}",
+                path.display(),
+                counters.class,
+                counters.method,
+                self.class,
+                self.policy.method()
+            ));
+        }
+        if let Some(l) = self.policy.as_learner_mut() {
+            let meta: crate::learner::LearnerMeta =
+                serde_json::from_str(f.metadata.get("learner").ok_or("checkpoint lacks learner state")?)
+                    .map_err(|e| format!("{}: learner state: {e}", path.display()))?;
+            l.restore(&meta, &f.tensors).map_err(|e| format!("{}: {e}", path.display()))?;
+        }
+        self.decisions = counters.decisions;
+        self.episodes_ended = counters.episodes_ended;
+        self.rejected_end_episodes = counters.rejected_end_episodes;
+        self.last_action = counters.last_action;
+        Ok(())
+    }
+
+    pub fn policy(&self) -> &dyn Policy {
+        self.policy.as_ref()
     }
 
     /// The id the environment gave this object (0 before it joined).
@@ -120,6 +195,15 @@ impl Agent {
             reward: req.reward,
         });
         self.episodes_ended += 1;
+        self.model_in_use = self.policy.model_in_use();
+        self.trust_factor = self.policy.trust_factor_now();
+        if let Some((_, every)) = &self.checkpoints {
+            if self.episodes_ended % every == 0 {
+                if let Err(e) = self.checkpoint() {
+                    tracing::error!(error = %e, "checkpoint failed");
+                }
+            }
+        }
         Ok(())
     }
 
@@ -155,7 +239,7 @@ impl Agent {
             action_space: self.class.action_box().to_proto(),
             model_in_use: self.model_in_use.clone(),
             trust_factor: self.trust_factor,
-            model_switches: 0,
+            model_switches: self.policy.switches(),
             decisions: self.decisions,
             episodes_ended: self.episodes_ended,
             rejected_end_episodes: self.rejected_end_episodes,
@@ -163,6 +247,17 @@ impl Agent {
             endpoint: String::new(),
         }
     }
+}
+
+/// Counters a checkpoint carries.
+#[derive(serde::Serialize, serde::Deserialize)]
+struct Counters {
+    class: ClassName,
+    method: String,
+    decisions: u64,
+    episodes_ended: u64,
+    rejected_end_episodes: u64,
+    last_action: Vec<f64>,
 }
 
 /// An agent shared by its transports, with the channel that reports its removal.

@@ -3,6 +3,9 @@
 //! so that the episode loop gets the same answers either way. Policies are in `policy`.
 
 pub mod agent;
+pub mod checkpoint;
+pub mod learner;
+pub mod model;
 pub mod policy;
 pub mod server;
 pub mod service;

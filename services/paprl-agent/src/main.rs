@@ -2,7 +2,8 @@
 
 use clap::Parser;
 
-#[tokio::main]
-async fn main() -> anyhow::Result<()> {
-    paprl_agent::main_with(paprl_agent::AgentArgs::parse()).await
+fn main() -> anyhow::Result<()> {
+    paprl_core::server::single_threaded_math();
+    let args = paprl_agent::AgentArgs::parse();
+    tokio::runtime::Builder::new_multi_thread().enable_all().build()?.block_on(paprl_agent::main_with(args))
 }

@@ -29,6 +29,23 @@ pub trait Policy: Send {
     /// Learns from an episode the object acted in.
     fn learn(&mut self, _t: &Transition) {}
     fn method(&self) -> &'static str;
+    /// `own` / `class` for learners with a trust factor; otherwise the method's name.
+    fn model_in_use(&self) -> String {
+        self.method().into()
+    }
+    fn trust_factor_now(&self) -> f64 {
+        0.0
+    }
+    fn switches(&self) -> u32 {
+        0
+    }
+    /// The learning policies expose their models (checkpoints, publishing).
+    fn as_learner(&self) -> Option<&crate::learner::Learner> {
+        None
+    }
+    fn as_learner_mut(&mut self) -> Option<&mut crate::learner::Learner> {
+        None
+    }
 }
 
 /// Uniform-random actions. Each episode's draw derives from `(seed, episode)`, so the answers

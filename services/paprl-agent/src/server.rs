@@ -22,6 +22,10 @@ use crate::service::AgentService;
 
 #[derive(Clone, Copy, Debug, PartialEq, Eq, ValueEnum)]
 pub enum Method {
+    /// The paper's: transition model + reward model, argmax over sampled candidates, trust factor.
+    Pap,
+    /// PHYRE's DQN baseline: Q(pre-state, action), the same argmax, no transition model.
+    Dqn,
     /// Uniform-random actions from the class's box.
     Random,
     /// The same action every episode (`--action`, or the box's centre).
@@ -31,6 +35,8 @@ pub enum Method {
 impl Method {
     pub fn as_str(self) -> &'static str {
         match self {
+            Method::Pap => "pap",
+            Method::Dqn => "dqn",
             Method::Random => "random",
             Method::Fixed => "fixed",
         }
@@ -95,11 +101,23 @@ pub struct AgentArgs {
     /// Give up joining after this many seconds (0: keep trying).
     #[arg(long, env = "PAPRL_JOIN_TIMEOUT_S", default_value_t = 0)]
     pub join_timeout_s: u64,
+    /// Keep checkpoints here (models, optimiser, replay, counters) and resume from them.
+    #[arg(long, env = "PAPRL_STATE_DIR")]
+    pub state_dir: Option<PathBuf>,
+    /// With --state-dir: checkpoint every this many ended episodes (and at shutdown).
+    #[arg(long, env = "PAPRL_CHECKPOINT_EVERY", default_value_t = 100)]
+    pub checkpoint_every: u64,
+    #[command(flatten)]
+    pub learn: crate::learner::LearnConfig,
 }
 
 impl AgentArgs {
     pub fn policy(&self) -> anyhow::Result<Box<dyn Policy>> {
         Ok(match self.method {
+            Method::Pap | Method::Dqn => Box::new(
+                crate::learner::Learner::new(self.class, self.method == Method::Dqn, self.seed, self.learn.clone())
+                    .map_err(|e| anyhow::anyhow!(e))?,
+            ),
             Method::Random => Box::new(RandomPolicy::new(self.class, self.seed)),
             Method::Fixed => {
                 let b = self.class.action_box();
@@ -178,7 +196,11 @@ pub async fn run(
     if advertise.starts_with("0.0.0.0") || advertise.starts_with("[::]") {
         tracing::warn!(%advertise, "advertising an unspecified address; pass --advertise HOST:PORT the environment can dial");
     }
-    let handle = AgentHandle::new(Agent::new(args.class, args.policy()?));
+    let mut agent = Agent::new(args.class, args.policy()?);
+    if let Some(dir) = &args.state_dir {
+        agent = agent.with_state_dir(dir.clone(), args.checkpoint_every).map_err(|e| anyhow::anyhow!(e))?;
+    }
+    let handle = AgentHandle::new(agent);
     let token = CancellationToken::new();
     let (router, _health) = paprl_core::server::router_with_standard_services("paprl.v1.ObjectAgent").await;
     let svc = ObjectAgentServer::new(AgentService::new(handle.clone(), advertise.clone()));
@@ -198,6 +220,9 @@ pub async fn run(
     token.cancel();
     signal.abort();
     server.await.context("agent server task")??;
+    if let Err(e) = handle.lock().checkpoint() {
+        tracing::error!(error = %e, "final checkpoint failed");
+    }
     outcome
 }
 

@@ -93,3 +93,14 @@ pub fn to_uri(endpoint: &str) -> String {
         format!("http://{endpoint}")
     }
 }
+
+/// Keeps candle's matrix products on one thread (it reads `RAYON_NUM_THREADS` on every call):
+/// the nets are small, so threads only add overhead, and one thread keeps timings honest.
+/// Call first thing in `main`, before any other thread exists; an explicit setting wins.
+pub fn single_threaded_math() {
+    if std::env::var_os("RAYON_NUM_THREADS").is_none() {
+        // SAFETY: called at the start of main, before the runtime or any other thread starts,
+        // so nothing can read the environment concurrently.
+        unsafe { std::env::set_var("RAYON_NUM_THREADS", "1") };
+    }
+}

@@ -143,14 +143,27 @@ pub fn evaluate(
     threads: usize,
     progress: &(dyn Fn() + Sync),
 ) -> Report {
+    evaluate_range(template, seed_value, 0..episodes, budget, threads, progress)
+}
+
+/// [`evaluate`] on the episodes `range` of `seed`.
+pub fn evaluate_range(
+    template: &Template,
+    seed_value: u64,
+    range: std::ops::Range<u64>,
+    budget: usize,
+    threads: usize,
+    progress: &(dyn Fn() + Sync),
+) -> Report {
     let threads = threads.max(1) as u64;
+    let (first, episodes) = (range.start, range.end);
     let parts: Vec<Report> = std::thread::scope(|s| {
         let handles: Vec<_> = (0..threads)
             .map(|t| {
                 s.spawn(move || {
                     let mut r = Report::default();
                     let mut pipeline = PhysicsPipeline::new();
-                    let mut e = t;
+                    let mut e = first + t;
                     while e < episodes {
                         let draw = BallDraw::for_episode(&template.scene, seed_value, e);
                         let mut rng = seed::rng(seed_value, seed::stream::ORACLE, e);
@@ -189,7 +202,7 @@ pub fn evaluate(
 #[cfg(test)]
 mod tests {
     use super::*;
-    use crate::scene::{builtin, BUILTIN_NAMES};
+    use crate::scene::{BUILTIN_NAMES, builtin};
 
     /// DESIGN's bar, on every built-in scene: the oracle puts the ball in the basket in at least
     /// 60 % of episodes, uniform-random actions in at most 15 %; and every best branch replays

@@ -7,6 +7,7 @@ pub mod bench;
 pub mod commands;
 pub mod demo;
 pub mod launch;
+pub mod learn;
 pub mod report;
 
 use std::process::ExitCode;
@@ -26,6 +27,9 @@ pub enum Cmd {
     Demo(demo::DemoArgs),
     /// Best reachable reward per episode with the true simulator, next to random actions.
     Oracle(commands::OracleArgs),
+    /// Learning curves in one process: agents of a method on a scene, several seeds, next to
+    /// random actions and the oracle.
+    Learn(learn::LearnArgs),
     /// Benchmarks (not tests).
     Bench {
         #[command(subcommand)]
@@ -54,6 +58,7 @@ pub enum ServeCmd {
 
 /// The whole `paprl` process; the `paprl` binary and the test harness binary both call it.
 pub fn main_entry() -> ExitCode {
+    paprl_core::server::single_threaded_math();
     let cli = Cli::parse();
     let rt = match tokio::runtime::Builder::new_multi_thread().enable_all().build() {
         Ok(rt) => rt,
@@ -68,6 +73,7 @@ pub fn main_entry() -> ExitCode {
             Cmd::Serve { what: ServeCmd::Agent(a) } => paprl_agent::main_with(a).await,
             Cmd::Demo(a) => demo::run(a).await,
             Cmd::Oracle(a) => commands::oracle(a).await,
+            Cmd::Learn(a) => learn::run(a).await,
             Cmd::Bench { what } => bench::run(what).await,
             Cmd::Objects(a) => commands::objects(a).await,
             Cmd::Watch(a) => commands::watch(a).await,

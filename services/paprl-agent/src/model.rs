@@ -1,0 +1,491 @@
+//! Small MLPs in candle: `in → hidden → hidden → out` with ReLU, trained with MSE by Adam, on
+//! normalised inputs and outputs.
+//!
+//! Shapes: `forward` takes `[batch, in]` and returns `[batch, out]` (normalised units);
+//! [`Mlp::predict`] takes raw rows and returns raw outputs. Variable names (`fc0.weight`
+//! `[hidden, in]`, `fc0.bias` `[hidden]`, `fc1.*`, `fc2.*`) are a file-format contract: they are
+//! the tensor names in checkpoints and, later, in the registry's safetensors.
+//!
+//! Two details are ours rather than candle-nn's, each for a reason:
+//! - weights are initialised from our seeded RNG, because candle's CPU RNG cannot be seeded;
+//! - Adam is a few lines here, because candle-nn's `AdamW` keeps its moments private and a
+//!   checkpoint must carry them.
+//!
+//! Inference over thousands of candidates runs through [`FastMlp`], the same weights through
+//! `matrixmultiply`'s sgemm on cache-sized chunks with bias and ReLU in place — idiomatic
+//! candle spends most of its time on element-wise temporaries there. It is tested equal to
+//! candle's forward within 1e-5.
+
+use candle_core::{Device, Tensor, Var};
+use rand::Rng;
+use rand_chacha::ChaCha8Rng;
+
+pub type Result<T> = std::result::Result<T, candle_core::Error>;
+
+/// Rows per sgemm call in the fast path: activations of 512 × 64 f32 stay in L2.
+pub const FAST_CHUNK_ROWS: usize = 512;
+
+/// Per-feature affine normaliser `(x − mean) / std`.
+#[derive(Clone, Debug, PartialEq)]
+pub struct Normalizer {
+    pub mean: Vec<f32>,
+    pub std: Vec<f32>,
+}
+
+impl Normalizer {
+    pub fn identity(dim: usize) -> Self {
+        Normalizer { mean: vec![0.0; dim], std: vec![1.0; dim] }
+    }
+
+    /// Statistics of `rows` (row-major, `dim` columns); a constant feature gets std 1.
+    pub fn fit(rows: &[f32], dim: usize) -> Self {
+        let n = rows.len() / dim.max(1);
+        if n == 0 {
+            return Self::identity(dim);
+        }
+        let mut mean = vec![0.0f64; dim];
+        for r in rows.chunks_exact(dim) {
+            for (m, &x) in mean.iter_mut().zip(r) {
+                *m += f64::from(x);
+            }
+        }
+        mean.iter_mut().for_each(|m| *m /= n as f64);
+        let mut var = vec![0.0f64; dim];
+        for r in rows.chunks_exact(dim) {
+            for ((v, &x), m) in var.iter_mut().zip(r).zip(&mean) {
+                *v += (f64::from(x) - m).powi(2);
+            }
+        }
+        let std = var.iter().map(|v| (v / n as f64).sqrt()).map(|s| if s > 1e-6 { s as f32 } else { 1.0 }).collect();
+        Normalizer { mean: mean.into_iter().map(|m| m as f32).collect(), std }
+    }
+
+    pub fn dim(&self) -> usize {
+        self.mean.len()
+    }
+
+    pub fn apply(&self, row: &mut [f32]) {
+        for ((x, m), s) in row.iter_mut().zip(&self.mean).zip(&self.std) {
+            *x = (*x - m) / s;
+        }
+    }
+
+    pub fn invert(&self, row: &mut [f32]) {
+        for ((x, m), s) in row.iter_mut().zip(&self.mean).zip(&self.std) {
+            *x = *x * s + m;
+        }
+    }
+}
+
+/// A named tensor in plain form, for checkpoints and model files.
+#[derive(Clone, Debug, PartialEq)]
+pub struct NamedTensor {
+    pub name: String,
+    pub shape: Vec<usize>,
+    pub data: Vec<f32>,
+}
+
+/// Adam (β₁ 0.9, β₂ 0.999, ε 1e-8) over a fixed, ordered list of variables.
+struct Adam {
+    lr: f64,
+    t: u64,
+    m: Vec<Tensor>,
+    v: Vec<Tensor>,
+}
+
+impl Adam {
+    const B1: f64 = 0.9;
+    const B2: f64 = 0.999;
+    const EPS: f64 = 1e-8;
+
+    fn new(vars: &[Var], lr: f64) -> Result<Self> {
+        let zeros = |v: &Var| v.as_tensor().zeros_like();
+        Ok(Adam {
+            lr,
+            t: 0,
+            m: vars.iter().map(zeros).collect::<Result<_>>()?,
+            v: vars.iter().map(zeros).collect::<Result<_>>()?,
+        })
+    }
+
+    fn step(&mut self, vars: &[Var], grads: &candle_core::backprop::GradStore) -> Result<()> {
+        self.t += 1;
+        let bc1 = 1.0 - Self::B1.powi(self.t as i32);
+        let bc2 = 1.0 - Self::B2.powi(self.t as i32);
+        for (i, var) in vars.iter().enumerate() {
+            let Some(g) = grads.get(var.as_tensor()) else { continue };
+            let m = ((&self.m[i] * Self::B1)? + (g * (1.0 - Self::B1))?)?;
+            let v = ((&self.v[i] * Self::B2)? + (g.sqr()? * (1.0 - Self::B2))?)?;
+            let update = ((&m / bc1)? / ((&v / bc2)?.sqrt()? + Self::EPS)?)?;
+            var.set(&(var.as_tensor() - (update * self.lr)?)?)?;
+            self.m[i] = m;
+            self.v[i] = v;
+        }
+        Ok(())
+    }
+}
+
+/// The architecture of an [`Mlp`]; travels with its weights.
+#[derive(Clone, Debug, PartialEq, Eq, serde::Serialize, serde::Deserialize)]
+pub struct Arch {
+    pub input: usize,
+    pub hidden: usize,
+    pub output: usize,
+}
+
+impl Arch {
+    fn dims(&self) -> [usize; 4] {
+        [self.input, self.hidden, self.hidden, self.output]
+    }
+
+    /// Multiply-adds of one forward pass of one row.
+    pub fn macs(&self) -> usize {
+        self.input * self.hidden + self.hidden * self.hidden + self.hidden * self.output
+    }
+}
+
+/// An MLP with its optimiser and normalisers.
+pub struct Mlp {
+    pub arch: Arch,
+    /// `[w0, b0, w1, b1, w2, b2]`, the order of the `fc{i}.{weight,bias}` names.
+    vars: Vec<Var>,
+    adam: Adam,
+    pub input_norm: Normalizer,
+    pub output_norm: Normalizer,
+    fast: FastMlp,
+}
+
+fn tensor_to_vec(t: &Tensor) -> Result<Vec<f32>> {
+    t.flatten_all()?.to_vec1::<f32>()
+}
+
+impl Mlp {
+    /// Kaiming-uniform weights and small uniform biases, drawn from `rng`.
+    pub fn new(arch: Arch, lr: f64, rng: &mut ChaCha8Rng) -> Result<Self> {
+        let dims = arch.dims();
+        let mut vars = Vec::with_capacity(6);
+        for l in 0..3 {
+            let (fan_in, fan_out) = (dims[l], dims[l + 1]);
+            let bound = (6.0 / fan_in as f64).sqrt();
+            let w: Vec<f32> = (0..fan_in * fan_out).map(|_| rng.random_range(-bound..bound) as f32).collect();
+            let bb = 1.0 / (fan_in as f64).sqrt();
+            let b: Vec<f32> = (0..fan_out).map(|_| rng.random_range(-bb..bb) as f32).collect();
+            vars.push(Var::from_vec(w, (fan_out, fan_in), &Device::Cpu)?);
+            vars.push(Var::from_vec(b, fan_out, &Device::Cpu)?);
+        }
+        let adam = Adam::new(&vars, lr)?;
+        let mut m = Mlp {
+            input_norm: Normalizer::identity(arch.input),
+            output_norm: Normalizer::identity(arch.output),
+            fast: FastMlp::default(),
+            arch,
+            vars,
+            adam,
+        };
+        m.refresh_fast()?;
+        Ok(m)
+    }
+
+    /// Candle forward pass on normalised rows `[batch, in]` → `[batch, out]`.
+    pub fn forward(&self, x: &Tensor) -> Result<Tensor> {
+        let mut h = x.clone();
+        for l in 0..3 {
+            h = h.matmul(&self.vars[2 * l].as_tensor().t()?)?.broadcast_add(self.vars[2 * l + 1].as_tensor())?;
+            if l < 2 {
+                h = h.relu()?;
+            }
+        }
+        Ok(h)
+    }
+
+    /// One Adam step on MSE between `forward(x)` and `y` (both normalised); returns the loss.
+    pub fn train_step(&mut self, x: &Tensor, y: &Tensor) -> Result<f32> {
+        let loss = candle_nn::loss::mse(&self.forward(x)?, y)?;
+        let grads = loss.backward()?;
+        self.adam.step(&self.vars, &grads)?;
+        self.refresh_fast()?;
+        loss.to_scalar::<f32>()
+    }
+
+    /// Trains on raw rows: normalises inputs and targets with the current normalisers.
+    pub fn train_raw(&mut self, x: &[f32], y: &[f32]) -> Result<f32> {
+        let n = x.len() / self.arch.input;
+        let mut xn = x.to_vec();
+        xn.chunks_exact_mut(self.arch.input).for_each(|r| self.input_norm.apply(r));
+        let mut yn = y.to_vec();
+        yn.chunks_exact_mut(self.arch.output).for_each(|r| self.output_norm.apply(r));
+        let xt = Tensor::from_vec(xn, (n, self.arch.input), &Device::Cpu)?;
+        let yt = Tensor::from_vec(yn, (n, self.arch.output), &Device::Cpu)?;
+        self.train_step(&xt, &yt)
+    }
+
+    /// Raw rows in, raw outputs out, through the fast path (normalisers applied in place).
+    pub fn predict(&self, rows: &mut [f32], out: &mut Vec<f32>, scratch: &mut Scratch) {
+        rows.chunks_exact_mut(self.arch.input).for_each(|r| self.input_norm.apply(r));
+        self.fast.forward(rows, out, scratch);
+        out.chunks_exact_mut(self.arch.output).for_each(|r| self.output_norm.invert(r));
+    }
+
+    fn refresh_fast(&mut self) -> Result<()> {
+        let d = self.arch.dims();
+        let mut layers = Vec::with_capacity(3);
+        for l in 0..3 {
+            layers.push((
+                tensor_to_vec(self.vars[2 * l].as_tensor())?,
+                tensor_to_vec(self.vars[2 * l + 1].as_tensor())?,
+                d[l],
+                d[l + 1],
+            ));
+        }
+        self.fast = FastMlp { layers };
+        Ok(())
+    }
+
+    fn names(prefix: &str) -> Vec<String> {
+        (0..3).flat_map(|l| [format!("{prefix}fc{l}.weight"), format!("{prefix}fc{l}.bias")]).collect()
+    }
+
+    /// Weights (and, with `with_optimizer`, Adam's moments) as named tensors under `prefix`.
+    pub fn export(&self, prefix: &str, with_optimizer: bool) -> Result<Vec<NamedTensor>> {
+        let mut out = Vec::new();
+        for (name, var) in Self::names(prefix).into_iter().zip(&self.vars) {
+            out.push(NamedTensor {
+                name,
+                shape: var.as_tensor().dims().to_vec(),
+                data: tensor_to_vec(var.as_tensor())?,
+            });
+        }
+        let norm = |name: String, v: &[f32]| NamedTensor { name, shape: vec![v.len()], data: v.to_vec() };
+        out.push(norm(format!("{prefix}norm.input_mean"), &self.input_norm.mean));
+        out.push(norm(format!("{prefix}norm.input_std"), &self.input_norm.std));
+        out.push(norm(format!("{prefix}norm.output_mean"), &self.output_norm.mean));
+        out.push(norm(format!("{prefix}norm.output_std"), &self.output_norm.std));
+        if with_optimizer {
+            for (i, name) in Self::names(prefix).into_iter().enumerate() {
+                for (kind, t) in [("m", &self.adam.m[i]), ("v", &self.adam.v[i])] {
+                    out.push(NamedTensor {
+                        name: format!("{name}.adam_{kind}"),
+                        shape: t.dims().to_vec(),
+                        data: tensor_to_vec(t)?,
+                    });
+                }
+            }
+            out.push(NamedTensor { name: format!("{prefix}adam.t"), shape: vec![1], data: vec![self.adam.t as f32] });
+        }
+        Ok(out)
+    }
+
+    /// Loads what [`export`](Self::export) wrote; every tensor must be present with its shape
+    /// and finite, or nothing changes.
+    pub fn import(
+        &mut self,
+        prefix: &str,
+        tensors: &std::collections::HashMap<String, NamedTensor>,
+        with_optimizer: bool,
+    ) -> std::result::Result<(), String> {
+        let get = |name: &str, shape: &[usize]| -> std::result::Result<Vec<f32>, String> {
+            let t = tensors.get(name).ok_or_else(|| format!("missing tensor {name}"))?;
+            if t.shape != shape {
+                return Err(format!("tensor {name} has shape {:?}; expected {shape:?}", t.shape));
+            }
+            if let Some(x) = t.data.iter().find(|x| !x.is_finite()) {
+                return Err(format!("tensor {name} holds a non-finite value ({x})"));
+            }
+            Ok(t.data.clone())
+        };
+        let names = Self::names(prefix);
+        let shapes: Vec<Vec<usize>> = self.vars.iter().map(|v| v.as_tensor().dims().to_vec()).collect();
+        let weights: Vec<Vec<f32>> =
+            names.iter().zip(&shapes).map(|(n, s)| get(n, s)).collect::<std::result::Result<_, _>>()?;
+        let (i, o) = (self.arch.input, self.arch.output);
+        let norms = [
+            get(&format!("{prefix}norm.input_mean"), &[i])?,
+            get(&format!("{prefix}norm.input_std"), &[i])?,
+            get(&format!("{prefix}norm.output_mean"), &[o])?,
+            get(&format!("{prefix}norm.output_std"), &[o])?,
+        ];
+        let moments = if with_optimizer {
+            let mut ms = Vec::new();
+            for (n, s) in names.iter().zip(&shapes) {
+                ms.push((get(&format!("{n}.adam_m"), s)?, get(&format!("{n}.adam_v"), s)?));
+            }
+            Some((ms, get(&format!("{prefix}adam.t"), &[1])?[0] as u64))
+        } else {
+            None
+        };
+        // Everything parsed and checked: now apply.
+        let set = |var: &Var, data: Vec<f32>, shape: &[usize]| -> std::result::Result<(), String> {
+            let t = Tensor::from_vec(data, shape, &Device::Cpu).map_err(|e| e.to_string())?;
+            var.set(&t).map_err(|e| e.to_string())
+        };
+        for ((var, data), shape) in self.vars.iter().zip(weights).zip(&shapes) {
+            set(var, data, shape)?;
+        }
+        let [im, is, om, os] = norms;
+        self.input_norm = Normalizer { mean: im, std: is };
+        self.output_norm = Normalizer { mean: om, std: os };
+        if let Some((ms, t)) = moments {
+            for (k, ((m, v), shape)) in ms.into_iter().zip(&shapes).enumerate() {
+                self.adam.m[k] = Tensor::from_vec(m, shape.as_slice(), &Device::Cpu).map_err(|e| e.to_string())?;
+                self.adam.v[k] = Tensor::from_vec(v, shape.as_slice(), &Device::Cpu).map_err(|e| e.to_string())?;
+            }
+            self.adam.t = t;
+        }
+        self.refresh_fast().map_err(|e| e.to_string())
+    }
+
+    /// Copies weights and normalisers (not the optimiser) from `other` of the same arch.
+    pub fn copy_weights_from(&mut self, other: &Mlp) -> Result<()> {
+        for (a, b) in self.vars.iter().zip(&other.vars) {
+            a.set(&b.as_tensor().copy()?)?;
+        }
+        self.input_norm = other.input_norm.clone();
+        self.output_norm = other.output_norm.clone();
+        self.refresh_fast()
+    }
+}
+
+/// Reusable activation buffers of the fast path.
+#[derive(Default)]
+pub struct Scratch {
+    a: Vec<f32>,
+    b: Vec<f32>,
+}
+
+/// The inference copy of an MLP's weights: `(weight [out, in], bias [out], in, out)` per layer.
+#[derive(Default, Clone)]
+pub struct FastMlp {
+    layers: Vec<(Vec<f32>, Vec<f32>, usize, usize)>,
+}
+
+/// `dst[r×n] = src[r×k] · wᵀ + b`, ReLU unless `last`; `w` is `[n, k]` row-major.
+fn dense(src: &[f32], dst: &mut [f32], w: &[f32], b: &[f32], r: usize, k: usize, n: usize, last: bool) {
+    assert!(src.len() >= r * k && dst.len() >= r * n && w.len() == n * k && b.len() == n);
+    // SAFETY: the asserts above bound every element these strides reach.
+    unsafe {
+        matrixmultiply::sgemm(
+            r,
+            k,
+            n,
+            1.0,
+            src.as_ptr(),
+            k as isize,
+            1,
+            w.as_ptr(),
+            1,
+            k as isize,
+            0.0,
+            dst.as_mut_ptr(),
+            n as isize,
+            1,
+        );
+    }
+    for row in dst[..r * n].chunks_exact_mut(n) {
+        for (y, bias) in row.iter_mut().zip(b) {
+            *y += bias;
+            if !last && *y < 0.0 {
+                *y = 0.0;
+            }
+        }
+    }
+}
+
+impl FastMlp {
+    /// `x` is `[rows, in]` normalised; `out` becomes `[rows, out]` normalised.
+    pub fn forward(&self, x: &[f32], out: &mut Vec<f32>, scratch: &mut Scratch) {
+        let (input, output) = (self.layers[0].2, self.layers[self.layers.len() - 1].3);
+        let rows = x.len() / input;
+        out.clear();
+        out.resize(rows * output, 0.0);
+        let widest = self.layers.iter().map(|l| l.3).max().unwrap_or(0);
+        let mut cur = std::mem::take(&mut scratch.a);
+        let mut next = std::mem::take(&mut scratch.b);
+        cur.resize(FAST_CHUNK_ROWS * widest, 0.0);
+        next.resize(FAST_CHUNK_ROWS * widest, 0.0);
+        let depth = self.layers.len();
+        let mut start = 0;
+        while start < rows {
+            let r = FAST_CHUNK_ROWS.min(rows - start);
+            for (li, (w, b, k, n)) in self.layers.iter().enumerate() {
+                let last = li + 1 == depth;
+                match (li == 0, last) {
+                    (true, true) => dense(&x[start * input..], &mut out[start * output..], w, b, r, *k, *n, true),
+                    (true, false) => dense(&x[start * input..], &mut cur, w, b, r, *k, *n, false),
+                    (false, true) => dense(&cur, &mut out[start * output..], w, b, r, *k, *n, true),
+                    (false, false) => {
+                        dense(&cur, &mut next, w, b, r, *k, *n, false);
+                        std::mem::swap(&mut cur, &mut next);
+                    }
+                }
+            }
+            start += r;
+        }
+        scratch.a = cur;
+        scratch.b = next;
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use rand::SeedableRng;
+
+    fn mlp(seed: u64) -> Mlp {
+        Mlp::new(Arch { input: 12, hidden: 64, output: 6 }, 1e-3, &mut ChaCha8Rng::seed_from_u64(seed)).unwrap()
+    }
+
+    #[test]
+    fn fast_path_equals_candle_forward() {
+        let m = mlp(1);
+        let mut rng = ChaCha8Rng::seed_from_u64(2);
+        let rows = 1500; // spans several chunks and a partial one
+        let x: Vec<f32> = (0..rows * 12).map(|_| rng.random_range(-2.0..2.0)).collect();
+        let xt = Tensor::from_vec(x.clone(), (rows, 12), &Device::Cpu).unwrap();
+        let want = m.forward(&xt).unwrap().flatten_all().unwrap().to_vec1::<f32>().unwrap();
+        let mut got = Vec::new();
+        m.fast.forward(&x, &mut got, &mut Scratch::default());
+        assert_eq!(got.len(), want.len());
+        let worst = got.iter().zip(&want).map(|(a, b)| (a - b).abs()).fold(0.0f32, f32::max);
+        assert!(worst < 1e-5, "max |fast − candle| = {worst}");
+    }
+
+    #[test]
+    fn training_reduces_the_loss_and_is_deterministic() {
+        let target = |x: &[f32]| -> Vec<f32> { (0..6).map(|j| x[j] * 0.5 - x[j + 6]).collect() };
+        let mut rng = ChaCha8Rng::seed_from_u64(3);
+        let x: Vec<f32> = (0..256 * 12).map(|_| rng.random_range(-1.0..1.0)).collect();
+        let y: Vec<f32> = x.chunks_exact(12).flat_map(target).collect();
+        let (mut a, mut b) = (mlp(5), mlp(5));
+        let first = a.train_raw(&x, &y).unwrap();
+        b.train_raw(&x, &y).unwrap();
+        let mut last = first;
+        for _ in 0..200 {
+            last = a.train_raw(&x, &y).unwrap();
+            b.train_raw(&x, &y).unwrap();
+        }
+        assert!(last < first * 0.2, "loss {first} → {last}");
+        assert_eq!(a.export("", true).unwrap(), b.export("", true).unwrap(), "same data, same seed, different weights");
+    }
+
+    #[test]
+    fn export_import_round_trips_and_rejects_bad_tensors() {
+        let mut a = mlp(7);
+        a.input_norm = Normalizer::fit(&[1.0; 24], 12);
+        let saved: std::collections::HashMap<_, _> =
+            a.export("q.", true).unwrap().into_iter().map(|t| (t.name.clone(), t)).collect();
+        let mut b = mlp(8);
+        b.import("q.", &saved, true).unwrap();
+        assert_eq!(a.export("", true).unwrap(), b.export("", true).unwrap());
+        let before = b.export("", true).unwrap();
+        let mut bad = saved.clone();
+        bad.get_mut("q.fc1.weight").unwrap().shape = vec![3, 3];
+        assert!(b.import("q.", &bad, true).unwrap_err().contains("q.fc1.weight"));
+        let mut bad = saved.clone();
+        bad.get_mut("q.fc2.bias").unwrap().data[0] = f32::NAN;
+        assert!(b.import("q.", &bad, true).unwrap_err().contains("non-finite"));
+        let mut bad = saved;
+        bad.remove("q.norm.input_std");
+        assert!(b.import("q.", &bad, true).is_err());
+        assert_eq!(b.export("", true).unwrap(), before, "a refused import changed the model");
+    }
+}

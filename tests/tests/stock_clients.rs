@@ -1,0 +1,46 @@
+//! Stock gRPC tooling works against our servers unchanged: Python's grpcio-reflection client
+//! lists and resolves `paprl.v1.Environment` and `paprl.v1.ObjectAgent`, and
+//! grpcio-health-checking sees them SERVING (`tests/python/stock_clients.py`).
+//!
+//! `.ci/run` installs the Python packages and sets `PAPRL_REQUIRE_PYTHON_CLIENTS=1`, so there the
+//! test fails when they are missing; elsewhere it says that it skipped.
+
+use std::process::Command;
+
+use paprl_tests::*;
+
+fn python_clients_available() -> bool {
+    Command::new("python3")
+        .args(["-c", "import grpc, grpc_reflection, grpc_health"])
+        .status()
+        .map(|s| s.success())
+        .unwrap_or(false)
+}
+
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn python_reflection_and_health_clients_work_unchanged() {
+    if !python_clients_available() {
+        assert!(
+            std::env::var_os("PAPRL_REQUIRE_PYTHON_CLIENTS").is_none(),
+            "python3 with grpcio, grpcio-reflection and grpcio-health-checking is required here"
+        );
+        eprintln!("skipped: pip install grpcio grpcio-reflection grpcio-health-checking to run this test");
+        return;
+    }
+    let env = InProcessEnv::start(&["--scene", "single-rotating"]).await;
+    let agent = InProcessAgent::start(&["--env", &env.addr, "--class", "rotating-wall"]).await;
+    let script = concat!(env!("CARGO_MANIFEST_DIR"), "/python/stock_clients.py");
+    for (addr, service) in [(&env.addr, "paprl.v1.Environment"), (&agent.addr, "paprl.v1.ObjectAgent")] {
+        let (addr, service) = (addr.clone(), service.to_string());
+        let out =
+            tokio::task::spawn_blocking(move || Command::new("python3").arg(script).arg(&addr).arg(&service).output())
+                .await
+                .unwrap()
+                .unwrap();
+        let stdout = String::from_utf8_lossy(&out.stdout);
+        assert!(out.status.success(), "{stdout}\n{}", String::from_utf8_lossy(&out.stderr));
+        assert!(stdout.contains(&format!("{service}: ")), "{stdout}");
+    }
+    agent.stop().await;
+    env.stop().await;
+}
