@@ -291,20 +291,18 @@ impl Learner {
         1.0 / (1.0 + self.window.iter().sum::<f64>())
     }
 
-    /// Scores `actions` (`[n, 3]`) from `pre`: `Q(p(s, a), a)` (pap) or `Q(s, a)` (dqn).
+    /// Scores `actions` (`[n, 3]`) from `pre`: `Q(p(s, a), a)` (pap) or `Q(s, a)` (dqn). The
+    /// state is the same for every candidate, so it enters the first layer once.
     fn score(&mut self, pre: &[f32], actions: &[f32], use_own: bool) {
         let n = actions.len() / ACTION_DIM;
         self.rows.clear();
-        for a in actions.chunks_exact(ACTION_DIM) {
-            self.rows.extend_from_slice(pre);
-            self.rows.extend_from_slice(a);
-        }
+        self.rows.extend_from_slice(actions);
         let q_model = if self.dqn || use_own { &self.own_q } else { &self.class_q };
         if self.dqn {
-            q_model.predict(&mut self.rows, &mut self.q, &mut self.scratch);
+            q_model.predict_with_prefix(pre, &mut self.rows, &mut self.q, &mut self.scratch);
             return;
         }
-        self.transition.predict(&mut self.rows, &mut self.post, &mut self.scratch);
+        self.transition.predict_with_prefix(pre, &mut self.rows, &mut self.post, &mut self.scratch);
         self.rows.clear();
         for (s, a) in self.post.chunks_exact(POST_STATE_DIM).zip(actions.chunks_exact(ACTION_DIM)) {
             self.rows.extend_from_slice(s);
@@ -482,7 +480,13 @@ impl Policy for Learner {
         } else {
             let mut rng = seed::rng(self.seed, STREAM_CANDIDATES, episode);
             let n = self.cfg.candidates;
-            let candidates: Vec<f32> = (0..n).flat_map(|_| self.random_action(&mut rng)).map(|x| x as f32).collect();
+            let dims = &self.action_box.dims;
+            let mut candidates = Vec::with_capacity(n * ACTION_DIM);
+            for _ in 0..n {
+                for d in dims {
+                    candidates.push((d.min + rng.random::<f64>() * (d.max - d.min)) as f32);
+                }
+            }
             let pre: Vec<f32> = pre_state.iter().map(|&x| x as f32).collect();
             let use_own = self.in_use == InUse::Own;
             self.score(&pre, &candidates, use_own);

@@ -22,8 +22,10 @@ use rand_chacha::ChaCha8Rng;
 
 pub type Result<T> = std::result::Result<T, candle_core::Error>;
 
-/// Rows per sgemm call in the fast path: activations of 512 × 64 f32 stay in L2.
-pub const FAST_CHUNK_ROWS: usize = 512;
+/// Rows per sgemm call in the fast path: 1024 × 64 f32 activations (256 KiB) stay in L2, and
+/// the weights are packed 10 times per 10,000 candidates instead of 20 (measured fastest of
+/// 256, 512, 1024, 2048 and 10,000 with `paprl bench agent`).
+pub const FAST_CHUNK_ROWS: usize = 1024;
 
 /// Per-feature affine normaliser `(x − mean) / std`.
 #[derive(Clone, Debug, PartialEq)]
@@ -226,6 +228,24 @@ impl Mlp {
         out.chunks_exact_mut(self.arch.output).for_each(|r| self.output_norm.invert(r));
     }
 
+    /// [`predict`](Self::predict) for rows whose first `prefix.len()` inputs all equal `prefix`
+    /// (raw); `rest` holds the other columns of every row (raw, normalised in place).
+    pub fn predict_with_prefix(&self, prefix: &[f32], rest: &mut [f32], out: &mut Vec<f32>, scratch: &mut Scratch) {
+        let p = prefix.len();
+        let mut pre = prefix.to_vec();
+        for ((x, m), s) in pre.iter_mut().zip(&self.input_norm.mean[..p]).zip(&self.input_norm.std[..p]) {
+            *x = (*x - m) / s;
+        }
+        let (mean, std) = (&self.input_norm.mean[p..], &self.input_norm.std[p..]);
+        for row in rest.chunks_exact_mut(self.arch.input - p) {
+            for ((x, m), s) in row.iter_mut().zip(mean).zip(std) {
+                *x = (*x - m) / s;
+            }
+        }
+        self.fast.forward_with_prefix(&pre, rest, out, scratch);
+        out.chunks_exact_mut(self.arch.output).for_each(|r| self.output_norm.invert(r));
+    }
+
     fn refresh_fast(&mut self) -> Result<()> {
         let d = self.arch.dims();
         let mut layers = Vec::with_capacity(3);
@@ -390,23 +410,53 @@ fn dense(src: &[f32], dst: &mut [f32], w: &[f32], b: &[f32], r: usize, k: usize,
     }
 }
 
+type Layer = (Vec<f32>, Vec<f32>, usize, usize);
+
 impl FastMlp {
     /// `x` is `[rows, in]` normalised; `out` becomes `[rows, out]` normalised.
     pub fn forward(&self, x: &[f32], out: &mut Vec<f32>, scratch: &mut Scratch) {
-        let (input, output) = (self.layers[0].2, self.layers[self.layers.len() - 1].3);
-        let rows = x.len() / input;
+        Self::run(&self.layers[0], &self.layers[1..], x, out, scratch);
+    }
+
+    /// The first layer with its first `p` inputs fixed to `prefix` (normalised): the bias
+    /// absorbs `W[:, ..p] · prefix`, the weights keep the other columns. For scoring many
+    /// candidate actions against one state this skips 9 of every 12 input columns.
+    fn first_layer_with_prefix(&self, prefix: &[f32]) -> Layer {
+        let (w, b, k, n) = &self.layers[0];
+        let p = prefix.len();
+        let mut w2 = Vec::with_capacity(n * (k - p));
+        let mut b2 = b.clone();
+        for j in 0..*n {
+            let row = &w[j * k..(j + 1) * k];
+            b2[j] += row[..p].iter().zip(prefix).map(|(a, x)| a * x).sum::<f32>();
+            w2.extend_from_slice(&row[p..]);
+        }
+        (w2, b2, k - p, *n)
+    }
+
+    /// Like [`forward`](Self::forward) with the first `prefix.len()` inputs of every row equal
+    /// to `prefix`; `rest` holds the remaining columns, `[rows, in − p]`.
+    pub fn forward_with_prefix(&self, prefix: &[f32], rest: &[f32], out: &mut Vec<f32>, scratch: &mut Scratch) {
+        let first = self.first_layer_with_prefix(prefix);
+        Self::run(&first, &self.layers[1..], rest, out, scratch);
+    }
+
+    fn run(first: &Layer, rest_layers: &[Layer], x: &[f32], out: &mut Vec<f32>, scratch: &mut Scratch) {
+        let input = first.2;
+        let output = rest_layers.last().map_or(first.3, |l| l.3);
+        let rows = x.len() / input.max(1);
         out.clear();
         out.resize(rows * output, 0.0);
-        let widest = self.layers.iter().map(|l| l.3).max().unwrap_or(0);
+        let widest = std::iter::once(first).chain(rest_layers).map(|l| l.3).max().unwrap_or(0);
         let mut cur = std::mem::take(&mut scratch.a);
         let mut next = std::mem::take(&mut scratch.b);
         cur.resize(FAST_CHUNK_ROWS * widest, 0.0);
         next.resize(FAST_CHUNK_ROWS * widest, 0.0);
-        let depth = self.layers.len();
+        let depth = 1 + rest_layers.len();
         let mut start = 0;
         while start < rows {
             let r = FAST_CHUNK_ROWS.min(rows - start);
-            for (li, (w, b, k, n)) in self.layers.iter().enumerate() {
+            for (li, (w, b, k, n)) in std::iter::once(first).chain(rest_layers).enumerate() {
                 let last = li + 1 == depth;
                 match (li == 0, last) {
                     (true, true) => dense(&x[start * input..], &mut out[start * output..], w, b, r, *k, *n, true),
@@ -447,6 +497,23 @@ mod tests {
         assert_eq!(got.len(), want.len());
         let worst = got.iter().zip(&want).map(|(a, b)| (a - b).abs()).fold(0.0f32, f32::max);
         assert!(worst < 1e-5, "max |fast − candle| = {worst}");
+    }
+
+    #[test]
+    fn fixed_prefix_path_equals_the_full_rows() {
+        let mut m = mlp(4);
+        let mut rng = ChaCha8Rng::seed_from_u64(5);
+        let rows_raw: Vec<f32> = (0..40 * 12).map(|_| rng.random_range(-2.0..2.0)).collect();
+        m.input_norm = Normalizer::fit(&rows_raw, 12);
+        let prefix: Vec<f32> = (0..9).map(|i| i as f32 * 0.3 - 1.0).collect();
+        let rest: Vec<f32> = (0..1100 * 3).map(|_| rng.random_range(-1.0..1.0)).collect();
+        let mut full: Vec<f32> =
+            rest.chunks_exact(3).flat_map(|a| prefix.iter().chain(a).copied().collect::<Vec<_>>()).collect();
+        let (mut want, mut got) = (Vec::new(), Vec::new());
+        m.predict(&mut full, &mut want, &mut Scratch::default());
+        m.predict_with_prefix(&prefix, &mut rest.clone(), &mut got, &mut Scratch::default());
+        let worst = got.iter().zip(&want).map(|(a, b)| (a - b).abs()).fold(0.0f32, f32::max);
+        assert!(worst < 1e-4, "max difference {worst}");
     }
 
     #[test]

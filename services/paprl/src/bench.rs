@@ -14,6 +14,20 @@ use rapier2d::prelude::PhysicsPipeline;
 pub enum BenchCmd {
     /// Episodes/s and steps/s of the rapier2d platform on one core.
     Physics(PhysicsBench),
+    /// Decide latency (in-process and over loopback gRPC) and training updates/s of a PaP agent.
+    Agent(AgentBench),
+}
+
+#[derive(Args, Debug)]
+pub struct AgentBench {
+    /// Timed decisions per transport.
+    #[arg(long, default_value_t = 300)]
+    pub decisions: u64,
+    /// Candidate actions per decision.
+    #[arg(long, default_value_t = 10_000)]
+    pub candidates: usize,
+    #[arg(long, default_value_t = 64)]
+    pub hidden: usize,
 }
 
 #[derive(Args, Debug)]
@@ -33,6 +47,7 @@ pub struct PhysicsBench {
 pub async fn run(cmd: BenchCmd) -> anyhow::Result<()> {
     match cmd {
         BenchCmd::Physics(b) => tokio::task::spawn_blocking(move || physics(b)).await?,
+        BenchCmd::Agent(b) => agent(b).await,
     }
 }
 
@@ -87,5 +102,124 @@ fn physics(b: PhysicsBench) -> anyhow::Result<()> {
             100.0 * baskets as f64 / b.episodes as f64
         );
     }
+    Ok(())
+}
+
+fn percentile(sorted: &[f64], p: f64) -> f64 {
+    sorted[((sorted.len() - 1) as f64 * p).round() as usize]
+}
+
+fn pre_state(rng: &mut rand_chacha::ChaCha8Rng) -> Vec<f64> {
+    let mut s: Vec<f64> = (0..paprl_core::features::STATE_DIM).map(|_| rng.random_range(-3.0..3.0)).collect();
+    s[6] = 0.6;
+    s[7] = 0.6;
+    s[8] = 15.0;
+    s
+}
+
+async fn agent(b: AgentBench) -> anyhow::Result<()> {
+    use paprl_agent::agent::{Agent, AgentHandle};
+    use paprl_agent::learner::{LearnConfig, Learner};
+    use paprl_agent::policy::{Policy, Transition};
+    use paprl_core::ClassName;
+    use paprl_proto::v1::DecideRequest;
+
+    let class = ClassName::RotatingWall;
+    // Greedy from the first decision, so every timed call scores all candidates.
+    let cfg = LearnConfig {
+        candidates: b.candidates,
+        hidden: b.hidden,
+        epsilon_start: 0.0,
+        epsilon_end: 0.0,
+        ..LearnConfig::default()
+    };
+    let mut learner = Learner::new(class, false, 1, cfg).map_err(|e| anyhow::anyhow!(e))?;
+    let mut rng = seed::rng(7, 0, 0);
+    // Training throughput on synthetic interactions (4 minibatch updates of each model per call).
+    let warm = 64;
+    let timed = 200;
+    let mut t_train = 0.0;
+    for e in 0..(warm + timed) {
+        let pre = pre_state(&mut rng);
+        let action = class.action_box().from_unit(&[rng.random(), rng.random(), rng.random()]);
+        let post: Vec<f64> = (0..6).map(|i| pre[i] * 0.5 + action[2]).collect();
+        let t = Transition { episode: e, pre_state: pre, action, post_state: post, reward: rng.random_range(0.0..1.0) };
+        let t0 = Instant::now();
+        learner.learn(&t);
+        if e >= warm {
+            t_train += t0.elapsed().as_secs_f64();
+        }
+    }
+    let updates = timed as f64 * 4.0 * 2.0;
+    let handle = AgentHandle::new(Agent::new(class, Box::new(learner)));
+
+    // The same agent behind its gRPC service on loopback, on a runtime of its own (as in its
+    // own process), so the client's and the server's tasks do not share worker threads.
+    let (tx, rx) = std::sync::mpsc::channel();
+    let (stop_tx, stop_rx) = tokio::sync::oneshot::channel::<()>();
+    let server_handle = handle.clone();
+    let server = std::thread::spawn(move || -> anyhow::Result<()> {
+        let rt = tokio::runtime::Builder::new_multi_thread().worker_threads(1).enable_all().build()?;
+        rt.block_on(async move {
+            let (listener, addr) = paprl_core::server::bind("127.0.0.1:0", None).await?;
+            let _ = tx.send(addr);
+            let svc = paprl_proto::v1::object_agent_server::ObjectAgentServer::new(
+                paprl_agent::service::AgentService::new(server_handle, addr.to_string()),
+            );
+            tonic::transport::Server::builder()
+                .tcp_nodelay(true)
+                .add_service(svc)
+                .serve_with_incoming_shutdown(paprl_core::server::incoming(listener), async move {
+                    let _ = stop_rx.await;
+                })
+                .await?;
+            Ok(())
+        })
+    });
+    let addr = rx.recv()?;
+    let mut client = paprl_proto::v1::object_agent_client::ObjectAgentClient::connect(format!("http://{addr}")).await?;
+    // Interleaved, so both transports see the same machine load (timings here drift by ±15 %).
+    let mut local = Vec::with_capacity(b.decisions as usize);
+    let mut remote = Vec::with_capacity(b.decisions as usize);
+    for e in 0..b.decisions + 20 {
+        let req = DecideRequest { object_id: 0, episode: 2 * e, pre_state: pre_state(&mut rng) };
+        let t0 = Instant::now();
+        let _ = handle.lock().decide(&req).map_err(|e| anyhow::anyhow!(e.to_string()))?;
+        let t_local = t0.elapsed().as_secs_f64();
+        let req = DecideRequest { object_id: 0, episode: 2 * e + 1, pre_state: pre_state(&mut rng) };
+        let t0 = Instant::now();
+        client.decide(req).await?;
+        let t_remote = t0.elapsed().as_secs_f64();
+        if e >= 20 {
+            local.push(t_local);
+            remote.push(t_remote);
+        }
+    }
+    let _ = stop_tx.send(());
+    let _ = server.join();
+    local.sort_by(f64::total_cmp);
+    remote.sort_by(f64::total_cmp);
+    let (h, n) = (b.hidden, b.candidates as f64);
+    // Nominal: both MLPs on full rows. Executed: the state enters the transition model's first
+    // layer once per decision, so that layer multiplies 3 action columns, not 12.
+    let macs = (12 * h + h * h + h * 6) + (9 * h + h * h + h);
+    let executed = (3 * h + h * h + h * 6) + (9 * h + h * h + h);
+    let gflop_nominal = 2.0 * macs as f64 * n / 1e9;
+    let gflop = 2.0 * executed as f64 * n / 1e9;
+    let ms = |x: f64| x * 1e3;
+    println!(
+        "PaP Decide, {} candidates, hidden {h}: {gflop_nominal:.3} GFLOP nominal, {gflop:.3} executed per decision",
+        b.candidates
+    );
+    println!("{:<12} {:>9} {:>9} {:>12}", "transport", "p50 ms", "p99 ms", "GFLOP/s p50");
+    for (name, v) in [("in-process", &local), ("gRPC", &remote)] {
+        let p50 = percentile(v, 0.5);
+        println!("{name:<12} {:>9.3} {:>9.3} {:>12.1}", ms(p50), ms(percentile(v, 0.99)), gflop / p50);
+    }
+    println!("gRPC adds {:.3} ms at p50", ms(percentile(&remote, 0.5) - percentile(&local, 0.5)));
+    println!(
+        "training: {:.0} minibatch updates/s (batch 64; transition and reward model each count)",
+        updates / t_train
+    );
     Ok(())
 }
