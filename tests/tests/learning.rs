@@ -1,0 +1,139 @@
+//! The learning agents: PaP learns on `single-rotating` by a margin chance cannot explain; a
+//! checkpointed agent restarted from its state dir continues exactly where it stopped; bad
+//! input leaves the models untouched.
+
+use paprl::learn::run_curve;
+use paprl_agent::Method;
+use paprl_agent::agent::Agent;
+use paprl_agent::learner::{LearnConfig, Learner};
+use paprl_agent::policy::Policy;
+use paprl_core::ClassName;
+use paprl_proto::v1::{DecideRequest, EndEpisodeRequest};
+
+fn small() -> LearnConfig {
+    // Fewer candidates than the default 10,000 keep the test quick; the method is the same.
+    LearnConfig { candidates: 2000, ..LearnConfig::default() }
+}
+
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn pap_learns_single_rotating_far_beyond_random() {
+    let scene = paprl_env::scene::builtin("single-rotating").unwrap();
+    let bar = indicatif::ProgressBar::hidden();
+    let pap = run_curve(&scene, Method::Pap, 0, 800, &small(), &bar).await.unwrap();
+    let random = run_curve(&scene, Method::Random, 0, 800, &small(), &bar).await.unwrap();
+    let (p, r) = (pap.mean_last(200), random.mean_last(200));
+    eprintln!("mean reward over episodes 600-799: pap {p:.3}, random {r:.3}");
+    // Random's mean over 200 episodes has a standard error near 0.01; 0.2 is ~20 of them.
+    assert!(p > r + 0.2, "pap {p:.3} vs random {r:.3}");
+    assert!(
+        pap.mean_last(200) > pap.rewards[..200].iter().sum::<f64>() / 200.0 + 0.1,
+        "no improvement over the first 200 episodes"
+    );
+}
+
+fn pre(e: u64) -> Vec<f64> {
+    vec![(e as f64 * 0.37).sin() * 2.0, 2.5, 0.3, -6.0 - (e % 7) as f64 * 0.2, 0.4, -1.5, 0.6, 0.7, 12.0]
+}
+
+/// Drives an agent through episodes `range` with synthetic but consistent outcomes.
+fn drive(agent: &mut Agent, range: std::ops::Range<u64>) -> Vec<Vec<f64>> {
+    let mut actions = Vec::new();
+    for e in range {
+        let d = agent.decide(&DecideRequest { object_id: 1, episode: e, pre_state: pre(e) }).unwrap();
+        let post = vec![d.action[2] * 3.0, 4.0 - d.action[0], 0.1, 0.9, d.action[1], -0.3];
+        let reward = 1.0 / (1.0 + (d.action[2] - 0.05).abs() * 4.0);
+        agent
+            .end_episode(&EndEpisodeRequest {
+                object_id: 1,
+                episode: e,
+                pre_state: pre(e),
+                action: d.action.clone(),
+                post_state: post,
+                reward,
+                in_basket: false,
+            })
+            .unwrap();
+        actions.push(d.action);
+    }
+    actions
+}
+
+fn learner(seed: u64) -> Box<dyn Policy> {
+    Box::new(
+        Learner::new(
+            ClassName::RotatingWall,
+            false,
+            seed,
+            LearnConfig { candidates: 300, learning_starts: 8, ..LearnConfig::default() },
+        )
+        .unwrap(),
+    )
+}
+
+fn weights(agent: &Agent) -> Vec<paprl_agent::model::NamedTensor> {
+    agent.policy().as_learner().unwrap().tensors().unwrap()
+}
+
+#[test]
+fn a_restarted_agent_resumes_exactly_where_it_stopped() {
+    let dir = tempfile::tempdir().unwrap();
+    let mut straight = Agent::new(ClassName::RotatingWall, learner(3));
+    straight.set_object_id(1);
+    let all = drive(&mut straight, 0..40);
+
+    let mut first =
+        Agent::new(ClassName::RotatingWall, learner(3)).with_state_dir(dir.path().to_path_buf(), 10).unwrap();
+    first.set_object_id(1);
+    let before = drive(&mut first, 0..20);
+    drop(first); // a checkpoint was written at 20 ended episodes
+    assert!(Agent::checkpoint_path(dir.path()).exists());
+    let mut resumed =
+        Agent::new(ClassName::RotatingWall, learner(3)).with_state_dir(dir.path().to_path_buf(), 10).unwrap();
+    resumed.set_object_id(1);
+    assert_eq!(resumed.describe().episodes_ended, 20);
+    let after = drive(&mut resumed, 20..40);
+
+    assert_eq!([before, after].concat(), all, "the resumed agent chose different actions");
+    assert_eq!(weights(&resumed), weights(&straight), "weights, optimiser state or replay differ after resuming");
+    assert_eq!(resumed.policy().as_learner().unwrap().meta(), straight.policy().as_learner().unwrap().meta());
+
+    // A checkpoint of another method is refused, not half-loaded.
+    let dqn: Box<dyn Policy> =
+        Box::new(Learner::new(ClassName::RotatingWall, true, 3, LearnConfig::default()).unwrap());
+    let e = Agent::new(ClassName::RotatingWall, dqn).with_state_dir(dir.path().to_path_buf(), 10).err().unwrap();
+    assert!(e.contains("pap") && e.contains("dqn"), "{e}");
+}
+
+#[test]
+fn refused_requests_leave_the_models_untouched() {
+    let mut agent = Agent::new(ClassName::RotatingWall, learner(5));
+    agent.set_object_id(1);
+    drive(&mut agent, 0..12);
+    let before = weights(&agent);
+    let d = agent.decide(&DecideRequest { object_id: 1, episode: 50, pre_state: pre(50) }).unwrap();
+    let good = EndEpisodeRequest {
+        object_id: 1,
+        episode: 50,
+        pre_state: pre(50),
+        action: d.action.clone(),
+        post_state: vec![0.0; 6],
+        reward: 0.5,
+        in_basket: false,
+    };
+    for bad in [
+        EndEpisodeRequest { reward: f64::NAN, ..good.clone() },
+        EndEpisodeRequest { reward: -0.1, ..good.clone() },
+        EndEpisodeRequest { post_state: vec![0.0; 5], ..good.clone() },
+        EndEpisodeRequest { action: vec![9.0, 9.0, 9.0], ..good.clone() },
+        EndEpisodeRequest { episode: 51, ..good.clone() },
+    ] {
+        assert!(agent.end_episode(&bad).is_err());
+    }
+    assert!(agent.decide(&DecideRequest { object_id: 1, episode: 52, pre_state: vec![f64::NAN; 9] }).is_err());
+    assert_eq!(weights(&agent), before, "a refused request changed the models");
+    agent.end_episode(&good).unwrap();
+    assert_ne!(weights(&agent), before, "the accepted outcome did not train");
+    let d = agent.describe();
+    assert_eq!(d.model_in_use, "own");
+    assert!(d.trust_factor > 0.0 && d.trust_factor <= 1.0);
+}
