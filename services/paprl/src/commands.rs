@@ -237,3 +237,29 @@ pub async fn oracle(a: OracleArgs) -> anyhow::Result<()> {
     }
     Ok(())
 }
+
+#[derive(Args, Debug)]
+pub struct DescribeArgs {
+    /// The agent's address (as `paprl objects` lists it).
+    pub agent: String,
+}
+
+pub async fn describe(a: DescribeArgs) -> anyhow::Result<()> {
+    let mut c = paprl_proto::v1::object_agent_client::ObjectAgentClient::connect(paprl_core::server::to_uri(&a.agent))
+        .await
+        .with_context(|| format!("connecting to the agent at {}", a.agent))?;
+    let d = c.describe(paprl_proto::v1::DescribeRequest {}).await?.into_inner();
+    println!("object_id              {}", d.object_id);
+    println!("class                  {}", d.class_name);
+    println!("method                 {}", d.method);
+    println!("model in use           {}", d.model_in_use);
+    println!("trust factor           {:.4}", d.trust_factor);
+    println!("model switches         {}", d.model_switches);
+    println!("decisions              {}", d.decisions);
+    println!("episodes ended         {}", d.episodes_ended);
+    println!("rejected EndEpisode    {}", d.rejected_end_episodes);
+    let names: Vec<String> = d.action_space.iter().map(|x| format!("{} {} [{}, {}]", x.name, x.unit, x.min, x.max)).collect();
+    println!("attributes (last set)  {:?}", d.attributes);
+    println!("action space           {}", names.join("; "));
+    Ok(())
+}

@@ -17,12 +17,12 @@ pub struct DemoArgs {
     /// Built-in scene name or TOML file.
     #[arg(long, default_value = "two-rotating")]
     pub scene: String,
-    #[arg(long, default_value_t = 500)]
+    #[arg(long, default_value_t = 1000)]
     pub episodes: u32,
     #[arg(long, default_value_t = 0)]
     pub seed: u64,
     /// Policy of every agent.
-    #[arg(long, value_enum, default_value_t = paprl_agent::Method::Random)]
+    #[arg(long, value_enum, default_value_t = paprl_agent::Method::Pap)]
     pub method: paprl_agent::Method,
     /// Keep the processes' logs in this directory (default: a temporary one, removed at exit).
     #[arg(long)]
@@ -127,5 +127,18 @@ async fn drive(
         summary.results.len() as f64 / secs.max(1e-9)
     );
     print!("{}", summary.table(100));
+    // The same episodes with uniform-random agents, in-process (fast), as the baseline.
+    let bar = indicatif::ProgressBar::hidden();
+    let n = summary.results.len() as u64;
+    let random = crate::learn::run_curve(scene, paprl_agent::Method::Random, a.seed, n, &Default::default(), &bar).await?;
+    println!("\nlearning curve: mean reward per block, next to random agents on the same episodes\n");
+    println!("{:>12}  {:>10}  {:>10}", "episodes", a.method.as_str(), "random");
+    let block = (summary.results.len() / 10).max(1);
+    for (chunk, rchunk) in summary.results.chunks(block).zip(random.rewards.chunks(block)) {
+        let mean = chunk.iter().map(|r| r.reward).sum::<f64>() / chunk.len() as f64;
+        let rmean = rchunk.iter().sum::<f64>() / rchunk.len() as f64;
+        let span = format!("{}-{}", chunk[0].episode, chunk[chunk.len() - 1].episode);
+        println!("{span:>12}  {mean:>10.3}  {rmean:>10.3}");
+    }
     Ok(())
 }

@@ -161,6 +161,7 @@ pub async fn run(a: LearnArgs) -> anyhow::Result<()> {
     let mut sums = [0.0; 3];
     for (seed, m, r, o) in &rows {
         let (om, ob) = o.as_ref().map_or((f64::NAN, f64::NAN), |o| (o.oracle_mean(), o.oracle_rate()));
+        // (NaN prints as "NaN": the oracle was not run, --oracle-budget 0.)
         println!(
             "{seed:>6}  {:>12.3} {:>8.1}%  {:>12.3} {:>8.1}%  {:>12.3} {:>8.1}%",
             m.mean_last(a.last),

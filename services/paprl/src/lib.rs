@@ -48,6 +48,8 @@ pub enum Cmd {
     Run(commands::RunArgs),
     /// Make an object leave a running environment.
     Leave(commands::LeaveArgs),
+    /// Ask an agent to describe itself: class, method, model in use, trust factor, counters.
+    Describe(commands::DescribeArgs),
 }
 
 #[derive(Subcommand, Debug)]
@@ -79,6 +81,7 @@ pub fn main_entry() -> ExitCode {
             Cmd::Watch(a) => commands::watch(a).await,
             Cmd::Run(a) => commands::run_episodes(a).await,
             Cmd::Leave(a) => commands::leave(a).await,
+            Cmd::Describe(a) => commands::describe(a).await,
         }
     });
     match r {
