@@ -31,9 +31,9 @@ async fn python_reflection_and_health_clients_work_unchanged() {
     let agent = InProcessAgent::start(&["--env", &env.addr, "--class", "rotating-wall"]).await;
     let script = concat!(env!("CARGO_MANIFEST_DIR"), "/python/stock_clients.py");
     for (addr, service) in [(&env.addr, "paprl.v1.Environment"), (&agent.addr, "paprl.v1.ObjectAgent")] {
-        let (addr, service) = (addr.clone(), service.to_string());
+        let (addr, name) = (addr.clone(), service.to_string());
         let out =
-            tokio::task::spawn_blocking(move || Command::new("python3").arg(script).arg(&addr).arg(&service).output())
+            tokio::task::spawn_blocking(move || Command::new("python3").arg(script).arg(&addr).arg(&name).output())
                 .await
                 .unwrap()
                 .unwrap();

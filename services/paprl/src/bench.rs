@@ -178,21 +178,32 @@ async fn agent(b: AgentBench) -> anyhow::Result<()> {
     });
     let addr = rx.recv()?;
     let mut client = paprl_proto::v1::object_agent_client::ObjectAgentClient::connect(format!("http://{addr}")).await?;
-    // Interleaved, so both transports see the same machine load (timings here drift by ±15 %).
+    // Alternating blocks of 25 decisions per transport: both see the same machine load
+    // (timings here drift by ±15 %), and within a block the agent's buffers stay warm in the
+    // cache of the core that serves it, as they would in an agent process of its own.
+    const BLOCK: u64 = 25;
     let mut local = Vec::with_capacity(b.decisions as usize);
     let mut remote = Vec::with_capacity(b.decisions as usize);
-    for e in 0..b.decisions + 20 {
-        let req = DecideRequest { object_id: 0, episode: 2 * e, pre_state: pre_state(&mut rng) };
-        let t0 = Instant::now();
-        let _ = handle.lock().decide(&req).map_err(|e| anyhow::anyhow!(e.to_string()))?;
-        let t_local = t0.elapsed().as_secs_f64();
-        let req = DecideRequest { object_id: 0, episode: 2 * e + 1, pre_state: pre_state(&mut rng) };
-        let t0 = Instant::now();
-        client.decide(req).await?;
-        let t_remote = t0.elapsed().as_secs_f64();
-        if e >= 20 {
-            local.push(t_local);
-            remote.push(t_remote);
+    let mut episode = 0u64;
+    for block in 0..(b.decisions.div_ceil(BLOCK) + 1) {
+        let warm_up = block == 0;
+        for _ in 0..BLOCK {
+            let req = DecideRequest { object_id: 0, episode, pre_state: pre_state(&mut rng) };
+            episode += 1;
+            let t0 = Instant::now();
+            let _ = handle.lock().decide(&req).map_err(|e| anyhow::anyhow!(e.to_string()))?;
+            if !warm_up {
+                local.push(t0.elapsed().as_secs_f64());
+            }
+        }
+        for _ in 0..BLOCK {
+            let req = DecideRequest { object_id: 0, episode, pre_state: pre_state(&mut rng) };
+            episode += 1;
+            let t0 = Instant::now();
+            client.decide(req).await?;
+            if !warm_up {
+                remote.push(t0.elapsed().as_secs_f64());
+            }
         }
     }
     let _ = stop_tx.send(());

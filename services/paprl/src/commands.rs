@@ -258,7 +258,8 @@ pub async fn describe(a: DescribeArgs) -> anyhow::Result<()> {
     println!("decisions              {}", d.decisions);
     println!("episodes ended         {}", d.episodes_ended);
     println!("rejected EndEpisode    {}", d.rejected_end_episodes);
-    let names: Vec<String> = d.action_space.iter().map(|x| format!("{} {} [{}, {}]", x.name, x.unit, x.min, x.max)).collect();
+    let names: Vec<String> =
+        d.action_space.iter().map(|x| format!("{} {} [{}, {}]", x.name, x.unit, x.min, x.max)).collect();
     println!("attributes (last set)  {:?}", d.attributes);
     println!("action space           {}", names.join("; "));
     Ok(())

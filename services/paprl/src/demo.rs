@@ -130,7 +130,8 @@ async fn drive(
     // The same episodes with uniform-random agents, in-process (fast), as the baseline.
     let bar = indicatif::ProgressBar::hidden();
     let n = summary.results.len() as u64;
-    let random = crate::learn::run_curve(scene, paprl_agent::Method::Random, a.seed, n, &Default::default(), &bar).await?;
+    let random =
+        crate::learn::run_curve(scene, paprl_agent::Method::Random, a.seed, n, &Default::default(), &bar).await?;
     println!("\nlearning curve: mean reward per block, next to random agents on the same episodes\n");
     println!("{:>12}  {:>10}  {:>10}", "episodes", a.method.as_str(), "random");
     let block = (summary.results.len() / 10).max(1);
