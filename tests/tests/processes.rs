@@ -41,6 +41,24 @@ async fn start_agent(dir: &Path, name: &str, env: &str, at: &str, seed: u64) -> 
     a
 }
 
+/// An env process on `two-rotating` and one random agent process per wall, all joined.
+struct World {
+    env: Service,
+    a1: Service,
+    a2: Service,
+    c: environment_client::EnvironmentClient<tonic::transport::Channel>,
+    ids: Vec<u64>,
+}
+
+async fn two_agent_world(dir: &Path, env_flags: &[&str]) -> World {
+    let env = start_env(dir, env_flags).await;
+    let a1 = start_agent(dir, "a1", &env.addr, "7,14", 1).await;
+    let a2 = start_agent(dir, "a2", &env.addr, "12,8", 2).await;
+    let mut c = connect_env(&env.addr).await;
+    let ids = wait_objects(&mut c, 2).await;
+    World { env, a1, a2, c, ids }
+}
+
 async fn run(c: &mut environment_client::EnvironmentClient<tonic::transport::Channel>, n: u32) -> Vec<EpisodeResult> {
     let mut s = c.run_episodes(RunEpisodesRequest { episodes: n }).await.unwrap().into_inner();
     let mut out = Vec::new();
@@ -62,11 +80,7 @@ async fn wait_exit(s: &mut Service) -> std::process::ExitStatus {
 #[tokio::test(flavor = "multi_thread", worker_threads = 2)]
 async fn every_acting_object_gets_exactly_one_end_episode_per_episode() {
     let dir = tempfile::tempdir().unwrap();
-    let mut env = start_env(dir.path(), &[]).await;
-    let mut a1 = start_agent(dir.path(), "a1", &env.addr, "7,14", 1).await;
-    let mut a2 = start_agent(dir.path(), "a2", &env.addr, "12,8", 2).await;
-    let mut c = connect_env(&env.addr).await;
-    let ids = wait_objects(&mut c, 2).await;
+    let World { mut env, mut a1, mut a2, mut c, ids } = two_agent_world(dir.path(), &[]).await;
     let mut watch = c.watch_episodes(WatchEpisodesRequest {}).await.unwrap().into_inner();
 
     let results = run(&mut c, 100).await;
@@ -107,11 +121,7 @@ fn ids_in(r: &EpisodeResult) -> Vec<u64> {
 #[tokio::test(flavor = "multi_thread", worker_threads = 2)]
 async fn join_and_leave_between_episodes() {
     let dir = tempfile::tempdir().unwrap();
-    let mut env = start_env(dir.path(), &[]).await;
-    let mut a1 = start_agent(dir.path(), "a1", &env.addr, "7,14", 1).await;
-    let mut a2 = start_agent(dir.path(), "a2", &env.addr, "12,8", 2).await;
-    let mut c = connect_env(&env.addr).await;
-    let ids = wait_objects(&mut c, 2).await;
+    let World { mut env, mut a1, mut a2, mut c, ids } = two_agent_world(dir.path(), &[]).await;
     assert!(run(&mut c, 10).await.iter().all(|r| ids_in(r) == ids));
 
     // Leave: the object is gone from the next episode, and its agent is told and exits.
@@ -136,11 +146,8 @@ async fn join_and_leave_between_episodes() {
 #[tokio::test(flavor = "multi_thread", worker_threads = 2)]
 async fn an_agent_killed_mid_run_does_not_stop_the_world() {
     let dir = tempfile::tempdir().unwrap();
-    let mut env = start_env(dir.path(), &["--max-failures", "2", "--decide-timeout-ms", "500"]).await;
-    let mut a1 = start_agent(dir.path(), "a1", &env.addr, "7,14", 1).await;
-    let mut a2 = start_agent(dir.path(), "a2", &env.addr, "12,8", 2).await;
-    let mut c = connect_env(&env.addr).await;
-    let ids = wait_objects(&mut c, 2).await;
+    let World { mut env, mut a1, mut a2, mut c, ids } =
+        two_agent_world(dir.path(), &["--max-failures", "2", "--decide-timeout-ms", "500"]).await;
     let mut s = c.run_episodes(RunEpisodesRequest { episodes: 150 }).await.unwrap().into_inner();
     let mut results = Vec::new();
     while let Some(r) = tokio::time::timeout(TIMEOUT, s.next()).await.expect("the world stalled") {

@@ -313,8 +313,7 @@ impl Learner {
     }
 
     fn random_action(&self, rng: &mut rand_chacha::ChaCha8Rng) -> Vec<f64> {
-        let u: Vec<f64> = (0..ACTION_DIM).map(|_| rng.random::<f64>()).collect();
-        self.action_box.from_unit(&u)
+        self.action_box.sample(rng)
     }
 
     fn train(&mut self) -> Result<(), candle_core::Error> {

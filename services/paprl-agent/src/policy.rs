@@ -3,7 +3,6 @@
 //! the learning methods plug in behind the same trait.
 
 use paprl_core::{ActionBox, ClassName, seed};
-use rand::Rng;
 
 /// One observed interaction and its global reward.
 #[derive(Clone, Debug, PartialEq)]
@@ -64,8 +63,7 @@ impl RandomPolicy {
 impl Policy for RandomPolicy {
     fn act(&mut self, episode: u64, _pre_state: &[f64]) -> Decision {
         let mut rng = seed::rng(self.seed, seed::stream::AGENT_POLICY, episode);
-        let u: Vec<f64> = (0..self.action_box.len()).map(|_| rng.random::<f64>()).collect();
-        Decision { action: self.action_box.from_unit(&u), model_in_use: "random".into(), trust_factor: 0.0 }
+        Decision { action: self.action_box.sample(&mut rng), model_in_use: "random".into(), trust_factor: 0.0 }
     }
 
     fn method(&self) -> &'static str {

@@ -123,6 +123,11 @@ impl ActionBox {
         self.dims.iter().map(|d| 0.5 * (d.min + d.max)).collect()
     }
 
+    /// A uniform draw from the box (one `f64` from `rng` per dimension, in order).
+    pub fn sample(&self, rng: &mut impl rand::Rng) -> Vec<f64> {
+        self.dims.iter().map(|d| d.min + rng.random::<f64>() * (d.max - d.min)).collect()
+    }
+
     /// Maps `u ∈ [0, 1]^n` to the box.
     pub fn from_unit(&self, u: &[f64]) -> Vec<f64> {
         self.dims.iter().zip(u).map(|(d, &u)| d.min + u * (d.max - d.min)).collect()

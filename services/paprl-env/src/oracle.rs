@@ -9,7 +9,6 @@
 //! actions from the episode start.
 
 use paprl_core::seed;
-use rand::Rng;
 use rand_chacha::ChaCha8Rng;
 use rapier2d::prelude::PhysicsPipeline;
 
@@ -27,9 +26,7 @@ pub struct Found {
 }
 
 fn random_action(template: &Template, index: usize, rng: &mut ChaCha8Rng) -> Vec<f64> {
-    let b = template.objects[index].class.action_box();
-    let u: Vec<f64> = (0..b.len()).map(|_| rng.random::<f64>()).collect();
-    b.from_unit(&u)
+    template.objects[index].class.action_box().sample(rng)
 }
 
 /// Branching factor per decision level for a budget of whole episodes.

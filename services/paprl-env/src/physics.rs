@@ -687,9 +687,7 @@ mod tests {
     }
 
     fn random_action(t: &Template, k: usize, rng: &mut rand_chacha::ChaCha8Rng) -> Vec<f64> {
-        let b = t.objects[k].class.action_box();
-        let u: Vec<f64> = (0..b.len()).map(|_| rng.random::<f64>()).collect();
-        b.from_unit(&u)
+        t.objects[k].class.action_box().sample(rng)
     }
 
     /// Runs with a trace, fast path on or off, with actions from `seed`.

@@ -78,9 +78,7 @@ fn physics(b: PhysicsBench) -> anyhow::Result<()> {
                 let draw = BallDraw::for_episode(&scene, b.seed, e);
                 let mut rng = seed::rng(b.seed, seed::stream::ORACLE, e);
                 let o = run_episode(&template, &draw, &mut pipeline, |k, _| {
-                    let bx = template.objects[k].class.action_box();
-                    let u: Vec<f64> = (0..bx.len()).map(|_| rng.random::<f64>()).collect();
-                    Some(bx.from_unit(&u))
+                    Some(template.objects[k].class.action_box().sample(&mut rng))
                 });
                 steps += u64::from(o.steps);
                 free += u64::from(o.free_steps);
