@@ -137,3 +137,30 @@ fn refused_requests_leave_the_models_untouched() {
     assert_eq!(d.model_in_use, "own");
     assert!(d.trust_factor > 0.0 && d.trust_factor <= 1.0);
 }
+
+#[test]
+fn a_class_model_file_is_inherited_as_c_q() {
+    let dir = tempfile::tempdir().unwrap();
+    let mut source =
+        Agent::new(ClassName::RotatingWall, learner(11)).with_state_dir(dir.path().to_path_buf(), 1000).unwrap();
+    source.set_object_id(1);
+    drive(&mut source, 0..30);
+    source.checkpoint().unwrap();
+    let cfg = LearnConfig {
+        class_model: Some(Agent::checkpoint_path(dir.path())),
+        candidates: 300,
+        ..LearnConfig::default()
+    };
+    let heir = Learner::new(ClassName::RotatingWall, false, 12, cfg).unwrap();
+    assert_eq!(heir.model_in_use(), "class", "an object with an inherited c.Q starts on it");
+    // c.Q is exactly the source's o.Q: same tensors under the reward model's names.
+    let src: Vec<_> =
+        weights(&source).into_iter().filter(|t| t.name.starts_with("q.") && !t.name.contains("adam")).collect();
+    let got: Vec<_> = heir.export_q().unwrap();
+    assert_eq!(src, got);
+    // A model of another architecture is refused with a message naming it.
+    let wide =
+        LearnConfig { class_model: Some(Agent::checkpoint_path(dir.path())), hidden: 32, ..LearnConfig::default() };
+    let e = Learner::new(ClassName::RotatingWall, false, 12, wide).err().unwrap();
+    assert!(e.contains("architecture") && e.contains("shape"), "{e}");
+}
