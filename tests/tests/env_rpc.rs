@@ -204,3 +204,24 @@ async fn reflection_lists_the_services_on_env_and_agent() {
     agent.stop().await;
     env.stop().await;
 }
+
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn autorun_plays_episodes_while_objects_are_joined() {
+    let env = InProcessEnv::start(&["--scene", "single-rotating", "--autorun"]).await;
+    let mut c = env.client().await;
+    let mut watch = c.watch_episodes(WatchEpisodesRequest {}).await.unwrap().into_inner();
+    expect(c.run_episodes(RunEpisodesRequest { episodes: 1 }).await, Code::FailedPrecondition, "--autorun");
+    assert_eq!(c.get_scene(GetSceneRequest {}).await.unwrap().into_inner().next_episode, 0, "ran with nothing joined");
+    let agent = InProcessAgent::start(&["--env", &env.addr, "--class", "rotating-wall"]).await;
+    let mut last = None;
+    for _ in 0..5 {
+        let w = tokio::time::timeout(TIMEOUT, watch.next()).await.unwrap().unwrap().unwrap();
+        let r = w.result.unwrap();
+        if let Some(prev) = last {
+            assert!(r.episode > prev);
+        }
+        last = Some(r.episode);
+    }
+    agent.stop().await;
+    env.stop().await;
+}
