@@ -1,7 +1,8 @@
 //! The `paprl` command line: `demo` (the whole system as local processes), `oracle`, `bench`,
-//! `serve env|agent` (the same `run()` the thin `paprl-env` / `paprl-agent` binaries call, so
-//! `paprl` can start every process of a world from itself), and small clients of a running
-//! environment (`objects`, `watch`, `run`, `leave`).
+//! `learn` (learning curves in one process), `serve env|agent|registry` (the same `run()` the
+//! thin `paprl-env` / `paprl-agent` / `paprl-registry` binaries call, so `paprl` can start every
+//! process of a world from itself), and small clients of a running world (`objects`, `watch`,
+//! `run`, `leave`, `describe`).
 
 pub mod bench;
 pub mod commands;
@@ -56,6 +57,7 @@ pub enum Cmd {
 pub enum ServeCmd {
     Env(paprl_env::EnvArgs),
     Agent(paprl_agent::AgentArgs),
+    Registry(paprl_registry::RegistryArgs),
 }
 
 /// The whole `paprl` process; the `paprl` binary and the test harness binary both call it.
@@ -73,6 +75,7 @@ pub fn main_entry() -> ExitCode {
         match cli.cmd {
             Cmd::Serve { what: ServeCmd::Env(a) } => paprl_env::main_with(a).await,
             Cmd::Serve { what: ServeCmd::Agent(a) } => paprl_agent::main_with(a).await,
+            Cmd::Serve { what: ServeCmd::Registry(a) } => paprl_registry::main_with(a).await,
             Cmd::Demo(a) => demo::run(a).await,
             Cmd::Oracle(a) => commands::oracle(a).await,
             Cmd::Learn(a) => learn::run(a).await,

@@ -1,0 +1,191 @@
+//! The `ClassRegistry` gRPC service: versioned class models. Reads are open; `PutModel` needs
+//! `authorization: Bearer <token>` when the registry has a token. A refused upload leaves the
+//! registry unchanged.
+
+use std::collections::{BTreeMap, HashMap};
+use std::pin::Pin;
+use std::sync::Arc;
+
+use futures::Stream;
+use paprl_proto::v1::class_registry_server::ClassRegistry;
+use paprl_proto::v1::*;
+use tokio::sync::{Mutex, broadcast};
+use tonic::{Request, Response, Status};
+
+use crate::store::{INFO_KEY, Line, ModelStore, StoredInfo};
+use crate::validate;
+
+pub struct RegistryService {
+    store: ModelStore,
+    index: Mutex<BTreeMap<Line, Vec<ModelInfo>>>,
+    token: Option<String>,
+    max_upload_bytes: usize,
+    events: broadcast::Sender<ModelInfo>,
+}
+
+fn now_ms() -> u64 {
+    std::time::SystemTime::now().duration_since(std::time::UNIX_EPOCH).map_or(0, |d| d.as_millis() as u64)
+}
+
+fn check_class_kind(class: &str, kind: &str) -> Result<(), Status> {
+    if class.is_empty() {
+        return Err(Status::invalid_argument("class_name is required; expected one of: rotating-wall, arc-wall"));
+    }
+    class.parse::<paprl_core::ClassName>().map_err(|e| Status::invalid_argument(format!("class_name: {e}")))?;
+    if !validate::KINDS.contains(&kind) {
+        return Err(Status::invalid_argument(format!("kind = {kind:?}; expected \"reward\" or \"transition\"")));
+    }
+    Ok(())
+}
+
+impl RegistryService {
+    pub async fn open(store: ModelStore, token: Option<String>, max_upload_bytes: usize) -> anyhow::Result<Self> {
+        let index = store.load_index().await?;
+        let versions: usize = index.values().map(Vec::len).sum();
+        tracing::info!(store = store.describe(), lines = index.len(), versions, "registry index loaded");
+        let (events, _) = broadcast::channel(256);
+        Ok(RegistryService {
+            store,
+            index: Mutex::new(index),
+            token: token.filter(|t| !t.is_empty()),
+            max_upload_bytes,
+            events,
+        })
+    }
+
+    fn authorise<T>(&self, req: &Request<T>) -> Result<(), Status> {
+        let Some(token) = &self.token else { return Ok(()) };
+        let given = req.metadata().get("authorization").and_then(|v| v.to_str().ok());
+        match given {
+            Some(v) if v.strip_prefix("Bearer ") == Some(token.as_str()) => Ok(()),
+            Some(_) => Err(Status::unauthenticated("authorization: the bearer token is not this registry's")),
+            None => Err(Status::unauthenticated("PutModel needs metadata authorization: Bearer <token> (--token)")),
+        }
+    }
+}
+
+type BoxStream<T> = Pin<Box<dyn Stream<Item = Result<T, Status>> + Send + 'static>>;
+
+#[tonic::async_trait]
+impl ClassRegistry for RegistryService {
+    async fn list_classes(&self, _: Request<ListClassesRequest>) -> Result<Response<ListClassesResponse>, Status> {
+        let index = self.index.lock().await;
+        let mut by_class: BTreeMap<String, Vec<ModelInfo>> = BTreeMap::new();
+        for ((class, _), versions) in index.iter() {
+            if let Some(latest) = versions.last() {
+                by_class.entry(class.clone()).or_default().push(latest.clone());
+            }
+        }
+        let classes = by_class.into_iter().map(|(class_name, latest)| ClassSummary { class_name, latest }).collect();
+        Ok(Response::new(ListClassesResponse { classes }))
+    }
+
+    async fn get_model(&self, request: Request<GetModelRequest>) -> Result<Response<GetModelResponse>, Status> {
+        let r = request.into_inner();
+        check_class_kind(&r.class_name, &r.kind)?;
+        let info = {
+            let index = self.index.lock().await;
+            let versions = index.get(&(r.class_name.clone(), r.kind.clone()));
+            let found = match (versions, r.version) {
+                (Some(v), 0) => v.last(),
+                (Some(v), n) => v.iter().find(|i| i.version == n),
+                (None, _) => None,
+            };
+            found.cloned().ok_or_else(|| {
+                let have = versions.map_or(0, |v| v.len());
+                Status::not_found(format!(
+                    "no {} model of class {} at version {} ({have} versions stored)",
+                    r.kind,
+                    r.class_name,
+                    if r.version == 0 { "latest".to_string() } else { r.version.to_string() }
+                ))
+            })?
+        };
+        let weights = self
+            .store
+            .get(&info.class_name, &info.kind, info.version)
+            .await
+            .map_err(|e| Status::unavailable(e.to_string()))?;
+        Ok(Response::new(GetModelResponse { info: Some(info), weights }))
+    }
+
+    async fn put_model(&self, request: Request<PutModelRequest>) -> Result<Response<PutModelResponse>, Status> {
+        self.authorise(&request)?;
+        let r = request.into_inner();
+        let Some(mut info) = r.info else {
+            return Err(Status::invalid_argument("info is required (class_name, kind, metadata_json)"));
+        };
+        if r.weights.len() > self.max_upload_bytes {
+            return Err(Status::resource_exhausted(format!(
+                "weights are {} bytes; at most {} (--max-upload-bytes)",
+                r.weights.len(),
+                self.max_upload_bytes
+            )));
+        }
+        check_class_kind(&info.class_name, &info.kind)?;
+        if info.version != 0 {
+            return Err(Status::invalid_argument(format!(
+                "info.version = {}; the registry assigns versions, send 0",
+                info.version
+            )));
+        }
+        for (field, v) in [("info.trust_factor", info.trust_factor), ("info.loss", info.loss)] {
+            if !v.is_finite() {
+                return Err(Status::invalid_argument(format!("{field} = {v} is not finite")));
+            }
+        }
+        validate::validate(&info.class_name, &info.kind, &info.metadata_json, &r.weights)
+            .map_err(Status::invalid_argument)?;
+
+        // One writer at a time: versions are dense and assigned in acknowledgement order.
+        let mut index = self.index.lock().await;
+        let line = (info.class_name.clone(), info.kind.clone());
+        info.version = index.get(&line).and_then(|v| v.last()).map_or(1, |i| i.version + 1);
+        info.created_unix_ms = now_ms();
+        info.size_bytes = r.weights.len() as u64;
+        // Re-encode with the info in the metadata, keeping the validated tensors as they are.
+        let st =
+            safetensors::SafeTensors::deserialize(&r.weights).map_err(|e| Status::invalid_argument(e.to_string()))?;
+        let mut meta = HashMap::new();
+        meta.insert(
+            INFO_KEY.to_string(),
+            serde_json::to_string(&StoredInfo::from(&info)).map_err(|e| Status::internal(e.to_string()))?,
+        );
+        let bytes = safetensors::serialize(st.tensors(), Some(meta)).map_err(|e| Status::internal(e.to_string()))?;
+        self.store.put(&info, bytes).await.map_err(|e| Status::unavailable(format!("store: {e}")))?;
+        index.entry(line).or_default().push(info.clone());
+        drop(index);
+        tracing::info!(class = %info.class_name, kind = %info.kind, version = info.version, producer = info.producer_object_id, "model stored");
+        let _ = self.events.send(info.clone());
+        Ok(Response::new(PutModelResponse { info: Some(info) }))
+    }
+
+    type WatchModelsStream = BoxStream<ModelInfo>;
+
+    async fn watch_models(
+        &self,
+        request: Request<WatchModelsRequest>,
+    ) -> Result<Response<Self::WatchModelsStream>, Status> {
+        let class = request.into_inner().class_name;
+        if !class.is_empty() {
+            class.parse::<paprl_core::ClassName>().map_err(|e| Status::invalid_argument(format!("class_name: {e}")))?;
+        }
+        let rx = self.events.subscribe();
+        let stream = futures::stream::unfold(rx, move |mut rx| {
+            let class = class.clone();
+            async move {
+                loop {
+                    match rx.recv().await {
+                        Ok(info) if class.is_empty() || info.class_name == class => return Some((Ok(info), rx)),
+                        Ok(_) | Err(broadcast::error::RecvError::Lagged(_)) => continue,
+                        Err(broadcast::error::RecvError::Closed) => return None,
+                    }
+                }
+            }
+        });
+        Ok(Response::new(Box::pin(stream)))
+    }
+}
+
+/// Shared so a process can hold the service and serve it.
+pub type Shared = Arc<RegistryService>;

@@ -1,0 +1,157 @@
+//! Where class models live: an `object_store` store (a local directory by default, any
+//! S3-compatible URL in a larger deployment) holding one safetensors object per version at
+//! `models/{class}/{kind}/v{version:012}.safetensors`, its `ModelInfo` in the file's metadata.
+//!
+//! Writes are whole-object puts with `PutMode::Create`: a reader never sees a partial model
+//! (object_store stages local files and renames them; S3 puts are atomic), an acknowledged
+//! version is never overwritten, and the local store fsyncs before it acknowledges. The index of
+//! versions is rebuilt from the store at start-up, so a restart keeps every version.
+
+use std::collections::BTreeMap;
+use std::sync::Arc;
+
+use futures::TryStreamExt;
+use object_store::local::LocalFileSystem;
+use object_store::path::Path;
+use object_store::{ObjectStore, ObjectStoreExt, PutMode, PutPayload};
+use paprl_proto::v1::ModelInfo;
+
+#[derive(Debug, thiserror::Error)]
+pub enum StoreError {
+    #[error("store {0}: {1}")]
+    Open(String, String),
+    #[error("store: {0}")]
+    Backend(#[from] object_store::Error),
+    #[error("stored object {0} is corrupt: {1}")]
+    Corrupt(String, String),
+}
+
+/// Key of a model line: (class, kind).
+pub type Line = (String, String);
+
+pub struct ModelStore {
+    store: Arc<dyn ObjectStore>,
+    describe: String,
+}
+
+/// The metadata key holding the `ModelInfo` JSON in every stored file.
+pub const INFO_KEY: &str = "paprl.model_info";
+
+pub fn object_path(class: &str, kind: &str, version: u64) -> Path {
+    Path::from(format!("models/{class}/{kind}/v{version:012}.safetensors"))
+}
+
+impl ModelStore {
+    /// A directory path or `file://…` opens a local store (created if missing); other URLs
+    /// (`s3://bucket/prefix`, …) go through `object_store::parse_url`.
+    pub fn open(location: &str) -> Result<ModelStore, StoreError> {
+        let err = |e: String| StoreError::Open(location.to_string(), e);
+        let dir = match location.strip_prefix("file://") {
+            Some(p) => Some(std::path::PathBuf::from(p)),
+            None if !location.contains("://") => Some(std::path::PathBuf::from(location)),
+            None => None,
+        };
+        if let Some(dir) = dir {
+            std::fs::create_dir_all(&dir).map_err(|e| err(e.to_string()))?;
+            let fs = LocalFileSystem::new_with_prefix(&dir).map_err(|e| err(e.to_string()))?.with_fsync(true);
+            return Ok(ModelStore { store: Arc::new(fs), describe: dir.display().to_string() });
+        }
+        let url = url::Url::parse(location).map_err(|e| err(e.to_string()))?;
+        let (store, prefix) = object_store::parse_url(&url).map_err(|e| err(e.to_string()))?;
+        if !prefix.as_ref().is_empty() {
+            let s: Arc<dyn ObjectStore> = Arc::new(object_store::prefix::PrefixStore::new(store, prefix));
+            return Ok(ModelStore { store: s, describe: location.to_string() });
+        }
+        Ok(ModelStore { store: Arc::from(store), describe: location.to_string() })
+    }
+
+    pub fn describe(&self) -> &str {
+        &self.describe
+    }
+
+    /// Every stored version, by line, in version order.
+    pub async fn load_index(&self) -> Result<BTreeMap<Line, Vec<ModelInfo>>, StoreError> {
+        let prefix = Path::from("models");
+        let metas: Vec<_> = self.store.list(Some(&prefix)).try_collect().await?;
+        let mut index: BTreeMap<Line, Vec<ModelInfo>> = BTreeMap::new();
+        for meta in metas {
+            if !meta.location.as_ref().ends_with(".safetensors") {
+                continue; // staging files of an interrupted local put
+            }
+            let bytes = self.store.get(&meta.location).await?.bytes().await?;
+            let info = info_of(&bytes).map_err(|e| StoreError::Corrupt(meta.location.to_string(), e))?;
+            index.entry((info.class_name.clone(), info.kind.clone())).or_default().push(info);
+        }
+        for v in index.values_mut() {
+            v.sort_by_key(|i| i.version);
+        }
+        Ok(index)
+    }
+
+    /// Stores a new version; fails if that version exists (it never overwrites).
+    pub async fn put(&self, info: &ModelInfo, bytes: Vec<u8>) -> Result<(), StoreError> {
+        let path = object_path(&info.class_name, &info.kind, info.version);
+        self.store.put_opts(&path, PutPayload::from(bytes), PutMode::Create.into()).await?;
+        Ok(())
+    }
+
+    pub async fn get(&self, class: &str, kind: &str, version: u64) -> Result<Vec<u8>, StoreError> {
+        let path = object_path(class, kind, version);
+        Ok(self.store.get(&path).await?.bytes().await?.to_vec())
+    }
+}
+
+/// The `ModelInfo` a stored file carries in its metadata.
+pub fn info_of(bytes: &[u8]) -> Result<ModelInfo, String> {
+    let (_, header) = safetensors::SafeTensors::read_metadata(bytes).map_err(|e| e.to_string())?;
+    let meta = header.metadata().clone().unwrap_or_default();
+    let json = meta.get(INFO_KEY).ok_or("no model info in its metadata")?;
+    let v: StoredInfo = serde_json::from_str(json).map_err(|e| e.to_string())?;
+    Ok(v.into())
+}
+
+/// `ModelInfo` as JSON in the file (prost messages are not serde types).
+#[derive(serde::Serialize, serde::Deserialize)]
+pub struct StoredInfo {
+    pub class_name: String,
+    pub kind: String,
+    pub version: u64,
+    pub metadata_json: String,
+    pub created_unix_ms: u64,
+    pub producer_object_id: u64,
+    pub trust_factor: f64,
+    pub loss: f64,
+    pub size_bytes: u64,
+}
+
+impl From<StoredInfo> for ModelInfo {
+    fn from(s: StoredInfo) -> ModelInfo {
+        ModelInfo {
+            class_name: s.class_name,
+            kind: s.kind,
+            version: s.version,
+            metadata_json: s.metadata_json,
+            created_unix_ms: s.created_unix_ms,
+            producer_object_id: s.producer_object_id,
+            trust_factor: s.trust_factor,
+            loss: s.loss,
+            size_bytes: s.size_bytes,
+        }
+    }
+}
+
+impl From<&ModelInfo> for StoredInfo {
+    fn from(s: &ModelInfo) -> StoredInfo {
+        StoredInfo {
+            class_name: s.class_name.clone(),
+            kind: s.kind.clone(),
+            version: s.version,
+            metadata_json: s.metadata_json.clone(),
+            created_unix_ms: s.created_unix_ms,
+            producer_object_id: s.producer_object_id,
+            trust_factor: s.trust_factor,
+            loss: s.loss,
+            size_bytes: s.size_bytes,
+        }
+    }
+}
