@@ -118,3 +118,43 @@ pub async fn wait_objects(env: &mut EnvironmentClient<Channel>, n: usize) -> Vec
     })
     .await
 }
+
+/// A class registry running in this process.
+pub struct InProcessRegistry {
+    pub addr: String,
+    stop: Option<oneshot::Sender<()>>,
+    task: Option<JoinHandle<anyhow::Result<()>>>,
+}
+
+impl InProcessRegistry {
+    /// Starts `paprl-registry` with these flags on `listener` (or 127.0.0.1:0).
+    pub async fn start_on(listener: Option<tokio::net::TcpListener>, flags: &[&str]) -> InProcessRegistry {
+        let mut argv = vec!["paprl-registry"];
+        argv.extend_from_slice(flags);
+        let args = paprl_registry::RegistryArgs::try_parse_from(argv).expect("registry flags");
+        let listener = match listener {
+            Some(l) => l,
+            None => paprl_core::server::bind("127.0.0.1:0", None).await.expect("bind").0,
+        };
+        let addr = listener.local_addr().expect("bound").to_string();
+        let (tx, rx) = oneshot::channel();
+        let task = tokio::spawn(paprl_registry::run(listener, args, async move {
+            let _ = rx.await;
+        }));
+        launch::wait_healthy(&addr, "paprl.v1.ClassRegistry", TIMEOUT).await.expect("registry healthy");
+        InProcessRegistry { addr, stop: Some(tx), task: Some(task) }
+    }
+
+    pub async fn start(flags: &[&str]) -> InProcessRegistry {
+        Self::start_on(None, flags).await
+    }
+
+    pub async fn stop(mut self) {
+        if let Some(tx) = self.stop.take() {
+            let _ = tx.send(());
+        }
+        if let Some(t) = self.task.take() {
+            let _ = tokio::time::timeout(TIMEOUT, t).await.expect("registry stops in time");
+        }
+    }
+}

@@ -39,39 +39,13 @@ async fn connect(addr: &str) -> ClassRegistryClient<Channel> {
     ClassRegistryClient::connect(format!("http://{addr}")).await.unwrap()
 }
 
-struct Registry {
-    addr: String,
-    stop: tokio::sync::oneshot::Sender<()>,
-    task: tokio::task::JoinHandle<anyhow::Result<()>>,
-}
-
-async fn start(store: &Path, token: Option<&str>) -> Registry {
-    let mut argv = vec![
-        "paprl-registry".to_string(),
-        "--store".into(),
-        store.display().to_string(),
-        "--max-upload-bytes".into(),
-        "200000".into(),
-    ];
+async fn start(store: &Path, token: Option<&str>) -> InProcessRegistry {
+    let store = store.display().to_string();
+    let mut flags = vec!["--store", store.as_str(), "--max-upload-bytes", "200000"];
     if let Some(t) = token {
-        argv.extend(["--token".to_string(), t.to_string()]);
+        flags.extend(["--token", t]);
     }
-    let args = <paprl_registry::RegistryArgs as clap::Parser>::try_parse_from(argv).unwrap();
-    let (listener, local) = paprl_core::server::bind("127.0.0.1:0", None).await.unwrap();
-    let (stop, rx) = tokio::sync::oneshot::channel();
-    let task = tokio::spawn(paprl_registry::run(listener, args, async move {
-        let _ = rx.await;
-    }));
-    let addr = local.to_string();
-    launch::wait_healthy(&addr, "paprl.v1.ClassRegistry", TIMEOUT).await.unwrap();
-    Registry { addr, stop, task }
-}
-
-impl Registry {
-    async fn stop(self) {
-        let _ = self.stop.send(());
-        tokio::time::timeout(TIMEOUT, self.task).await.unwrap().unwrap().unwrap();
-    }
+    InProcessRegistry::start(&flags).await
 }
 
 async fn latest_versions(c: &mut ClassRegistryClient<Channel>) -> Vec<(String, String, u64)> {

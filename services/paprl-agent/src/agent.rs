@@ -39,6 +39,8 @@ pub struct Agent {
     class: ClassName,
     /// Where checkpoints go, and every how many ended episodes.
     checkpoints: Option<(std::path::PathBuf, u64)>,
+    /// Where class-model publications go: (queue, min episodes, every how many episodes).
+    publisher: Option<(tokio::sync::mpsc::UnboundedSender<crate::learner::Publication>, u64, u64)>,
     policy: Box<dyn Policy>,
     object_id: u64,
     pending: BTreeMap<u64, (Vec<f64>, Vec<f64>)>,
@@ -55,6 +57,7 @@ impl Agent {
         Agent {
             class,
             checkpoints: None,
+            publisher: None,
             policy,
             object_id: 0,
             pending: BTreeMap::new(),
@@ -143,6 +146,27 @@ impl Agent {
         self.policy.as_ref()
     }
 
+    pub fn policy_mut(&mut self) -> &mut dyn Policy {
+        self.policy.as_mut()
+    }
+
+    /// Offers the class a new model every `every` ended episodes once `after` were learned
+    /// (only when the own model's trust factor is at least the class model's).
+    pub fn publish_to(
+        &mut self,
+        queue: tokio::sync::mpsc::UnboundedSender<crate::learner::Publication>,
+        after: u64,
+        every: u64,
+    ) {
+        self.publisher = Some((queue, after, every.max(1)));
+    }
+
+    /// The publication due now regardless of the cadence (when the object leaves).
+    pub fn final_publication(&self) -> Option<crate::learner::Publication> {
+        let (_, after, _) = self.publisher.as_ref()?;
+        self.policy.as_learner()?.publication(*after)
+    }
+
     /// The id the environment gave this object (0 before it joined).
     pub fn set_object_id(&mut self, id: u64) {
         self.object_id = id;
@@ -197,6 +221,13 @@ impl Agent {
         self.episodes_ended += 1;
         self.model_in_use = self.policy.model_in_use();
         self.trust_factor = self.policy.trust_factor_now();
+        if let Some((queue, after, every)) = &self.publisher {
+            if self.episodes_ended % every == 0 {
+                if let Some(p) = self.policy.as_learner().and_then(|l| l.publication(*after)) {
+                    let _ = queue.send(p);
+                }
+            }
+        }
         if let Some((_, every)) = &self.checkpoints {
             if self.episodes_ended % every == 0 {
                 if let Err(e) = self.checkpoint() {
@@ -231,13 +262,16 @@ impl Agent {
     }
 
     pub fn describe(&self) -> DescribeResponse {
+        // Before the first decision, say which model the policy will use.
+        let model_in_use =
+            if self.model_in_use.is_empty() { self.policy.model_in_use() } else { self.model_in_use.clone() };
         DescribeResponse {
             object_id: self.object_id,
             class_name: self.class.as_str().into(),
             method: self.policy.method().into(),
             attributes: self.last_action.clone(),
             action_space: self.class.action_box().to_proto(),
-            model_in_use: self.model_in_use.clone(),
+            model_in_use,
             trust_factor: self.trust_factor,
             model_switches: self.policy.switches(),
             decisions: self.decisions,
@@ -245,6 +279,7 @@ impl Agent {
             rejected_end_episodes: self.rejected_end_episodes,
             schema: Some(paprl_core::features::schema()),
             endpoint: String::new(),
+            class_model: self.policy.class_model(),
         }
     }
 }

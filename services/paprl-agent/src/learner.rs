@@ -187,6 +187,18 @@ impl InUse {
     }
 }
 
+/// A class model this object offers its class.
+#[derive(Clone, Debug)]
+pub struct Publication {
+    pub reward: Vec<NamedTensor>,
+    pub transition: Vec<NamedTensor>,
+    pub hidden: usize,
+    pub trust_factor: f64,
+    pub loss_reward: f64,
+    pub loss_transition: f64,
+    pub episodes: u64,
+}
+
 /// The counters and small state a checkpoint carries besides tensors.
 #[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
 pub struct LearnerMeta {
@@ -198,6 +210,8 @@ pub struct LearnerMeta {
     pub updates: u64,
     pub in_use: InUse,
     pub window: Vec<f64>,
+    #[serde(default)]
+    pub other_window: Vec<f64>,
     pub switches: u32,
     pub class_model_source: String,
     pub replay_next: usize,
@@ -222,6 +236,8 @@ pub struct Learner {
     class_model_source: String,
     in_use: InUse,
     window: VecDeque<f64>,
+    /// The same errors for the model not in use.
+    other_window: VecDeque<f64>,
     switches: u32,
     replay: Replay,
     learned: u64,
@@ -272,6 +288,7 @@ impl Learner {
             class_model_source: source,
             in_use,
             window: VecDeque::new(),
+            other_window: VecDeque::new(),
             switches: 0,
             learned: 0,
             updates: 0,
@@ -374,6 +391,7 @@ impl Learner {
             updates: self.updates,
             in_use: self.in_use,
             window: self.window.iter().copied().collect(),
+            other_window: self.other_window.iter().copied().collect(),
             switches: self.switches,
             class_model_source: self.class_model_source.clone(),
             replay_next: self.replay.next,
@@ -454,9 +472,77 @@ impl Learner {
         self.updates = meta.updates;
         self.in_use = meta.in_use;
         self.window = meta.window.iter().copied().collect();
+        self.other_window = meta.other_window.iter().copied().collect();
         self.switches = meta.switches;
         self.class_model_source = meta.class_model_source.clone();
         self.last_loss = (meta.last_loss_transition, meta.last_loss_reward);
+        Ok(())
+    }
+
+    /// Trust factors `(own, class)` over the current windows.
+    pub fn trust_factors(&self) -> (f64, f64) {
+        let tf = |w: &VecDeque<f64>| 1.0 / (1.0 + w.iter().sum::<f64>());
+        match self.in_use {
+            InUse::Own => (tf(&self.window), tf(&self.other_window)),
+            InUse::Class => (tf(&self.other_window), tf(&self.window)),
+        }
+    }
+
+    /// What this object would publish for its class: its own reward model (`q.*`) and its
+    /// transition model (`transition.*`), or `None` when it must not — too few episodes, or a
+    /// trust factor below the class model's (a fresh model never becomes what the class hands on).
+    pub fn publication(&self, min_episodes: u64) -> Option<Publication> {
+        if self.dqn || self.learned < min_episodes || self.window.len() + self.other_window.len() == 0 {
+            return None;
+        }
+        let (own, class) = self.trust_factors();
+        if own < class {
+            return None;
+        }
+        let q = self.own_q.export("q.", false).ok()?;
+        let transition = self.transition.export("transition.", false).ok()?;
+        Some(Publication {
+            reward: q,
+            transition,
+            hidden: self.cfg.hidden,
+            trust_factor: own,
+            loss_reward: f64::from(self.last_loss.1.unwrap_or(f32::NAN)),
+            loss_transition: f64::from(self.last_loss.0.unwrap_or(f32::NAN)),
+            episodes: self.learned,
+        })
+    }
+
+    /// Makes `tensors` (`q.*`, a class reward model) this object's c.Q. Before the first
+    /// episode the object then starts on it (it inherited); later it becomes the alternative.
+    pub fn inherit_reward(&mut self, tensors: &HashMap<String, NamedTensor>, source: &str) -> Result<(), String> {
+        if self.dqn {
+            return Err("dqn agents inherit nothing (PHYRE's baseline has no class model)".into());
+        }
+        let mut q =
+            Mlp::new(self.class_q.arch.clone(), self.cfg.lr, &mut seed::rng(0, 0, 0)).map_err(|e| e.to_string())?;
+        q.import("q.", tensors, false).map_err(|e| {
+            format!("cannot inherit {source}: {e} (this object's reward model is {:?})", self.class_q.arch)
+        })?;
+        self.class_q = q;
+        self.class_model_source = source.to_string();
+        if self.learned == 0 {
+            self.in_use = InUse::Class;
+        }
+        Ok(())
+    }
+
+    /// Plugs a class transition model (`transition.*`) in as this object's own, which keeps
+    /// learning online from there (PaP-offline when it was pretrained).
+    pub fn inherit_transition(&mut self, tensors: &HashMap<String, NamedTensor>, source: &str) -> Result<(), String> {
+        if self.dqn {
+            return Err("dqn agents have no transition model".into());
+        }
+        let mut t =
+            Mlp::new(self.transition.arch.clone(), self.cfg.lr, &mut seed::rng(0, 0, 0)).map_err(|e| e.to_string())?;
+        t.import("transition.", tensors, false).map_err(|e| {
+            format!("cannot inherit {source}: {e} (this object's transition model is {:?})", self.transition.arch)
+        })?;
+        self.transition = t;
         Ok(())
     }
 
@@ -515,11 +601,19 @@ impl Policy for Learner {
             while self.window.len() > self.cfg.trust_window {
                 self.window.pop_front();
             }
+            // The other model's errors too: publishing compares the two trust factors.
+            self.score(&pre, &a, !use_own);
+            let err = (t.reward - f64::from(self.q[0])).abs();
+            self.other_window.push_back(if err.is_finite() { err } else { 1.0 });
+            while self.other_window.len() > self.cfg.trust_window {
+                self.other_window.pop_front();
+            }
             if self.window.len() >= self.cfg.trust_window && self.trust_factor() <= self.cfg.trust_threshold {
                 let from = self.in_use;
                 self.in_use = if from == InUse::Own { InUse::Class } else { InUse::Own };
                 self.switches += 1;
                 self.window.clear();
+                self.other_window.clear();
                 tracing::info!(
                     from = from.as_str(),
                     to = self.in_use.as_str(),
@@ -549,6 +643,10 @@ impl Policy for Learner {
 
     fn switches(&self) -> u32 {
         self.switches
+    }
+
+    fn class_model(&self) -> String {
+        if self.dqn { String::new() } else { self.class_model_source.clone() }
     }
 
     fn as_learner(&self) -> Option<&Learner> {

@@ -7,6 +7,7 @@ pub mod checkpoint;
 pub mod learner;
 pub mod model;
 pub mod policy;
+pub mod registry_client;
 pub mod server;
 pub mod service;
 

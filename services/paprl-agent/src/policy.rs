@@ -38,6 +38,10 @@ pub trait Policy: Send {
     fn switches(&self) -> u32 {
         0
     }
+    /// Where the class model came from (empty for policies without one).
+    fn class_model(&self) -> String {
+        String::new()
+    }
     /// The learning policies expose their models (checkpoints, publishing).
     fn as_learner(&self) -> Option<&crate::learner::Learner> {
         None

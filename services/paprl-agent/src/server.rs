@@ -107,6 +107,18 @@ pub struct AgentArgs {
     /// With --state-dir: checkpoint every this many ended episodes (and at shutdown).
     #[arg(long, env = "PAPRL_CHECKPOINT_EVERY", default_value_t = 100)]
     pub checkpoint_every: u64,
+    /// The class registry: inherit the class's latest models at start, publish this object's.
+    #[arg(long, env = "PAPRL_REGISTRY")]
+    pub registry: Option<String>,
+    /// Bearer token for publishing to a registry started with --token.
+    #[arg(long, env = "PAPRL_TOKEN", hide_env_values = true)]
+    pub token: Option<String>,
+    /// Publish only after learning from this many episodes.
+    #[arg(long, env = "PAPRL_PUBLISH_AFTER", default_value_t = 200)]
+    pub publish_after: u64,
+    /// Publish every this many ended episodes (and when leaving).
+    #[arg(long, env = "PAPRL_PUBLISH_EVERY", default_value_t = 200)]
+    pub publish_every: u64,
     #[command(flatten)]
     pub learn: crate::learner::LearnConfig,
 }
@@ -202,6 +214,33 @@ pub async fn run(
     }
     let handle = AgentHandle::new(agent);
     let token = CancellationToken::new();
+    let registry = args.registry.as_ref().map(|addr| {
+        Arc::new(crate::registry_client::Registry {
+            addr: addr.clone(),
+            token: args.token.clone(),
+            object_id: std::sync::atomic::AtomicU64::new(0),
+        })
+    });
+    if let Some(r) = &registry {
+        crate::registry_client::inherit(r.clone(), handle.clone(), args.class, token.clone()).await;
+        let (tx, mut rx) = tokio::sync::mpsc::unbounded_channel();
+        handle.lock().publish_to(tx, args.publish_after, args.publish_every);
+        let (r, class, t) = (r.clone(), args.class, token.clone());
+        tokio::spawn(async move {
+            loop {
+                let p = tokio::select! {
+                    _ = t.cancelled() => return,
+                    p = rx.recv() => match p { Some(p) => p, None => return },
+                };
+                match r.publish(class, &p).await {
+                    Ok(v) => {
+                        tracing::info!(versions = ?v, trust_factor = p.trust_factor, episodes = p.episodes, "published class models")
+                    }
+                    Err(e) => tracing::warn!(error = %e, "publishing to the registry failed"),
+                }
+            }
+        });
+    }
     let (router, _health) = paprl_core::server::router_with_standard_services("paprl.v1.ObjectAgent").await;
     let svc = ObjectAgentServer::new(AgentService::new(handle.clone(), advertise.clone()));
     let t = token.clone();
@@ -216,12 +255,21 @@ pub async fn run(
         t.cancel();
     });
 
-    let outcome = serve_membership(&args, &advertise, &handle, &token).await;
+    let outcome = serve_membership(&args, &advertise, &handle, &token, registry.as_deref()).await;
     token.cancel();
     signal.abort();
     server.await.context("agent server task")??;
     if let Err(e) = handle.lock().checkpoint() {
         tracing::error!(error = %e, "final checkpoint failed");
+    }
+    // Leaving: offer the class what this object learned (same rules as the periodic publish).
+    let last = handle.lock().final_publication();
+    if let (Some(r), Some(p)) = (&registry, last) {
+        match tokio::time::timeout(crate::registry_client::REGISTRY_TIMEOUT * 2, r.publish(args.class, &p)).await {
+            Ok(Ok(v)) => tracing::info!(versions = ?v, "published class models on leaving"),
+            Ok(Err(e)) => tracing::warn!(error = %e, "publishing on leaving failed"),
+            Err(_) => tracing::warn!("publishing on leaving timed out"),
+        }
     }
     outcome
 }
@@ -231,11 +279,15 @@ async fn serve_membership(
     advertise: &str,
     handle: &Arc<AgentHandle>,
     token: &CancellationToken,
+    registry: Option<&crate::registry_client::Registry>,
 ) -> anyhow::Result<()> {
     let mut removed = handle.removed();
     loop {
         let id = join_with_backoff(args, advertise, token).await?;
         handle.lock().set_object_id(id);
+        if let Some(r) = registry {
+            r.object_id.store(id, std::sync::atomic::Ordering::Relaxed);
+        }
         tracing::info!(object_id = id, class = %args.class, method = args.method.as_str(), env = %args.env, %advertise, "joined");
         loop {
             tokio::select! {

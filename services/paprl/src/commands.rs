@@ -255,6 +255,7 @@ pub async fn describe(a: DescribeArgs) -> anyhow::Result<()> {
     println!("model in use           {}", d.model_in_use);
     println!("trust factor           {:.4}", d.trust_factor);
     println!("model switches         {}", d.model_switches);
+    println!("class model            {}", d.class_model);
     println!("decisions              {}", d.decisions);
     println!("episodes ended         {}", d.episodes_ended);
     println!("rejected EndEpisode    {}", d.rejected_end_episodes);
