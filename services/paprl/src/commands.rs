@@ -265,3 +265,97 @@ pub async fn describe(a: DescribeArgs) -> anyhow::Result<()> {
     println!("action space           {}", names.join("; "));
     Ok(())
 }
+
+#[derive(Args, Debug)]
+pub struct JoinArgs {
+    #[command(flatten)]
+    pub env: EnvAddr,
+    /// rotating-wall or arc-wall.
+    #[arg(long)]
+    pub class: String,
+    /// The slot centred at X,Y (default: the next free slot of the class).
+    #[arg(long, allow_hyphen_values = true)]
+    pub at: Option<String>,
+    #[arg(long, value_enum, default_value_t = paprl_agent::Method::Pap)]
+    pub method: paprl_agent::Method,
+    #[arg(long, default_value_t = 0)]
+    pub seed: u64,
+    /// The class registry to inherit from and publish to.
+    #[arg(long, env = "PAPRL_REGISTRY")]
+    pub registry: Option<String>,
+    /// Where the agent's log (and its --state-dir, if given) go.
+    #[arg(long, default_value = ".")]
+    pub log_dir: PathBuf,
+    /// Keep the agent's checkpoints here.
+    #[arg(long)]
+    pub state_dir: Option<PathBuf>,
+}
+
+/// Starts `paprl serve agent` detached (its own process group, so the terminal's ctrl-c does not
+/// reach it), waits until the environment lists it, and reports its id and pid.
+pub async fn join(a: JoinArgs) -> anyhow::Result<()> {
+    use std::os::unix::process::CommandExt;
+    let mut c = connect(&a.env.env).await?;
+    let before: Vec<u64> =
+        c.list_objects(ListObjectsRequest {}).await?.into_inner().objects.iter().map(|o| o.object_id).collect();
+    std::fs::create_dir_all(&a.log_dir)?;
+    let log = a.log_dir.join(format!("agent-{}-{}.log", a.class, std::process::id()));
+    let mut cmd = std::process::Command::new(std::env::current_exe()?);
+    cmd.args([
+        "serve",
+        "agent",
+        "--env",
+        &a.env.env,
+        "--class",
+        &a.class,
+        "--method",
+        a.method.as_str(),
+        "--seed",
+        &a.seed.to_string(),
+        "--listen",
+        "127.0.0.1:0",
+        "--join-timeout-s",
+        "20",
+    ]);
+    if let Some(at) = &a.at {
+        cmd.args(["--at", at]);
+    }
+    if let Some(r) = &a.registry {
+        cmd.args(["--registry", r]);
+    }
+    if let Some(d) = &a.state_dir {
+        cmd.arg("--state-dir").arg(d);
+    }
+    for (k, _) in std::env::vars() {
+        if k.starts_with("PAPRL_") && k != "PAPRL_TOKEN" {
+            cmd.env_remove(&k);
+        }
+    }
+    cmd.stdin(std::process::Stdio::null())
+        .stdout(std::process::Stdio::null())
+        .stderr(std::fs::File::create(&log)?)
+        .process_group(0);
+    let mut child = cmd.spawn().context("starting the agent")?;
+    let deadline = Instant::now() + std::time::Duration::from_secs(25);
+    loop {
+        let objs = c.list_objects(ListObjectsRequest {}).await?.into_inner().objects;
+        if let Some(o) = objs.iter().find(|o| !before.contains(&o.object_id)) {
+            println!(
+                "object {} ({} at slot {}) joined; agent pid {}, log {}",
+                o.object_id,
+                o.class_name,
+                o.slot,
+                child.id(),
+                log.display()
+            );
+            return Ok(());
+        }
+        if let Some(status) = child.try_wait()? {
+            anyhow::bail!("the agent exited with {status} before joining; see {}", log.display());
+        }
+        if Instant::now() > deadline {
+            anyhow::bail!("the agent did not join within 25 s; see {}", log.display());
+        }
+        tokio::time::sleep(std::time::Duration::from_millis(50)).await;
+    }
+}

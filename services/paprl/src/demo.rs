@@ -1,7 +1,8 @@
-//! `paprl demo`: the embedded default. Starts an environment and one agent process per slot of
-//! a built-in scene on loopback ports it picks (each object its own OS process, started from
-//! this same binary), runs episodes with a progress bar, prints the summary, and stops every
-//! process it started — also on ctrl-c.
+//! `paprl demo`: the embedded default. Starts a class registry (local directory store), an
+//! environment and one agent process per slot of a scene on loopback ports it picks (each object
+//! its own OS process, started from this same binary), runs episodes with a progress bar —
+//! halfway an object joins and inherits its class's models — prints the summary and the learning
+//! curve next to random agents, and stops every process it started, also on ctrl-c.
 
 use std::time::{Duration, Instant};
 
@@ -9,6 +10,7 @@ use anyhow::{Context, bail};
 use clap::Args;
 use paprl_env::scene::SceneSpec;
 use paprl_proto::v1::ListObjectsRequest;
+use paprl_proto::v1::environment_client::EnvironmentClient;
 
 use crate::launch::{self, Service};
 
@@ -54,6 +56,64 @@ pub async fn run(a: DemoArgs) -> anyhow::Result<()> {
     outcome
 }
 
+fn agent_args(a: &DemoArgs, env: &str, registry: &str, slot: &paprl_env::scene::SlotSpec, seed: u64) -> Vec<String> {
+    let mut v: Vec<String> = vec![
+        "agent".into(),
+        "--env".into(),
+        env.into(),
+        "--class".into(),
+        slot.class.as_str().into(),
+        "--at".into(),
+        format!("{},{}", slot.x, slot.y),
+        "--method".into(),
+        a.method.as_str().into(),
+        "--seed".into(),
+        seed.to_string(),
+        "--join-timeout-s".into(),
+        "20".into(),
+    ];
+    if a.method == paprl_agent::Method::Pap {
+        v.extend([
+            "--registry".into(),
+            registry.into(),
+            "--publish-after".into(),
+            "100".into(),
+            "--publish-every".into(),
+            "100".into(),
+        ]);
+    }
+    v
+}
+
+async fn wait_objects(client: &mut EnvironmentClient<tonic::transport::Channel>, n: usize) -> anyhow::Result<Vec<u64>> {
+    let deadline = Instant::now() + launch::START_TIMEOUT;
+    loop {
+        let objs = client.list_objects(ListObjectsRequest {}).await?.into_inner().objects;
+        if objs.len() == n {
+            return Ok(objs.iter().map(|o| o.object_id).collect());
+        }
+        if Instant::now() > deadline {
+            bail!("{} of {n} agents joined within {:?}", objs.len(), launch::START_TIMEOUT);
+        }
+        tokio::time::sleep(Duration::from_millis(25)).await;
+    }
+}
+
+async fn start_agent(
+    exe: &std::path::Path,
+    dir: &std::path::Path,
+    name: &str,
+    args: &[String],
+    slot: &paprl_env::scene::SlotSpec,
+) -> anyhow::Result<Service> {
+    let s = launch::spawn(exe, dir, name, args).await?;
+    launch::wait_healthy(&s.addr, "paprl.v1.ObjectAgent", launch::START_TIMEOUT).await?;
+    eprintln!("{name:<12} {}  {} at ({}, {})  pid {}", s.addr, slot.class, slot.x, slot.y, s.child.id().unwrap_or(0));
+    Ok(s)
+}
+
+/// The whole demo: registry, env, agents; halfway an object joins (or, in a one-object scene,
+/// replaces the first) and inherits what its class learned so far.
 async fn drive(
     a: &DemoArgs,
     scene: &SceneSpec,
@@ -62,53 +122,39 @@ async fn drive(
     services: &mut Vec<Service>,
 ) -> anyhow::Result<()> {
     let t0 = Instant::now();
+    let store = dir.join("registry-store");
+    let reg_args: Vec<String> = vec!["registry".into(), "--store".into(), store.display().to_string()];
+    services.push(launch::spawn(exe, dir, "registry", &reg_args).await?);
+    let reg_addr = services[0].addr.clone();
+    launch::wait_healthy(&reg_addr, "paprl.v1.ClassRegistry", launch::START_TIMEOUT).await?;
+    eprintln!("registry     {reg_addr}  store {}", store.display());
     let env_args: Vec<String> =
         ["env", "--scene", &a.scene, "--seed", &a.seed.to_string()].iter().map(|s| s.to_string()).collect();
     services.push(launch::spawn(exe, dir, "env", &env_args).await?);
-    let env_addr = services[0].addr.clone();
+    let env_addr = services[1].addr.clone();
     launch::wait_healthy(&env_addr, "paprl.v1.Environment", launch::START_TIMEOUT).await?;
     eprintln!("environment  {env_addr}  scene {}  seed {}", scene.name, a.seed);
-    for (i, slot) in scene.slots.iter().enumerate() {
-        let seed = paprl_core::seed::derive(a.seed, paprl_core::seed::stream::AGENT_INIT, i as u64);
-        let args: Vec<String> = vec![
-            "agent".into(),
-            "--env".into(),
-            env_addr.clone(),
-            "--class".into(),
-            slot.class.as_str().into(),
-            "--at".into(),
-            format!("{},{}", slot.x, slot.y),
-            "--method".into(),
-            a.method.as_str().into(),
-            "--seed".into(),
-            seed.to_string(),
-            "--join-timeout-s".into(),
-            "20".into(),
-        ];
-        let name = format!("agent-{i}");
-        let s = launch::spawn(exe, dir, &name, &args).await?;
-        launch::wait_healthy(&s.addr, "paprl.v1.ObjectAgent", launch::START_TIMEOUT).await?;
-        eprintln!(
-            "agent {i}      {}  {} at ({}, {})  pid {}",
-            s.addr,
-            slot.class,
-            slot.x,
-            slot.y,
-            s.child.id().unwrap_or(0)
-        );
-        services.push(s);
-    }
+
+    let n = scene.slots.len();
+    // With several slots the last one starts empty and is filled halfway; with one, the object
+    // there is replaced halfway by a newcomer.
+    let late = if n >= 2 { n - 1 } else { 0 };
+    let initial: Vec<usize> = if n >= 2 { (0..n - 1).collect() } else { vec![0] };
+    let seed_of = |i: u64| paprl_core::seed::derive(a.seed, paprl_core::seed::stream::AGENT_INIT, i);
     let mut client = crate::commands::connect(&env_addr).await?;
-    let deadline = Instant::now() + launch::START_TIMEOUT;
-    loop {
-        let n = client.list_objects(ListObjectsRequest {}).await?.into_inner().objects.len();
-        if n == scene.slots.len() {
-            break;
-        }
-        if Instant::now() > deadline {
-            bail!("only {n} of {} agents joined within {:?}", scene.slots.len(), launch::START_TIMEOUT);
-        }
-        tokio::time::sleep(Duration::from_millis(25)).await;
+    let mut agent_index = Vec::new();
+    for &i in &initial {
+        let s = start_agent(
+            exe,
+            dir,
+            &format!("agent-{i}"),
+            &agent_args(a, &env_addr, &reg_addr, &scene.slots[i], seed_of(i as u64)),
+            &scene.slots[i],
+        )
+        .await?;
+        agent_index.push(services.len());
+        services.push(s);
+        wait_objects(&mut client, agent_index.len()).await?;
     }
     eprintln!(
         "{} processes up in {:.1} s; running {} episodes",
@@ -117,7 +163,36 @@ async fn drive(
         a.episodes
     );
     let t1 = Instant::now();
-    let summary = crate::commands::stream_episodes(&mut client, a.episodes, None).await?;
+    let first_half = a.episodes / 2;
+    let mut summary = crate::commands::stream_episodes(&mut client, first_half, None).await?;
+
+    if n < 2 {
+        // Replace: the first object leaves (publishing what it learned), a newcomer takes its slot.
+        let idx = agent_index[0];
+        services[idx].stop().await;
+        wait_objects(&mut client, 0).await?;
+    }
+    let name = format!("agent-{late}-late");
+    let s = start_agent(
+        exe,
+        dir,
+        &name,
+        &agent_args(a, &env_addr, &reg_addr, &scene.slots[late], seed_of(100 + late as u64)),
+        &scene.slots[late],
+    )
+    .await?;
+    let late_addr = s.addr.clone();
+    services.push(s);
+    let expected = if n >= 2 { n } else { 1 };
+    wait_objects(&mut client, expected).await?;
+    let late_describe = {
+        let mut c =
+            paprl_proto::v1::object_agent_client::ObjectAgentClient::connect(paprl_core::server::to_uri(&late_addr))
+                .await?;
+        c.describe(paprl_proto::v1::DescribeRequest {}).await?.into_inner()
+    };
+    let rest = crate::commands::stream_episodes(&mut client, a.episodes - first_half, None).await?;
+    summary.results.extend(rest.results);
     let secs = t1.elapsed().as_secs_f64();
     println!(
         "\nscene {}  method {}  seed {}  ({:.0} episodes/s over gRPC)\n",
@@ -127,12 +202,24 @@ async fn drive(
         summary.results.len() as f64 / secs.max(1e-9)
     );
     print!("{}", summary.table(100));
-    // The same episodes with uniform-random agents, in-process (fast), as the baseline.
+    println!(
+        "\nat episode {first_half} object {} ({} at ({}, {})) {} and started on its {} model (c.Q: {})",
+        late_describe.object_id,
+        late_describe.class_name,
+        scene.slots[late].x,
+        scene.slots[late].y,
+        if n >= 2 { "joined" } else { "replaced the first" },
+        if late_describe.model_in_use.is_empty() { "own" } else { late_describe.model_in_use.as_str() },
+        if late_describe.class_model.is_empty() { "none" } else { late_describe.class_model.as_str() },
+    );
+    // The same episodes with uniform-random agents in every slot, in-process (fast), as the baseline.
     let bar = indicatif::ProgressBar::hidden();
-    let n = summary.results.len() as u64;
+    let total = summary.results.len() as u64;
     let random =
-        crate::learn::run_curve(scene, paprl_agent::Method::Random, a.seed, n, &Default::default(), &bar).await?;
-    println!("\nlearning curve: mean reward per block, next to random agents on the same episodes\n");
+        crate::learn::run_curve(scene, paprl_agent::Method::Random, a.seed, total, &Default::default(), &bar).await?;
+    println!(
+        "\nlearning curve: mean reward per block, next to random agents (every slot filled) on the same episodes\n"
+    );
     println!("{:>12}  {:>10}  {:>10}", "episodes", a.method.as_str(), "random");
     let block = (summary.results.len() / 10).max(1);
     for (chunk, rchunk) in summary.results.chunks(block).zip(random.rewards.chunks(block)) {

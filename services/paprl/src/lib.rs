@@ -47,6 +47,8 @@ pub enum Cmd {
     Watch(commands::WatchArgs),
     /// Ask a running environment to run episodes, with progress and a summary.
     Run(commands::RunArgs),
+    /// Start a new agent process that joins a running environment (it keeps running).
+    Join(commands::JoinArgs),
     /// Make an object leave a running environment.
     Leave(commands::LeaveArgs),
     /// Ask an agent to describe itself: class, method, model in use, trust factor, counters.
@@ -84,6 +86,7 @@ pub fn main_entry() -> ExitCode {
             Cmd::Watch(a) => commands::watch(a).await,
             Cmd::Run(a) => commands::run_episodes(a).await,
             Cmd::Leave(a) => commands::leave(a).await,
+            Cmd::Join(a) => commands::join(a).await,
             Cmd::Describe(a) => commands::describe(a).await,
         }
     });
