@@ -168,9 +168,16 @@ impl Agent {
     }
 
     /// The id the environment gave this object (0 before it joined).
+    ///
+    /// The environment may ask for a decision before the Join answer reaches the agent's own
+    /// task (the object takes part from the next episode, which can start at once); those
+    /// decisions stay pending and get their EndEpisode. Only a new id after an earlier one (a
+    /// rejoin) drops the decisions of the old object.
     pub fn set_object_id(&mut self, id: u64) {
+        if self.object_id != 0 && self.object_id != id {
+            self.pending.clear();
+        }
         self.object_id = id;
-        self.pending.clear();
     }
 
     fn check_object(&self, got: u64) -> Result<(), AgentError> {
@@ -384,6 +391,21 @@ mod tests {
         assert!(matches!(a.end_episode(&end(3, d.action)), Err(AgentError::FailedPrecondition(_))));
         assert_eq!(a.describe().episodes_ended, 1);
         assert_eq!(a.describe().rejected_end_episodes, 1);
+    }
+
+    #[test]
+    fn a_decision_made_before_the_join_answer_arrives_still_ends() {
+        // The env may start the object's first episode before the agent has stored its id.
+        let mut a = agent();
+        let d = decide(&mut a, 0);
+        a.set_object_id(1);
+        a.end_episode(&end(0, d.action.clone())).unwrap();
+        // A rejoin under a new id forgets the old object's pending decisions.
+        let d = decide(&mut a, 1);
+        a.set_object_id(2);
+        let mut r = end(1, d.action);
+        r.object_id = 2;
+        assert!(matches!(a.end_episode(&r), Err(AgentError::FailedPrecondition(_))));
     }
 
     #[test]
