@@ -119,7 +119,7 @@ async fn versions_round_trip_and_bad_uploads_change_nothing() {
     expect(
         c.put_model(put("arc-wall", "reward", reward_model(3, 8))).await,
         Code::InvalidArgument,
-        "has shape [8, 9]; expected [16, 9]",
+        "tensor q.fc0.bias has shape [8]; expected [16] for hidden 16",
     );
     let mut nan = paprl_agent::model::Mlp::new(
         Arch { input: 9, hidden: 16, output: 1 },

@@ -54,7 +54,10 @@ pub fn validate(class: &str, kind: &str, metadata_json: &str, weights: &[u8]) ->
     let want = expected(kind, arch.hidden).expect("kind checked above");
     let st = SafeTensors::deserialize(weights).map_err(|e| format!("weights do not parse as safetensors: {e}"))?;
     let mut seen = 0;
-    for (name, view) in st.tensors() {
+    // In name order, so the first problem reported is the same every time.
+    let mut tensors = st.tensors();
+    tensors.sort_by(|a, b| a.0.cmp(&b.0));
+    for (name, view) in tensors {
         let Some(shape) = want.get(&name) else {
             return Err(format!(
                 "weights: unexpected tensor {name:?} for a {kind} model (expected {})",
