@@ -164,3 +164,97 @@ fn a_class_model_file_is_inherited_as_c_q() {
     let e = Learner::new(ClassName::RotatingWall, false, 12, wide).err().unwrap();
     assert!(e.contains("architecture") && e.contains("shape"), "{e}");
 }
+
+/// Episodes until the mean reward over the last `window` episodes first reaches `target`.
+fn episodes_to_reach(rewards: &[f64], window: usize, target: f64) -> Option<usize> {
+    (window..=rewards.len()).find(|&end| rewards[end - window..end].iter().sum::<f64>() / window as f64 >= target)
+}
+
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn an_object_that_inherits_learns_faster_than_one_from_scratch() {
+    use paprl_agent::agent::{AgentHandle, LocalLink};
+    use paprl_env::world::{JoinSpec, World, WorldConfig};
+    use std::sync::Arc;
+
+    let scene = paprl_env::scene::builtin("single-rotating").unwrap();
+    let slot = &scene.slots[0];
+    // One object of the class learns for 600 episodes; its models are what the class knows.
+    let mut teacher = Learner::new(ClassName::RotatingWall, false, 100, small()).unwrap();
+    {
+        let world = World::new(scene.clone(), WorldConfig { seed: 50, ..WorldConfig::default() });
+        let handle = AgentHandle::new(Agent::new(
+            slot.class,
+            Box::new(Learner::new(ClassName::RotatingWall, false, 100, small()).unwrap()),
+        ));
+        let j = world
+            .join(JoinSpec {
+                class: slot.class,
+                position: Some((slot.x, slot.y)),
+                method: "pap".into(),
+                link: Arc::new(LocalLink { handle: handle.clone() }),
+            })
+            .unwrap();
+        handle.lock().set_object_id(j.object_id);
+        let mut runner = world.runner().await;
+        for _ in 0..600 {
+            world.run_episode(&mut runner).await;
+        }
+        let pub_ = handle.lock().policy().as_learner().unwrap().publication(0).expect("the teacher would publish");
+        let to_map = |v: Vec<paprl_agent::model::NamedTensor>| {
+            v.into_iter().map(|t| (t.name.clone(), t)).collect::<std::collections::HashMap<_, _>>()
+        };
+        teacher.inherit_reward(&to_map(pub_.reward), "teacher").unwrap();
+        teacher.inherit_transition(&to_map(pub_.transition), "teacher").unwrap();
+    }
+    let class_q: std::collections::HashMap<_, _> =
+        teacher.export_q().unwrap().into_iter().map(|t| (t.name.clone(), t)).collect();
+    let class_t: std::collections::HashMap<_, _> = teacher
+        .tensors()
+        .unwrap()
+        .into_iter()
+        .filter(|t| t.name.starts_with("transition.") && !t.name.contains("adam"))
+        .map(|t| (t.name.clone(), t))
+        .collect();
+
+    // New objects on other worlds (seeds): inheriting vs from scratch, 300 episodes each.
+    let (window, target) = (50, 0.6);
+    let mut report = Vec::new();
+    for world_seed in [1u64, 2, 3] {
+        let mut run = async |inherit: bool| -> Vec<f64> {
+            let world = World::new(scene.clone(), WorldConfig { seed: world_seed, ..WorldConfig::default() });
+            let mut l = Learner::new(ClassName::RotatingWall, false, 200 + world_seed, small()).unwrap();
+            if inherit {
+                l.inherit_reward(&class_q, "class").unwrap();
+                l.inherit_transition(&class_t, "class").unwrap();
+            }
+            let handle = AgentHandle::new(Agent::new(slot.class, Box::new(l)));
+            let j = world
+                .join(JoinSpec {
+                    class: slot.class,
+                    position: Some((slot.x, slot.y)),
+                    method: "pap".into(),
+                    link: Arc::new(LocalLink { handle: handle.clone() }),
+                })
+                .unwrap();
+            handle.lock().set_object_id(j.object_id);
+            let mut runner = world.runner().await;
+            let mut rewards = Vec::new();
+            for _ in 0..300 {
+                rewards.push(world.run_episode(&mut runner).await.reward);
+            }
+            rewards
+        };
+        let heir = run(true).await;
+        let fresh = run(false).await;
+        let (h, f) = (episodes_to_reach(&heir, window, target), episodes_to_reach(&fresh, window, target));
+        eprintln!(
+            "world seed {world_seed}: mean reward {window}-episode window reaches {target} after {h:?} (inherited) vs {f:?} (scratch) episodes"
+        );
+        report.push((h, f));
+    }
+    for (h, f) in report {
+        let h = h.expect("the inheriting object never reached the target in 300 episodes");
+        // From scratch needs at least 100 more episodes (ε alone keeps it near random that long).
+        assert!(f.is_none_or(|f| f >= h + 100), "inherited {h} vs scratch {f:?}");
+    }
+}

@@ -212,6 +212,8 @@ pub struct LearnerMeta {
     pub window: Vec<f64>,
     #[serde(default)]
     pub other_window: Vec<f64>,
+    #[serde(default)]
+    pub explore_offset: u64,
     pub switches: u32,
     pub class_model_source: String,
     pub replay_next: usize,
@@ -236,6 +238,9 @@ pub struct Learner {
     class_model_source: String,
     in_use: InUse,
     window: VecDeque<f64>,
+    /// Added to `learned` in the ε schedule: an object that inherited its class model at join
+    /// starts at the schedule's end.
+    explore_offset: u64,
     /// The same errors for the model not in use.
     other_window: VecDeque<f64>,
     switches: u32,
@@ -275,6 +280,7 @@ impl Learner {
             }
             _ => ("fresh".to_string(), InUse::Own),
         };
+        let cfg_decay = cfg.epsilon_decay_episodes;
         Ok(Learner {
             dqn,
             class,
@@ -288,6 +294,7 @@ impl Learner {
             class_model_source: source,
             in_use,
             window: VecDeque::new(),
+            explore_offset: if in_use == InUse::Class { cfg_decay } else { 0 },
             other_window: VecDeque::new(),
             switches: 0,
             learned: 0,
@@ -392,6 +399,7 @@ impl Learner {
             in_use: self.in_use,
             window: self.window.iter().copied().collect(),
             other_window: self.other_window.iter().copied().collect(),
+            explore_offset: self.explore_offset,
             switches: self.switches,
             class_model_source: self.class_model_source.clone(),
             replay_next: self.replay.next,
@@ -473,6 +481,7 @@ impl Learner {
         self.in_use = meta.in_use;
         self.window = meta.window.iter().copied().collect();
         self.other_window = meta.other_window.iter().copied().collect();
+        self.explore_offset = meta.explore_offset;
         self.switches = meta.switches;
         self.class_model_source = meta.class_model_source.clone();
         self.last_loss = (meta.last_loss_transition, meta.last_loss_reward);
@@ -527,6 +536,8 @@ impl Learner {
         self.class_model_source = source.to_string();
         if self.learned == 0 {
             self.in_use = InUse::Class;
+            // It starts from what its class knows: no random-exploration phase.
+            self.explore_offset = self.cfg.epsilon_decay_episodes;
         }
         Ok(())
     }
@@ -559,7 +570,7 @@ impl Learner {
 impl Policy for Learner {
     fn act(&mut self, episode: u64, pre_state: &[f64]) -> Decision {
         let mut explore = seed::rng(self.seed, STREAM_EXPLORE, episode);
-        let eps = self.cfg.epsilon(self.learned);
+        let eps = self.cfg.epsilon(self.learned + self.explore_offset);
         let action = if explore.random::<f64>() < eps {
             self.random_action(&mut explore)
         } else {
