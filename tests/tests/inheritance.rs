@@ -124,3 +124,43 @@ async fn an_unreachable_registry_means_fresh_models_then_inheritance_in_the_back
     env.stop().await;
     reg.stop().await;
 }
+
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn pretrain_publishes_a_transition_model_objects_can_plug_in() {
+    let store = tempfile::tempdir().unwrap();
+    let reg = InProcessRegistry::start(&["--store", store.path().to_str().unwrap()]).await;
+    let args = <paprl::pretrain::PretrainArgs as clap::FromArgMatches>::from_arg_matches(
+        &<paprl::pretrain::PretrainArgs as clap::Args>::augment_args(clap::Command::new("pretrain")).get_matches_from(
+            [
+                "pretrain",
+                "--class",
+                "arc-wall",
+                "--episodes",
+                "3000",
+                "--epochs",
+                "40",
+                "--threads",
+                "2",
+                "--registry",
+                &reg.addr,
+            ],
+        ),
+    )
+    .unwrap();
+    paprl::pretrain::run(args).await.unwrap();
+    let mut c = class_registry_client::ClassRegistryClient::connect(format!("http://{}", reg.addr)).await.unwrap();
+    let m = c
+        .get_model(GetModelRequest { class_name: "arc-wall".into(), kind: "transition".into(), version: 0 })
+        .await
+        .unwrap()
+        .into_inner();
+    let info = m.info.unwrap();
+    assert_eq!(info.version, 1);
+    assert!(info.metadata_json.contains("\"pretrained\":true"), "{}", info.metadata_json);
+    assert!(info.loss > 0.0 && info.loss < 1.0, "held-out MSE {} is no better than predicting the mean", info.loss);
+    let tensors = paprl_agent::checkpoint::decode(&m.weights).unwrap().tensors;
+    let mut l =
+        paprl_agent::learner::Learner::new(paprl_core::ClassName::ArcWall, false, 1, Default::default()).unwrap();
+    l.inherit_transition(&tensors, "registry").unwrap();
+    reg.stop().await;
+}

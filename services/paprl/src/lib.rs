@@ -9,6 +9,7 @@ pub mod commands;
 pub mod demo;
 pub mod launch;
 pub mod learn;
+pub mod pretrain;
 pub mod report;
 
 use std::process::ExitCode;
@@ -31,6 +32,8 @@ pub enum Cmd {
     /// Learning curves in one process: agents of a method on a scene, several seeds, next to
     /// random actions and the oracle.
     Learn(learn::LearnArgs),
+    /// PaP-offline: train a class's transition model in the reward-free simulator and publish it.
+    Pretrain(pretrain::PretrainArgs),
     /// Benchmarks (not tests).
     Bench {
         #[command(subcommand)]
@@ -81,6 +84,7 @@ pub fn main_entry() -> ExitCode {
             Cmd::Demo(a) => demo::run(a).await,
             Cmd::Oracle(a) => commands::oracle(a).await,
             Cmd::Learn(a) => learn::run(a).await,
+            Cmd::Pretrain(a) => pretrain::run(a).await,
             Cmd::Bench { what } => bench::run(what).await,
             Cmd::Objects(a) => commands::objects(a).await,
             Cmd::Watch(a) => commands::watch(a).await,
