@@ -173,3 +173,55 @@ async fn an_agent_killed_mid_run_does_not_stop_the_world() {
         assert!(s.stop().await);
     }
 }
+
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn join_and_leave_while_run_episodes_is_streaming() {
+    let dir = tempfile::tempdir().unwrap();
+    let env = start_env(dir.path(), &[]).await;
+    let mut c = connect_env(&env.addr).await;
+    let mut a1 = start_agent(dir.path(), "a1", &env.addr, "7,14", 1).await;
+    let first = wait_objects(&mut c, 1).await[0];
+    let mut stream = c.run_episodes(RunEpisodesRequest { episodes: 300 }).await.unwrap().into_inner();
+    let mut results = Vec::new();
+    let mut joined = None;
+    while let Some(r) = tokio::time::timeout(TIMEOUT, stream.next()).await.expect("the stream stalled") {
+        results.push(r.unwrap());
+        if results.len() == 50 {
+            // `paprl join` starts a detached agent process and returns once it is listed.
+            let out = tokio::process::Command::new(EXE)
+                .args(["join", "--env", &env.addr, "--class", "rotating-wall", "--method", "random", "--log-dir"])
+                .arg(dir.path())
+                .output()
+                .await
+                .unwrap();
+            let text = String::from_utf8_lossy(&out.stdout).to_string();
+            assert!(out.status.success(), "{text}{}", String::from_utf8_lossy(&out.stderr));
+            let id: u64 = text.split_whitespace().nth(1).unwrap().parse().unwrap();
+            let pid: i32 = text.split("agent pid ").nth(1).unwrap().split(',').next().unwrap().parse().unwrap();
+            joined = Some((id, pid));
+        }
+        if results.len() == 150 {
+            c.leave(LeaveRequest { object_id: first }).await.unwrap();
+        }
+    }
+    assert_eq!(results.len(), 300, "the run stopped early");
+    let (new_id, pid) = joined.unwrap();
+    // Membership changes only between episodes: every episode sees a prefix of the old set, then
+    // the new one; never a mix within an episode (each episode lists exactly its members).
+    let sets: Vec<Vec<u64>> = results.iter().map(ids_in).collect();
+    let join_at = sets.iter().position(|s| s.contains(&new_id)).expect("the joined object never took part");
+    let leave_at = sets.iter().position(|s| !s.contains(&first)).expect("the left object never left");
+    assert!(join_at >= 50 && leave_at >= 150 && join_at < leave_at);
+    assert!(sets[..join_at].iter().all(|s| *s == vec![first]));
+    assert!(sets[join_at..leave_at].iter().all(|s| *s == vec![first, new_id]));
+    assert!(sets[leave_at..].iter().all(|s| *s == vec![new_id]));
+    assert!(wait_exit(&mut a1).await.success(), "the agent that left did not exit");
+    // The detached agent leaves when asked, too.
+    c.leave(LeaveRequest { object_id: new_id }).await.unwrap();
+    eventually("the joined agent's process to exit", TIMEOUT, || async move {
+        nix::sys::signal::kill(nix::unistd::Pid::from_raw(pid), None).is_err().then_some(())
+    })
+    .await;
+    let mut env = env;
+    assert!(env.stop().await);
+}
