@@ -107,6 +107,18 @@ impl InProcessAgent {
     }
 }
 
+/// Runs `n` episodes through `RunEpisodes` and collects every result.
+pub async fn run_episodes(env: &mut EnvironmentClient<Channel>, n: u32) -> Vec<paprl_proto::v1::EpisodeResult> {
+    use futures::StreamExt;
+    let mut s =
+        env.run_episodes(paprl_proto::v1::RunEpisodesRequest { episodes: n }).await.expect("RunEpisodes").into_inner();
+    let mut out = Vec::new();
+    while let Some(r) = s.next().await {
+        out.push(r.expect("episode result"));
+    }
+    out
+}
+
 /// Waits until the environment lists exactly `n` objects; returns their ids.
 pub async fn wait_objects(env: &mut EnvironmentClient<Channel>, n: usize) -> Vec<u64> {
     eventually(&format!("{n} joined objects"), TIMEOUT, || {

@@ -2,12 +2,9 @@
 //! process (agents called directly) or over loopback gRPC (env server + agent servers); and an
 //! episode's randomness depends only on (seed, episode index), so 50 + 50 episodes equal 100.
 
-use std::sync::Arc;
-
 use futures::StreamExt;
-use paprl_agent::agent::{Agent, AgentHandle, LocalLink};
 use paprl_agent::policy::RandomPolicy;
-use paprl_env::world::{JoinSpec, World};
+use paprl_env::world::World;
 use paprl_proto::v1::*;
 use paprl_tests::*;
 
@@ -24,16 +21,7 @@ async fn in_process() -> Vec<EpisodeResult> {
         <paprl_env::EnvArgs as clap::Parser>::try_parse_from(["paprl-env", "--seed", &SEED.to_string()]).unwrap();
     let world = World::new(scene(), args.world_config());
     for (slot, seed) in scene().slots.iter().zip(AGENT_SEEDS) {
-        let handle = AgentHandle::new(Agent::new(slot.class, Box::new(RandomPolicy::new(slot.class, seed))));
-        let j = world
-            .join(JoinSpec {
-                class: slot.class,
-                position: Some((slot.x, slot.y)),
-                method: "random".into(),
-                link: Arc::new(LocalLink { handle: handle.clone() }),
-            })
-            .unwrap();
-        handle.lock().set_object_id(j.object_id);
+        paprl::learn::join_in_process(&world, slot, "random", Box::new(RandomPolicy::new(slot.class, seed))).unwrap();
     }
     let mut runner = world.runner().await;
     let mut out = Vec::new();

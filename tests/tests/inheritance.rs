@@ -2,20 +2,10 @@
 //! that joins later inherits them (it starts on c.Q); an agent whose registry is unreachable
 //! starts fresh and inherits once the registry appears.
 
-use futures::StreamExt;
 use paprl_proto::v1::*;
 use paprl_tests::*;
 
 const FAST: [&str; 4] = ["--candidates", "1000", "--epsilon-decay-episodes", "60"];
-
-async fn run(c: &mut environment_client::EnvironmentClient<tonic::transport::Channel>, n: u32) -> Vec<EpisodeResult> {
-    let mut s = c.run_episodes(RunEpisodesRequest { episodes: n }).await.unwrap().into_inner();
-    let mut out = Vec::new();
-    while let Some(r) = s.next().await {
-        out.push(r.unwrap());
-    }
-    out
-}
 
 async fn describe(agent: &InProcessAgent) -> DescribeResponse {
     agent.client().await.describe(DescribeRequest {}).await.unwrap().into_inner()
@@ -41,7 +31,7 @@ async fn a_later_object_inherits_what_its_class_learned() {
     let mut c = env.client().await;
     wait_objects(&mut c, 1).await;
     assert_eq!(describe(&first).await.class_model, "fresh", "nothing to inherit yet");
-    run(&mut c, 120).await;
+    run_episodes(&mut c, 120).await;
     // It published (own TF at least the fresh c.Q's) at 40, 80 and 120 episodes, both kinds.
     let published = eventually("published models", TIMEOUT, || {
         let r = reg.addr.clone();
@@ -69,7 +59,7 @@ async fn a_later_object_inherits_what_its_class_learned() {
         "inherited {:?}, latest is v{final_version}",
         d.class_model
     );
-    let r = run(&mut c, 5).await;
+    let r = run_episodes(&mut c, 5).await;
     assert!(r.iter().all(|e| e.objects.iter().all(|o| !o.acted || o.model_in_use == "class")));
     heir.stop().await;
     env.stop().await;
@@ -89,7 +79,7 @@ async fn an_unreachable_registry_means_fresh_models_then_inheritance_in_the_back
     let mut c = env.client().await;
     wait_objects(&mut c, 1).await;
     assert_eq!(describe(&agent).await.class_model, "fresh");
-    run(&mut c, 3).await; // the world does not wait for the registry
+    run_episodes(&mut c, 3).await; // the world does not wait for the registry
 
     // The registry appears with a class model; the agent picks it up by itself.
     let store = tempfile::tempdir().unwrap();

@@ -172,9 +172,7 @@ fn episodes_to_reach(rewards: &[f64], window: usize, target: f64) -> Option<usiz
 
 #[tokio::test(flavor = "multi_thread", worker_threads = 2)]
 async fn an_object_that_inherits_learns_faster_than_one_from_scratch() {
-    use paprl_agent::agent::{AgentHandle, LocalLink};
-    use paprl_env::world::{JoinSpec, World, WorldConfig};
-    use std::sync::Arc;
+    use paprl_env::world::{World, WorldConfig};
 
     let scene = paprl_env::scene::builtin("single-rotating").unwrap();
     let slot = &scene.slots[0];
@@ -182,19 +180,8 @@ async fn an_object_that_inherits_learns_faster_than_one_from_scratch() {
     let mut teacher = Learner::new(ClassName::RotatingWall, false, 100, small()).unwrap();
     {
         let world = World::new(scene.clone(), WorldConfig { seed: 50, ..WorldConfig::default() });
-        let handle = AgentHandle::new(Agent::new(
-            slot.class,
-            Box::new(Learner::new(ClassName::RotatingWall, false, 100, small()).unwrap()),
-        ));
-        let j = world
-            .join(JoinSpec {
-                class: slot.class,
-                position: Some((slot.x, slot.y)),
-                method: "pap".into(),
-                link: Arc::new(LocalLink { handle: handle.clone() }),
-            })
-            .unwrap();
-        handle.lock().set_object_id(j.object_id);
+        let teacher_policy = Box::new(Learner::new(ClassName::RotatingWall, false, 100, small()).unwrap());
+        let handle = paprl::learn::join_in_process(&world, slot, "pap", teacher_policy).unwrap();
         let mut runner = world.runner().await;
         for _ in 0..600 {
             world.run_episode(&mut runner).await;
@@ -220,23 +207,14 @@ async fn an_object_that_inherits_learns_faster_than_one_from_scratch() {
     let (window, target) = (50, 0.6);
     let mut report = Vec::new();
     for world_seed in [1u64, 2, 3] {
-        let mut run = async |inherit: bool| -> Vec<f64> {
+        let run = async |inherit: bool| -> Vec<f64> {
             let world = World::new(scene.clone(), WorldConfig { seed: world_seed, ..WorldConfig::default() });
             let mut l = Learner::new(ClassName::RotatingWall, false, 200 + world_seed, small()).unwrap();
             if inherit {
                 l.inherit_reward(&class_q, "class").unwrap();
                 l.inherit_transition(&class_t, "class").unwrap();
             }
-            let handle = AgentHandle::new(Agent::new(slot.class, Box::new(l)));
-            let j = world
-                .join(JoinSpec {
-                    class: slot.class,
-                    position: Some((slot.x, slot.y)),
-                    method: "pap".into(),
-                    link: Arc::new(LocalLink { handle: handle.clone() }),
-                })
-                .unwrap();
-            handle.lock().set_object_id(j.object_id);
+            paprl::learn::join_in_process(&world, slot, "pap", Box::new(l)).unwrap();
             let mut runner = world.runner().await;
             let mut rewards = Vec::new();
             for _ in 0..300 {

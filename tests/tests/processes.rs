@@ -59,15 +59,6 @@ async fn two_agent_world(dir: &Path, env_flags: &[&str]) -> World {
     World { env, a1, a2, c, ids }
 }
 
-async fn run(c: &mut environment_client::EnvironmentClient<tonic::transport::Channel>, n: u32) -> Vec<EpisodeResult> {
-    let mut s = c.run_episodes(RunEpisodesRequest { episodes: n }).await.unwrap().into_inner();
-    let mut out = Vec::new();
-    while let Some(r) = s.next().await {
-        out.push(r.unwrap());
-    }
-    out
-}
-
 async fn describe(addr: &str) -> DescribeResponse {
     let mut c = object_agent_client::ObjectAgentClient::connect(format!("http://{addr}")).await.unwrap();
     c.describe(DescribeRequest {}).await.unwrap().into_inner()
@@ -83,7 +74,7 @@ async fn every_acting_object_gets_exactly_one_end_episode_per_episode() {
     let World { mut env, mut a1, mut a2, mut c, ids } = two_agent_world(dir.path(), &[]).await;
     let mut watch = c.watch_episodes(WatchEpisodesRequest {}).await.unwrap().into_inner();
 
-    let results = run(&mut c, 100).await;
+    let results = run_episodes(&mut c, 100).await;
     assert_eq!(results.len(), 100);
     assert_eq!(results.iter().map(|r| r.episode).collect::<Vec<_>>(), (0..100).collect::<Vec<_>>());
     for (agent, id) in [(&a1, ids[0]), (&a2, ids[1])] {
@@ -122,11 +113,11 @@ fn ids_in(r: &EpisodeResult) -> Vec<u64> {
 async fn join_and_leave_between_episodes() {
     let dir = tempfile::tempdir().unwrap();
     let World { mut env, mut a1, mut a2, mut c, ids } = two_agent_world(dir.path(), &[]).await;
-    assert!(run(&mut c, 10).await.iter().all(|r| ids_in(r) == ids));
+    assert!(run_episodes(&mut c, 10).await.iter().all(|r| ids_in(r) == ids));
 
     // Leave: the object is gone from the next episode, and its agent is told and exits.
     c.leave(LeaveRequest { object_id: ids[0] }).await.unwrap();
-    let after = run(&mut c, 10).await;
+    let after = run_episodes(&mut c, 10).await;
     assert!(after.iter().all(|r| ids_in(r) == vec![ids[1]]), "left object still in episodes");
     assert!(wait_exit(&mut a1).await.success(), "agent 1 did not exit cleanly after removal");
 
@@ -135,7 +126,7 @@ async fn join_and_leave_between_episodes() {
     let now = wait_objects(&mut c, 2).await;
     let new_id = *now.iter().find(|&&i| i != ids[1]).unwrap();
     assert!(new_id > ids[1], "ids are never reused");
-    let later = run(&mut c, 10).await;
+    let later = run_episodes(&mut c, 10).await;
     assert_eq!(later[0].episode, 20);
     assert!(later.iter().all(|r| ids_in(r) == vec![ids[1], new_id]));
     for s in [&mut a2, &mut a3, &mut env] {

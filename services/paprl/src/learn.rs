@@ -58,6 +58,24 @@ impl Curve {
     }
 }
 
+/// Joins an agent with `policy` to `world` at `slot`, called in-process through `LocalLink`.
+pub fn join_in_process(
+    world: &World,
+    slot: &paprl_env::scene::SlotSpec,
+    method: &str,
+    policy: Box<dyn Policy>,
+) -> anyhow::Result<Arc<AgentHandle>> {
+    let handle = AgentHandle::new(Agent::new(slot.class, policy));
+    let j = world.join(JoinSpec {
+        class: slot.class,
+        position: Some((slot.x, slot.y)),
+        method: method.into(),
+        link: Arc::new(LocalLink { handle: handle.clone() }),
+    })?;
+    handle.lock().set_object_id(j.object_id);
+    Ok(handle)
+}
+
 /// Runs `episodes` episodes of `scene` in-process with one agent per slot of `method`.
 pub async fn run_curve(
     scene: &SceneSpec,
@@ -78,14 +96,7 @@ pub async fn run_curve(
             Method::Random => Box::new(RandomPolicy::new(slot.class, agent_seed)),
             Method::Fixed => Box::new(paprl_agent::policy::FixedPolicy::new(slot.default_action())),
         };
-        let handle = AgentHandle::new(Agent::new(slot.class, policy));
-        let j = world.join(JoinSpec {
-            class: slot.class,
-            position: Some((slot.x, slot.y)),
-            method: method.as_str().into(),
-            link: Arc::new(LocalLink { handle: handle.clone() }),
-        })?;
-        handle.lock().set_object_id(j.object_id);
+        join_in_process(&world, slot, method.as_str(), policy)?;
     }
     let mut runner = world.runner().await;
     let mut curve =
