@@ -172,37 +172,50 @@ async fn join_and_leave_while_run_episodes_is_streaming() {
     let mut c = connect_env(&env.addr).await;
     let mut a1 = start_agent(dir.path(), "a1", &env.addr, "7,14", 1).await;
     let first = wait_objects(&mut c, 1).await[0];
-    let mut stream = c.run_episodes(RunEpisodesRequest { episodes: 300 }).await.unwrap().into_inner();
-    let mut results = Vec::new();
-    let mut joined = None;
+    // Long enough for both changes whatever the timing; the stream is cancelled once they show.
+    let mut stream = c.run_episodes(RunEpisodesRequest { episodes: 20_000 }).await.unwrap().into_inner();
+    let mut results: Vec<EpisodeResult> = Vec::new();
+    let mut join_cmd = None;
+    let mut joined: Option<(u64, i32)> = None;
+    let mut left_at = None;
     while let Some(r) = tokio::time::timeout(TIMEOUT, stream.next()).await.expect("the stream stalled") {
-        results.push(r.unwrap());
+        let r = r.unwrap();
+        let ids = ids_in(&r);
+        results.push(r);
         if results.len() == 50 {
-            // `paprl join` starts a detached agent process and returns once it is listed.
-            let out = tokio::process::Command::new(EXE)
-                .args(["join", "--env", &env.addr, "--class", "rotating-wall", "--method", "random", "--log-dir"])
-                .arg(dir.path())
-                .output()
-                .await
-                .unwrap();
+            // `paprl join` starts a detached agent process and returns once it is listed; it runs
+            // while this loop keeps reading the stream.
+            let mut cmd = tokio::process::Command::new(EXE);
+            cmd.args(["join", "--env", &env.addr, "--class", "rotating-wall", "--method", "random", "--log-dir"])
+                .arg(dir.path());
+            join_cmd = Some(tokio::spawn(async move { cmd.output().await }));
+        }
+        if joined.is_none() && join_cmd.as_ref().is_some_and(|h| h.is_finished()) {
+            let out = join_cmd.take().unwrap().await.unwrap().unwrap();
             let text = String::from_utf8_lossy(&out.stdout).to_string();
             assert!(out.status.success(), "{text}{}", String::from_utf8_lossy(&out.stderr));
             let id: u64 = text.split_whitespace().nth(1).unwrap().parse().unwrap();
             let pid: i32 = text.split("agent pid ").nth(1).unwrap().split(',').next().unwrap().parse().unwrap();
             joined = Some((id, pid));
         }
-        if results.len() == 150 {
-            c.leave(LeaveRequest { object_id: first }).await.unwrap();
+        // Once the newcomer takes part, the first object leaves.
+        if let Some((id, _)) = joined {
+            if left_at.is_none() && ids.contains(&id) {
+                c.leave(LeaveRequest { object_id: first }).await.unwrap();
+                left_at = Some(results.len());
+            }
+        }
+        if left_at.is_some_and(|at| results.len() >= at + 50) {
+            break; // cancels the run after the current episode
         }
     }
-    assert_eq!(results.len(), 300, "the run stopped early");
-    let (new_id, pid) = joined.unwrap();
-    // Membership changes only between episodes: every episode sees a prefix of the old set, then
-    // the new one; never a mix within an episode (each episode lists exactly its members).
+    drop(stream);
+    let (new_id, pid) = joined.expect("paprl join never finished");
+    // Membership changes only between episodes: first the old set, then both, then the newcomer.
     let sets: Vec<Vec<u64>> = results.iter().map(ids_in).collect();
     let join_at = sets.iter().position(|s| s.contains(&new_id)).expect("the joined object never took part");
     let leave_at = sets.iter().position(|s| !s.contains(&first)).expect("the left object never left");
-    assert!(join_at >= 50 && leave_at >= 150 && join_at < leave_at);
+    assert!(join_at >= 50 && join_at < leave_at, "join at {join_at}, leave at {leave_at}");
     assert!(sets[..join_at].iter().all(|s| *s == vec![first]));
     assert!(sets[join_at..leave_at].iter().all(|s| *s == vec![first, new_id]));
     assert!(sets[leave_at..].iter().all(|s| *s == vec![new_id]));

@@ -189,6 +189,8 @@ impl Environment for EnvService {
                     break;
                 }
             }
+            drop(runner);
+            world.boundary_if_idle();
         });
         Ok(Response::new(Box::pin(tokio_stream::wrappers::ReceiverStream::new(rx))))
     }

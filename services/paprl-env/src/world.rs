@@ -284,7 +284,10 @@ impl World {
     }
 
     /// When no episode is running, now is a boundary: apply pending joins and leaves at once.
-    fn boundary_if_idle(&self) {
+    /// Called after every join and leave, and by whoever stops running episodes (a finished or
+    /// cancelled `RunEpisodes`), so that a change made during the last episode is not left
+    /// waiting for an episode that may never come.
+    pub fn boundary_if_idle(&self) {
         if let Ok(_guard) = self.runner.try_lock() {
             let notices = Self::apply_boundary(&mut self.state());
             notify_removed(notices);
