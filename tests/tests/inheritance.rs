@@ -54,9 +54,12 @@ async fn a_later_object_inherits_what_its_class_learned() {
     wait_objects(&mut c, 1).await;
     let d = describe(&heir).await;
     assert_eq!(d.model_in_use, "class", "the new object does not start on its class's model");
+    // The latest version when it joined: at least the one published on leaving (a periodic
+    // publication still in flight then may land just after).
+    let inherited: u64 = d.class_model.rsplit(" v").next().and_then(|v| v.parse().ok()).expect("a registry version");
     assert!(
-        d.class_model.ends_with(&format!("reward v{final_version}")),
-        "inherited {:?}, latest is v{final_version}",
+        d.class_model.contains("rotating-wall reward") && inherited >= final_version,
+        "inherited {:?}, latest was v{final_version}",
         d.class_model
     );
     let r = run_episodes(&mut c, 5).await;
