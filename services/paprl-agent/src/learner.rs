@@ -459,19 +459,17 @@ impl Learner {
             reward: get("replay.reward", 1)?,
         };
         // Import into copies first so that a bad file changes nothing.
-        let mut own_q =
-            Mlp::new(self.own_q.arch.clone(), self.cfg.lr, &mut seed::rng(0, 0, 0)).map_err(|e| e.to_string())?;
-        own_q.import("q.", tensors, true)?;
-        let mut transition =
-            Mlp::new(self.transition.arch.clone(), self.cfg.lr, &mut seed::rng(0, 0, 0)).map_err(|e| e.to_string())?;
-        let mut class_q =
-            Mlp::new(self.class_q.arch.clone(), self.cfg.lr, &mut seed::rng(0, 0, 0)).map_err(|e| e.to_string())?;
-        if !self.dqn {
-            transition.import("transition.", tensors, true)?;
-            class_q.import("class_q.", tensors, false)?;
-        }
+        let own_q = self.imported(&self.own_q.arch, "q.", tensors, true)?;
+        let models = if self.dqn {
+            None
+        } else {
+            Some((
+                self.imported(&self.transition.arch, "transition.", tensors, true)?,
+                self.imported(&self.class_q.arch, "class_q.", tensors, false)?,
+            ))
+        };
         self.own_q = own_q;
-        if !self.dqn {
+        if let Some((transition, class_q)) = models {
             self.transition = transition;
             self.class_q = class_q;
         }
@@ -521,15 +519,27 @@ impl Learner {
         })
     }
 
+    /// A new model of `arch` holding `tensors` under `prefix` (its initial weights are
+    /// overwritten, so their seed does not matter); the learner itself is untouched.
+    fn imported(
+        &self,
+        arch: &Arch,
+        prefix: &str,
+        tensors: &HashMap<String, NamedTensor>,
+        with_optimizer: bool,
+    ) -> Result<Mlp, String> {
+        let mut m = Mlp::new(arch.clone(), self.cfg.lr, &mut seed::rng(0, 0, 0)).map_err(|e| e.to_string())?;
+        m.import(prefix, tensors, with_optimizer)?;
+        Ok(m)
+    }
+
     /// Makes `tensors` (`q.*`, a class reward model) this object's c.Q. Before the first
     /// episode the object then starts on it (it inherited); later it becomes the alternative.
     pub fn inherit_reward(&mut self, tensors: &HashMap<String, NamedTensor>, source: &str) -> Result<(), String> {
         if self.dqn {
             return Err("dqn agents inherit nothing (PHYRE's baseline has no class model)".into());
         }
-        let mut q =
-            Mlp::new(self.class_q.arch.clone(), self.cfg.lr, &mut seed::rng(0, 0, 0)).map_err(|e| e.to_string())?;
-        q.import("q.", tensors, false).map_err(|e| {
+        let q = self.imported(&self.class_q.arch, "q.", tensors, false).map_err(|e| {
             format!("cannot inherit {source}: {e} (this object's reward model is {:?})", self.class_q.arch)
         })?;
         self.class_q = q;
@@ -548,9 +558,7 @@ impl Learner {
         if self.dqn {
             return Err("dqn agents have no transition model".into());
         }
-        let mut t =
-            Mlp::new(self.transition.arch.clone(), self.cfg.lr, &mut seed::rng(0, 0, 0)).map_err(|e| e.to_string())?;
-        t.import("transition.", tensors, false).map_err(|e| {
+        let t = self.imported(&self.transition.arch, "transition.", tensors, false).map_err(|e| {
             format!("cannot inherit {source}: {e} (this object's transition model is {:?})", self.transition.arch)
         })?;
         self.transition = t;
