@@ -1,5 +1,6 @@
 //! The agent core: one object's policy behind request validation, the once-per-episode
-//! bookkeeping (an `EndEpisode` must match a decision this agent made, once), and counters.
+//! bookkeeping (an `EndEpisode` must match a decision this agent made, once), counters,
+//! checkpoints and the publication cadence.
 //! `AgentHandle` is shared by the gRPC service and the in-process [`LocalLink`], so the two
 //! transports run exactly the same code.
 
@@ -12,35 +13,26 @@ use paprl_core::{ClassName, ObjectLink};
 use paprl_proto::v1::{DecideRequest, DecideResponse, DescribeResponse, EndEpisodeRequest};
 use tonic::Status;
 
-use crate::policy::{Policy, Transition};
+use crate::error::AgentError;
+use crate::policy::{Policy, PolicyState, Publication, Transition};
+use crate::state::{AGENT_KEY, AgentCounters, POLICY_KEY, SCHEMA_KEY};
 
 /// Decisions still waiting for their `EndEpisode` are kept up to this many (the oldest are
 /// forgotten), so a caller that never ends episodes cannot grow the agent without bound.
 pub const MAX_PENDING_DECISIONS: usize = 1024;
 
-#[derive(Debug, thiserror::Error)]
-pub enum AgentError {
-    #[error("{0}")]
-    InvalidArgument(String),
-    #[error("{0}")]
-    FailedPrecondition(String),
-}
-
-impl From<AgentError> for Status {
-    fn from(e: AgentError) -> Status {
-        match e {
-            AgentError::InvalidArgument(m) => Status::invalid_argument(m),
-            AgentError::FailedPrecondition(m) => Status::failed_precondition(m),
-        }
-    }
+/// Where an agent offers its publications: (queue, min episodes, every how many episodes).
+struct Publisher {
+    queue: tokio::sync::mpsc::UnboundedSender<Publication>,
+    after: u64,
+    every: u64,
 }
 
 pub struct Agent {
     class: ClassName,
     /// Where checkpoints go, and every how many ended episodes.
     checkpoints: Option<(std::path::PathBuf, u64)>,
-    /// Where class-model publications go: (queue, min episodes, every how many episodes).
-    publisher: Option<(tokio::sync::mpsc::UnboundedSender<crate::learner::Publication>, u64, u64)>,
+    publisher: Option<Publisher>,
     policy: Box<dyn Policy>,
     object_id: u64,
     pending: BTreeMap<u64, (Vec<f64>, Vec<f64>)>,
@@ -80,60 +72,73 @@ impl Agent {
     }
 
     /// Checkpoints into `dir` every `every` ended episodes (and on [`Agent::checkpoint`]);
-    /// resumes from the checkpoint there if one exists.
-    pub fn with_state_dir(mut self, dir: std::path::PathBuf, every: u64) -> Result<Agent, String> {
+    /// resumes from the checkpoint there if one exists. A checkpoint that does not fit this
+    /// agent (other class, method, architecture, schema, or damaged) is refused, not half-loaded.
+    pub fn with_state_dir(mut self, dir: std::path::PathBuf, every: u64) -> Result<Agent, AgentError> {
         let path = Self::checkpoint_path(&dir);
         if path.exists() {
-            self.restore(&path)?;
+            self.restore(&path).map_err(|e| e.at(&path))?;
             tracing::info!(path = %path.display(), episodes_ended = self.episodes_ended, "resumed from checkpoint");
         }
         self.checkpoints = Some((dir, every.max(1)));
         Ok(self)
     }
 
-    /// Writes the checkpoint now (no-op without a state dir).
-    pub fn checkpoint(&self) -> Result<(), String> {
-        let Some((dir, _)) = &self.checkpoints else { return Ok(()) };
-        let mut tensors = Vec::new();
-        let mut meta = std::collections::HashMap::new();
-        if let Some(l) = self.policy.as_learner() {
-            tensors = l.tensors().map_err(|e| e.to_string())?;
-            meta.insert("learner".into(), serde_json::to_string(&l.meta()).map_err(|e| e.to_string())?);
-        }
-        let counters = Counters {
+    fn counters(&self) -> AgentCounters {
+        AgentCounters {
             class: self.class,
             method: self.policy.method().into(),
             decisions: self.decisions,
             episodes_ended: self.episodes_ended,
             rejected_end_episodes: self.rejected_end_episodes,
             last_action: self.last_action.clone(),
-        };
-        meta.insert("agent".into(), serde_json::to_string(&counters).map_err(|e| e.to_string())?);
-        meta.insert("schema_version".into(), paprl_core::features::SCHEMA_VERSION.to_string());
-        let bytes = crate::checkpoint::encode(&tensors, meta).map_err(|e| e.to_string())?;
-        crate::checkpoint::write_atomic(&Self::checkpoint_path(dir), &bytes).map_err(|e| e.to_string())
+        }
     }
 
-    fn restore(&mut self, path: &std::path::Path) -> Result<(), String> {
-        let f = crate::checkpoint::read(path).map_err(|e| format!("{}: {e}", path.display()))?;
-        let counters: Counters =
-            serde_json::from_str(f.metadata.get("agent").ok_or("checkpoint lacks agent counters")?)
-                .map_err(|e| format!("{}: agent counters: {e}", path.display()))?;
+    /// Writes the checkpoint now (no-op without a state dir).
+    pub fn checkpoint(&self) -> Result<(), AgentError> {
+        let Some((dir, _)) = &self.checkpoints else { return Ok(()) };
+        let json = |v: &AgentCounters| serde_json::to_string(v).map_err(|e| AgentError::Model(e.to_string()));
+        let mut meta = std::collections::HashMap::new();
+        let mut tensors = Vec::new();
+        if let Some(state) = self.policy.checkpoint_state()? {
+            tensors = state.tensors;
+            meta.insert(POLICY_KEY.into(), state.meta_json);
+        }
+        meta.insert(AGENT_KEY.into(), json(&self.counters())?);
+        meta.insert(SCHEMA_KEY.into(), paprl_core::features::SCHEMA_VERSION.to_string());
+        let bytes = crate::checkpoint::encode(&tensors, meta)?;
+        crate::checkpoint::write_atomic(&Self::checkpoint_path(dir), &bytes)
+    }
+
+    fn restore(&mut self, path: &std::path::Path) -> Result<(), AgentError> {
+        let f = crate::checkpoint::read(path)?;
+        let bad = |m: String| AgentError::Model(m);
+        let schema = f.metadata.get(SCHEMA_KEY).map(String::as_str).unwrap_or("none");
+        if schema != paprl_core::features::SCHEMA_VERSION.to_string() {
+            return Err(bad(format!(
+                "checkpoint has feature schema version {schema}; this agent uses {}",
+                paprl_core::features::SCHEMA_VERSION
+            )));
+        }
+        let counters: AgentCounters = serde_json::from_str(
+            f.metadata.get(AGENT_KEY).ok_or_else(|| bad("checkpoint lacks agent counters".into()))?,
+        )
+        .map_err(|e| bad(format!("agent counters: {e}")))?;
         if counters.class != self.class || counters.method != self.policy.method() {
-            return Err(format!(
-                "{} holds a {} {} agent; this one is {} {}",
-                path.display(),
+            return Err(bad(format!(
+                "checkpoint holds a {} {} agent; this one is {} {}",
                 counters.class,
                 counters.method,
                 self.class,
                 self.policy.method()
-            ));
+            )));
         }
-        if let Some(l) = self.policy.as_learner_mut() {
-            let meta: crate::learner::LearnerMeta =
-                serde_json::from_str(f.metadata.get("learner").ok_or("checkpoint lacks learner state")?)
-                    .map_err(|e| format!("{}: learner state: {e}", path.display()))?;
-            l.restore(&meta, &f.tensors).map_err(|e| format!("{}: {e}", path.display()))?;
+        if let Some(meta_json) = f.metadata.get(POLICY_KEY) {
+            let tensors = f.tensors.into_values().collect();
+            self.policy.restore_state(&PolicyState { tensors, meta_json: meta_json.clone() })?;
+        } else if self.policy.checkpoint_state()?.is_some() {
+            return Err(bad("checkpoint lacks the learner's state".into()));
         }
         self.decisions = counters.decisions;
         self.episodes_ended = counters.episodes_ended;
@@ -152,19 +157,13 @@ impl Agent {
 
     /// Offers the class a new model every `every` ended episodes once `after` were learned
     /// (only when the own model's trust factor is at least the class model's).
-    pub fn publish_to(
-        &mut self,
-        queue: tokio::sync::mpsc::UnboundedSender<crate::learner::Publication>,
-        after: u64,
-        every: u64,
-    ) {
-        self.publisher = Some((queue, after, every.max(1)));
+    pub fn publish_to(&mut self, queue: tokio::sync::mpsc::UnboundedSender<Publication>, after: u64, every: u64) {
+        self.publisher = Some(Publisher { queue, after, every: every.max(1) });
     }
 
     /// The publication due now regardless of the cadence (when the object leaves).
-    pub fn final_publication(&self) -> Option<crate::learner::Publication> {
-        let (_, after, _) = self.publisher.as_ref()?;
-        self.policy.as_learner()?.publication(*after)
+    pub fn final_publication(&self) -> Option<Publication> {
+        self.policy.publication(self.publisher.as_ref()?.after)
     }
 
     /// The id the environment gave this object (0 before it joined).
@@ -192,7 +191,7 @@ impl Agent {
 
     pub fn decide(&mut self, req: &DecideRequest) -> Result<DecideResponse, AgentError> {
         self.check_object(req.object_id)?;
-        check_vector("pre_state", &req.pre_state, STATE_DIM).map_err(AgentError::InvalidArgument)?;
+        check_vector("pre_state", &req.pre_state, STATE_DIM)?;
         if self.pending.contains_key(&req.episode) {
             return Err(AgentError::FailedPrecondition(format!(
                 "already decided for episode {}; an object acts at most once per episode",
@@ -228,10 +227,10 @@ impl Agent {
         self.episodes_ended += 1;
         self.model_in_use = self.policy.model_in_use();
         self.trust_factor = self.policy.trust_factor_now();
-        if let Some((queue, after, every)) = &self.publisher {
-            if self.episodes_ended % every == 0 {
-                if let Some(p) = self.policy.as_learner().and_then(|l| l.publication(*after)) {
-                    let _ = queue.send(p);
+        if let Some(p) = &self.publisher {
+            if self.episodes_ended % p.every == 0 {
+                if let Some(publication) = self.policy.publication(p.after) {
+                    let _ = p.queue.send(publication);
                 }
             }
         }
@@ -247,9 +246,9 @@ impl Agent {
 
     fn validate_end(&self, req: &EndEpisodeRequest) -> Result<(), AgentError> {
         self.check_object(req.object_id)?;
-        check_vector("pre_state", &req.pre_state, STATE_DIM).map_err(AgentError::InvalidArgument)?;
-        check_vector("action", &req.action, ACTION_DIM).map_err(AgentError::InvalidArgument)?;
-        check_vector("post_state", &req.post_state, POST_STATE_DIM).map_err(AgentError::InvalidArgument)?;
+        check_vector("pre_state", &req.pre_state, STATE_DIM)?;
+        check_vector("action", &req.action, ACTION_DIM)?;
+        check_vector("post_state", &req.post_state, POST_STATE_DIM)?;
         if !(req.reward.is_finite() && (0.0..=1.0).contains(&req.reward)) {
             return Err(AgentError::InvalidArgument(format!("reward = {} is outside [0, 1]", req.reward)));
         }
@@ -289,17 +288,6 @@ impl Agent {
             class_model: self.policy.class_model(),
         }
     }
-}
-
-/// Counters a checkpoint carries.
-#[derive(serde::Serialize, serde::Deserialize)]
-struct Counters {
-    class: ClassName,
-    method: String,
-    decisions: u64,
-    episodes_ended: u64,
-    rejected_end_episodes: u64,
-    last_action: Vec<f64>,
 }
 
 /// An agent shared by its transports, with the channel that reports its removal.

@@ -8,20 +8,11 @@ use std::path::Path;
 
 use safetensors::tensor::{Dtype, SafeTensors, TensorView};
 
+use crate::error::AgentError;
 use crate::model::NamedTensor;
 
 /// Largest file accepted, bytes (a 10,000-interaction replay and three 64-wide MLPs are ~2 MB).
 pub const MAX_FILE_BYTES: u64 = 256 << 20;
-
-#[derive(Debug, thiserror::Error)]
-pub enum FileError {
-    #[error("{0}")]
-    Io(#[from] std::io::Error),
-    #[error("not a valid safetensors file: {0}")]
-    Format(String),
-    #[error("file is {0} bytes; at most {MAX_FILE_BYTES}")]
-    TooLarge(u64),
-}
 
 /// The contents of a file.
 pub struct File {
@@ -30,29 +21,29 @@ pub struct File {
 }
 
 /// Encodes tensors and metadata as safetensors bytes.
-pub fn encode(tensors: &[NamedTensor], metadata: HashMap<String, String>) -> Result<Vec<u8>, FileError> {
+pub fn encode(tensors: &[NamedTensor], metadata: HashMap<String, String>) -> Result<Vec<u8>, AgentError> {
     let bytes: Vec<Vec<u8>> = tensors.iter().map(|t| t.data.iter().flat_map(|x| x.to_le_bytes()).collect()).collect();
     let views = tensors
         .iter()
         .zip(&bytes)
         .map(|(t, b)| TensorView::new(Dtype::F32, t.shape.clone(), b).map(|v| (t.name.clone(), v)))
         .collect::<Result<Vec<_>, _>>()
-        .map_err(|e| FileError::Format(e.to_string()))?;
-    safetensors::serialize(views, Some(metadata)).map_err(|e| FileError::Format(e.to_string()))
+        .map_err(|e| AgentError::Format(e.to_string()))?;
+    safetensors::serialize(views, Some(metadata)).map_err(|e| AgentError::Format(e.to_string()))
 }
 
 /// Decodes safetensors bytes; every tensor must be f32.
-pub fn decode(bytes: &[u8]) -> Result<File, FileError> {
+pub fn decode(bytes: &[u8]) -> Result<File, AgentError> {
     if bytes.len() as u64 > MAX_FILE_BYTES {
-        return Err(FileError::TooLarge(bytes.len() as u64));
+        return Err(AgentError::TooLarge(bytes.len() as u64));
     }
-    let st = SafeTensors::deserialize(bytes).map_err(|e| FileError::Format(e.to_string()))?;
-    let (_, header) = SafeTensors::read_metadata(bytes).map_err(|e| FileError::Format(e.to_string()))?;
+    let st = SafeTensors::deserialize(bytes).map_err(|e| AgentError::Format(e.to_string()))?;
+    let (_, header) = SafeTensors::read_metadata(bytes).map_err(|e| AgentError::Format(e.to_string()))?;
     let metadata = header.metadata().clone().unwrap_or_default();
     let mut tensors = HashMap::new();
     for (name, view) in st.tensors() {
         if view.dtype() != Dtype::F32 {
-            return Err(FileError::Format(format!("tensor {name} is {:?}; expected F32", view.dtype())));
+            return Err(AgentError::Format(format!("tensor {name} is {:?}; expected F32", view.dtype())));
         }
         let data: Vec<f32> =
             view.data().chunks_exact(4).map(|c| f32::from_le_bytes([c[0], c[1], c[2], c[3]])).collect();
@@ -61,16 +52,24 @@ pub fn decode(bytes: &[u8]) -> Result<File, FileError> {
     Ok(File { tensors, metadata })
 }
 
-pub fn read(path: &Path) -> Result<File, FileError> {
-    let len = std::fs::metadata(path)?.len();
-    if len > MAX_FILE_BYTES {
-        return Err(FileError::TooLarge(len));
-    }
-    decode(&std::fs::read(path)?)
+/// Reads and decodes a file; the error names the path.
+pub fn read(path: &Path) -> Result<File, AgentError> {
+    let go = || {
+        let len = std::fs::metadata(path)?.len();
+        if len > MAX_FILE_BYTES {
+            return Err(AgentError::TooLarge(len));
+        }
+        decode(&std::fs::read(path)?)
+    };
+    go().map_err(|e| e.at(path))
 }
 
 /// Writes atomically: a crash leaves either the old file or the new one.
-pub fn write_atomic(path: &Path, bytes: &[u8]) -> Result<(), FileError> {
+pub fn write_atomic(path: &Path, bytes: &[u8]) -> Result<(), AgentError> {
+    write_atomic_inner(path, bytes).map_err(|e| e.at(path))
+}
+
+fn write_atomic_inner(path: &Path, bytes: &[u8]) -> Result<(), AgentError> {
     let dir = path.parent().filter(|p| !p.as_os_str().is_empty()).unwrap_or(Path::new("."));
     std::fs::create_dir_all(dir)?;
     let tmp = dir.join(format!(".{}.tmp", path.file_name().and_then(|n| n.to_str()).unwrap_or("file")));
@@ -104,7 +103,7 @@ mod tests {
         let f = read(&p).unwrap();
         assert_eq!(f.tensors["a"], t[0]);
         assert_eq!(f.metadata["k"], "v");
-        assert!(matches!(decode(&bytes[..bytes.len() - 3]), Err(FileError::Format(_))));
-        assert!(matches!(decode(b"garbage"), Err(FileError::Format(_))));
+        assert!(matches!(decode(&bytes[..bytes.len() - 3]), Err(AgentError::Format(_))));
+        assert!(matches!(decode(b"garbage"), Err(AgentError::Format(_))));
     }
 }

@@ -1,226 +1,28 @@
-//! The learning policies. `pap` (the paper's): a local transition model `p(s, a) → s'` and a
-//! reward model `Q(s', a) → r`, the action `argmax_a Q(p(s, a), a)` over N sampled candidates,
-//! ε-greedy exploration, and the trust factor choosing between the object's own `o.Q` and its
-//! class's `c.Q`. `dqn` (PHYRE's baseline): `Q(s, a) → r` on the pre-interaction state, the same
-//! N-sample argmax, no transition model, no trust factor.
+//! The learning methods, composed from their parts. `pap` (the paper's): a local transition
+//! model `p(s, a) → s'` and a reward model `Q(s', a) → r`, the action
+//! `argmax_a Q(p(s, a), a)` over sampled candidates (`candidates.rs`), ε-greedy exploration
+//! (`config.rs`), the trust factor between the object's own `o.Q` and its class's `c.Q`
+//! (`trust.rs`), minibatches from the replay (`replay.rs`). `dqn` (PHYRE's baseline):
+//! `Q(s, a) → r` on the pre-interaction state, the same argmax, no transition model, no trust
+//! factor, no class model.
 //!
-//! Every random draw comes from our seeded RNG keyed by `(seed, purpose, counter)`, so a seeded
+//! Every random draw comes from our seeded RNG keyed by `(seed, stream, counter)`, so a seeded
 //! agent fed the same requests returns the same actions and ends with the same weights.
 
-use std::collections::{HashMap, VecDeque};
-use std::path::PathBuf;
+use std::collections::HashMap;
 
-use clap::Args;
 use paprl_core::features::{ACTION_DIM, POST_STATE_DIM, STATE_DIM};
-use paprl_core::{ActionBox, ClassName, seed};
+use paprl_core::{ActionBox, ClassName, ModelKind, seed};
 use rand::Rng;
-use serde::{Deserialize, Serialize};
 
+use crate::candidates;
+use crate::config::LearnConfig;
+use crate::error::AgentError;
 use crate::model::{Arch, Mlp, NamedTensor, Normalizer, Scratch};
-use crate::policy::{Decision, Policy, Transition};
-
-/// Seed streams private to the learner.
-const STREAM_EXPLORE: u64 = 20;
-const STREAM_CANDIDATES: u64 = 21;
-const STREAM_MINIBATCH: u64 = 22;
-const STREAM_INIT_TRANSITION: u64 = 23;
-const STREAM_INIT_OWN_Q: u64 = 24;
-const STREAM_INIT_CLASS_Q: u64 = 25;
-
-/// Hyperparameters of the learning methods; every one is an agent flag.
-#[derive(Args, Debug, Clone, PartialEq, Serialize, Deserialize)]
-pub struct LearnConfig {
-    /// Hidden width of every MLP (two hidden layers).
-    #[arg(long, env = "PAPRL_HIDDEN", default_value_t = 64)]
-    pub hidden: usize,
-    /// Adam learning rate.
-    #[arg(long, env = "PAPRL_LR", default_value_t = 1e-3)]
-    pub lr: f64,
-    /// Minibatch size.
-    #[arg(long, env = "PAPRL_BATCH", default_value_t = 64)]
-    pub batch: usize,
-    /// Minibatch updates of each model after every episode the object acted in.
-    #[arg(long, env = "PAPRL_UPDATES_PER_EPISODE", default_value_t = 4)]
-    pub updates_per_episode: usize,
-    /// Interactions observed before training starts.
-    #[arg(long, env = "PAPRL_LEARNING_STARTS", default_value_t = 32)]
-    pub learning_starts: usize,
-    /// Replay buffer capacity (the oldest interactions are overwritten).
-    #[arg(long, env = "PAPRL_REPLAY", default_value_t = 10_000)]
-    pub replay: usize,
-    /// Candidate actions scored per decision (the paper follows PHYRE: 10,000).
-    #[arg(long, env = "PAPRL_CANDIDATES", default_value_t = 10_000)]
-    pub candidates: usize,
-    /// ε at the first episode.
-    #[arg(long, env = "PAPRL_EPSILON_START", default_value_t = 1.0)]
-    pub epsilon_start: f64,
-    /// ε after the decay.
-    #[arg(long, env = "PAPRL_EPSILON_END", default_value_t = 0.05)]
-    pub epsilon_end: f64,
-    /// Episodes (that the object learned from) over which ε decays linearly.
-    #[arg(long, env = "PAPRL_EPSILON_DECAY_EPISODES", default_value_t = 500)]
-    pub epsilon_decay_episodes: u64,
-    /// Trust window K: episodes summed in TF = 1 / (1 + Σ |r − Q(p(s, a), a)|).
-    #[arg(long, env = "PAPRL_TRUST_WINDOW", default_value_t = 20)]
-    pub trust_window: usize,
-    /// Trust threshold h: when TF ≤ h the object switches to the other model (own ↔ class).
-    #[arg(long, env = "PAPRL_TRUST_THRESHOLD", default_value_t = 0.1)]
-    pub trust_threshold: f64,
-    /// The class reward model c.Q to inherit: another agent's checkpoint
-    /// (`STATE_DIR/agent.safetensors`), whose own o.Q becomes this object's c.Q. Without it c.Q
-    /// is a freshly initialised, frozen network (until the registry supplies one).
-    #[arg(long, env = "PAPRL_CLASS_MODEL")]
-    pub class_model: Option<PathBuf>,
-}
-
-impl Default for LearnConfig {
-    fn default() -> Self {
-        <LearnConfig as clap::FromArgMatches>::from_arg_matches(
-            &<LearnConfig as clap::Args>::augment_args(clap::Command::new("defaults")).get_matches_from(["defaults"]),
-        )
-        .expect("defaults parse")
-    }
-}
-
-impl LearnConfig {
-    pub fn validate(&self) -> Result<(), String> {
-        let pos = |name: &str, v: usize| if v == 0 { Err(format!("--{name} must be at least 1")) } else { Ok(()) };
-        pos("hidden", self.hidden)?;
-        pos("batch", self.batch)?;
-        pos("replay", self.replay)?;
-        pos("candidates", self.candidates)?;
-        pos("trust-window", self.trust_window)?;
-        if !(self.lr.is_finite() && self.lr > 0.0) {
-            return Err(format!("--lr {} must be finite and > 0", self.lr));
-        }
-        for (n, v) in [
-            ("epsilon-start", self.epsilon_start),
-            ("epsilon-end", self.epsilon_end),
-            ("trust-threshold", self.trust_threshold),
-        ] {
-            if !(0.0..=1.0).contains(&v) {
-                return Err(format!("--{n} {v} is outside [0, 1]"));
-            }
-        }
-        Ok(())
-    }
-
-    fn epsilon(&self, learned: u64) -> f64 {
-        if self.epsilon_decay_episodes == 0 || learned >= self.epsilon_decay_episodes {
-            return self.epsilon_end;
-        }
-        let f = learned as f64 / self.epsilon_decay_episodes as f64;
-        self.epsilon_start + f * (self.epsilon_end - self.epsilon_start)
-    }
-}
-
-/// Observed interactions, a ring buffer of flat f32 rows.
-#[derive(Clone, Debug, Default, PartialEq)]
-pub struct Replay {
-    capacity: usize,
-    next: usize,
-    pub pre: Vec<f32>,
-    pub action: Vec<f32>,
-    pub post: Vec<f32>,
-    pub reward: Vec<f32>,
-}
-
-impl Replay {
-    fn new(capacity: usize) -> Self {
-        Replay { capacity, ..Default::default() }
-    }
-
-    pub fn len(&self) -> usize {
-        self.reward.len()
-    }
-
-    pub fn is_empty(&self) -> bool {
-        self.reward.is_empty()
-    }
-
-    fn push(&mut self, t: &Transition) {
-        let f = |v: &[f64]| v.iter().map(|&x| x as f32).collect::<Vec<_>>();
-        let (pre, a, post) = (f(&t.pre_state), f(&t.action), f(&t.post_state));
-        if self.len() < self.capacity {
-            self.pre.extend(pre);
-            self.action.extend(a);
-            self.post.extend(post);
-            self.reward.push(t.reward as f32);
-        } else {
-            let i = self.next;
-            self.pre[i * STATE_DIM..(i + 1) * STATE_DIM].copy_from_slice(&pre);
-            self.action[i * ACTION_DIM..(i + 1) * ACTION_DIM].copy_from_slice(&a);
-            self.post[i * POST_STATE_DIM..(i + 1) * POST_STATE_DIM].copy_from_slice(&post);
-            self.reward[i] = t.reward as f32;
-        }
-        self.next = (self.next + 1) % self.capacity.max(1);
-    }
-
-    /// Rows `[a ⊕ b]` for the given indices.
-    fn rows(idx: &[usize], a: (&[f32], usize), b: (&[f32], usize)) -> Vec<f32> {
-        let mut out = Vec::with_capacity(idx.len() * (a.1 + b.1));
-        for &i in idx {
-            out.extend_from_slice(&a.0[i * a.1..(i + 1) * a.1]);
-            out.extend_from_slice(&b.0[i * b.1..(i + 1) * b.1]);
-        }
-        out
-    }
-
-    fn all(&self) -> Vec<usize> {
-        (0..self.len()).collect()
-    }
-}
-
-#[derive(Clone, Copy, Debug, PartialEq, Eq, Serialize, Deserialize)]
-#[serde(rename_all = "lowercase")]
-pub enum InUse {
-    Own,
-    Class,
-}
-
-impl InUse {
-    fn as_str(self) -> &'static str {
-        match self {
-            InUse::Own => "own",
-            InUse::Class => "class",
-        }
-    }
-}
-
-/// A class model this object offers its class.
-#[derive(Clone, Debug)]
-pub struct Publication {
-    pub reward: Vec<NamedTensor>,
-    pub transition: Vec<NamedTensor>,
-    pub hidden: usize,
-    pub trust_factor: f64,
-    pub loss_reward: f64,
-    pub loss_transition: f64,
-    pub episodes: u64,
-}
-
-/// The counters and small state a checkpoint carries besides tensors.
-#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
-pub struct LearnerMeta {
-    pub method: String,
-    pub class: ClassName,
-    pub seed: u64,
-    pub config: LearnConfig,
-    pub learned: u64,
-    pub updates: u64,
-    pub in_use: InUse,
-    pub window: Vec<f64>,
-    #[serde(default)]
-    pub other_window: Vec<f64>,
-    #[serde(default)]
-    pub explore_offset: u64,
-    pub switches: u32,
-    pub class_model_source: String,
-    pub replay_next: usize,
-    /// Last minibatch losses (normalised units); `None` before the first update.
-    pub last_loss_transition: Option<f32>,
-    pub last_loss_reward: Option<f32>,
-}
+use crate::policy::{Decision, Policy, PolicyState, Publication, Transition};
+use crate::replay::Replay;
+use crate::state::LearnerMeta;
+use crate::trust::{InUse, Trust};
 
 /// The paper's method (`pap`) or PHYRE's baseline (`dqn`).
 pub struct Learner {
@@ -236,152 +38,127 @@ pub struct Learner {
     /// pap only: the class model `c.Q`, frozen.
     class_q: Mlp,
     class_model_source: String,
-    in_use: InUse,
-    window: VecDeque<f64>,
+    trust: Trust,
     /// Added to `learned` in the ε schedule: an object that inherited its class model at join
     /// starts at the schedule's end.
     explore_offset: u64,
-    /// The same errors for the model not in use.
-    other_window: VecDeque<f64>,
-    switches: u32,
     replay: Replay,
     learned: u64,
     updates: u64,
+    /// Last minibatch losses (transition, reward), normalised units.
     last_loss: (Option<f32>, Option<f32>),
-    // Reused buffers of the argmax.
+    buffers: Buffers,
+}
+
+/// Reused buffers of the argmax: no allocation per decision beyond the candidates.
+#[derive(Default)]
+struct Buffers {
     rows: Vec<f32>,
     post: Vec<f32>,
     q: Vec<f32>,
     scratch: Scratch,
 }
 
-fn q_input_dim(dqn: bool) -> usize {
-    if dqn { STATE_DIM + ACTION_DIM } else { POST_STATE_DIM + ACTION_DIM }
+fn q_arch(dqn: bool, hidden: usize) -> Arch {
+    let input = if dqn { STATE_DIM + ACTION_DIM } else { ModelKind::Reward.input_dim() };
+    Arch { input, hidden, output: 1 }
+}
+
+fn transition_arch(hidden: usize) -> Arch {
+    Arch { input: ModelKind::Transition.input_dim(), hidden, output: ModelKind::Transition.output_dim() }
 }
 
 impl Learner {
-    pub fn new(class: ClassName, dqn: bool, seed_value: u64, cfg: LearnConfig) -> Result<Learner, String> {
+    pub fn new(class: ClassName, dqn: bool, seed_value: u64, cfg: LearnConfig) -> Result<Learner, AgentError> {
         cfg.validate()?;
-        let err = |e: candle_core::Error| e.to_string();
-        let t_arch = Arch { input: STATE_DIM + ACTION_DIM, hidden: cfg.hidden, output: POST_STATE_DIM };
-        let q_arch = Arch { input: q_input_dim(dqn), hidden: cfg.hidden, output: 1 };
-        let transition =
-            Mlp::new(t_arch, cfg.lr, &mut seed::rng(seed_value, STREAM_INIT_TRANSITION, 0)).map_err(err)?;
-        let own_q = Mlp::new(q_arch.clone(), cfg.lr, &mut seed::rng(seed_value, STREAM_INIT_OWN_Q, 0)).map_err(err)?;
-        let mut class_q = Mlp::new(q_arch, cfg.lr, &mut seed::rng(seed_value, STREAM_INIT_CLASS_Q, 0)).map_err(err)?;
-        let (source, in_use) = match (&cfg.class_model, dqn) {
-            (Some(path), false) => {
-                let file =
-                    crate::checkpoint::read(path).map_err(|e| format!("--class-model {}: {e}", path.display()))?;
-                class_q.import("q.", &file.tensors, false).map_err(|e| {
-                    format!("--class-model {}: {e} (architecture {:?} expected)", path.display(), class_q.arch)
-                })?;
-                (path.display().to_string(), InUse::Class)
-            }
-            _ => ("fresh".to_string(), InUse::Own),
-        };
-        let cfg_decay = cfg.epsilon_decay_episodes;
-        Ok(Learner {
+        let init = |arch: Arch, stream: u64| Mlp::new(arch, cfg.lr, &mut seed::rng(seed_value, stream, 0));
+        let transition = init(transition_arch(cfg.hidden), seed::stream::INIT_TRANSITION)?;
+        let own_q = init(q_arch(dqn, cfg.hidden), seed::stream::INIT_OWN_Q)?;
+        let class_q = init(q_arch(dqn, cfg.hidden), seed::stream::INIT_CLASS_Q)?;
+        let mut l = Learner {
             dqn,
             class,
             action_box: class.action_box(),
             seed: seed_value,
             replay: Replay::new(cfg.replay),
-            cfg,
+            trust: Trust::new(cfg.trust_window, cfg.trust_threshold, InUse::Own),
             transition,
             own_q,
             class_q,
-            class_model_source: source,
-            in_use,
-            window: VecDeque::new(),
-            explore_offset: if in_use == InUse::Class { cfg_decay } else { 0 },
-            other_window: VecDeque::new(),
-            switches: 0,
+            class_model_source: "fresh".into(),
+            explore_offset: 0,
             learned: 0,
             updates: 0,
             last_loss: (None, None),
-            rows: Vec::new(),
-            post: Vec::new(),
-            q: Vec::new(),
-            scratch: Scratch::default(),
-        })
+            buffers: Buffers::default(),
+            cfg,
+        };
+        if let (Some(path), false) = (l.cfg.class_model.clone(), dqn) {
+            let file = crate::checkpoint::read(&path).map_err(|e| AgentError::Config(format!("--class-model {e}")))?;
+            l.inherit_reward(&file.tensors, &path.display().to_string())
+                .map_err(|e| AgentError::Config(format!("--class-model {}: {e}", path.display())))?;
+        }
+        Ok(l)
     }
 
-    fn q_in_use(&self) -> &Mlp {
-        if self.dqn || self.in_use == InUse::Own { &self.own_q } else { &self.class_q }
+    fn q(&self, own: bool) -> &Mlp {
+        if self.dqn || own { &self.own_q } else { &self.class_q }
     }
 
-    pub fn trust_factor(&self) -> f64 {
-        1.0 / (1.0 + self.window.iter().sum::<f64>())
-    }
-
-    /// Scores `actions` (`[n, 3]`) from `pre`: `Q(p(s, a), a)` (pap) or `Q(s, a)` (dqn). The
-    /// state is the same for every candidate, so it enters the first layer once.
-    fn score(&mut self, pre: &[f32], actions: &[f32], use_own: bool) {
-        let n = actions.len() / ACTION_DIM;
-        self.rows.clear();
-        self.rows.extend_from_slice(actions);
-        let q_model = if self.dqn || use_own { &self.own_q } else { &self.class_q };
+    /// Scores `actions` (`[n, 3]`) from `pre` into `self.buffers.q`: `Q(p(s, a), a)` (pap) or
+    /// `Q(s, a)` (dqn). The state is the same for every candidate, so it enters the first layer
+    /// once.
+    fn score(&mut self, pre: &[f32], actions: &[f32], own: bool) {
+        let q_model = if self.dqn || own { &self.own_q } else { &self.class_q };
+        let b = &mut self.buffers;
+        b.rows.clear();
+        b.rows.extend_from_slice(actions);
         if self.dqn {
-            q_model.predict_with_prefix(pre, &mut self.rows, &mut self.q, &mut self.scratch);
+            q_model.predict_with_prefix(pre, &mut b.rows, &mut b.q, &mut b.scratch);
             return;
         }
-        self.transition.predict_with_prefix(pre, &mut self.rows, &mut self.post, &mut self.scratch);
-        self.rows.clear();
-        for (s, a) in self.post.chunks_exact(POST_STATE_DIM).zip(actions.chunks_exact(ACTION_DIM)) {
-            self.rows.extend_from_slice(s);
-            self.rows.extend_from_slice(a);
+        self.transition.predict_with_prefix(pre, &mut b.rows, &mut b.post, &mut b.scratch);
+        b.rows.clear();
+        for (s, a) in b.post.chunks_exact(POST_STATE_DIM).zip(actions.chunks_exact(ACTION_DIM)) {
+            b.rows.extend_from_slice(s);
+            b.rows.extend_from_slice(a);
         }
-        debug_assert_eq!(self.rows.len(), n * (POST_STATE_DIM + ACTION_DIM));
-        q_model.predict(&mut self.rows, &mut self.q, &mut self.scratch);
+        q_model.predict(&mut b.rows, &mut b.q, &mut b.scratch);
     }
 
-    fn random_action(&self, rng: &mut rand_chacha::ChaCha8Rng) -> Vec<f64> {
-        self.action_box.sample(rng)
+    /// `|r − Q(p(s, a), a)|` of the own (`own`) or class model for the action taken.
+    fn error(&mut self, t: &Transition, own: bool) -> f64 {
+        let pre: Vec<f32> = t.pre_state.iter().map(|&x| x as f32).collect();
+        let a: Vec<f32> = t.action.iter().map(|&x| x as f32).collect();
+        self.score(&pre, &a, own);
+        (t.reward - f64::from(self.buffers.q[0])).abs()
     }
 
-    fn train(&mut self) -> Result<(), candle_core::Error> {
+    /// Refits the normalisers on everything observed so far, then `updates_per_episode`
+    /// minibatch updates of each model.
+    fn train(&mut self) -> Result<(), AgentError> {
         let n = self.replay.len();
         if n < self.cfg.learning_starts.max(1) {
             return Ok(());
         }
         let r = &self.replay;
         let all = r.all();
-        // Normalisers from everything observed so far, refitted each episode.
-        let q_in = if self.dqn {
-            Replay::rows(&all, (&r.pre, STATE_DIM), (&r.action, ACTION_DIM))
-        } else {
-            Replay::rows(&all, (&r.post, POST_STATE_DIM), (&r.action, ACTION_DIM))
-        };
-        self.own_q.input_norm = Normalizer::fit(&q_in, q_input_dim(self.dqn));
+        let q_in = if self.dqn { r.pre_action(&all) } else { r.post_action(&all) };
+        self.own_q.input_norm = Normalizer::fit(&q_in, self.own_q.arch.input);
         self.own_q.output_norm = Normalizer::fit(&r.reward, 1);
         if !self.dqn {
-            let t_in = Replay::rows(&all, (&r.pre, STATE_DIM), (&r.action, ACTION_DIM));
-            self.transition.input_norm = Normalizer::fit(&t_in, STATE_DIM + ACTION_DIM);
+            self.transition.input_norm = Normalizer::fit(&r.pre_action(&all), self.transition.arch.input);
             self.transition.output_norm = Normalizer::fit(&r.post, POST_STATE_DIM);
         }
         for _ in 0..self.cfg.updates_per_episode {
-            let mut rng = seed::rng(self.seed, STREAM_MINIBATCH, self.updates);
+            let mut rng = seed::rng(self.seed, seed::stream::MINIBATCH, self.updates);
             self.updates += 1;
             let idx: Vec<usize> = (0..self.cfg.batch.min(n)).map(|_| rng.random_range(0..n)).collect();
             let r = &self.replay;
-            let (x, y) = if self.dqn {
-                (
-                    Replay::rows(&idx, (&r.pre, STATE_DIM), (&r.action, ACTION_DIM)),
-                    idx.iter().map(|&i| r.reward[i]).collect::<Vec<_>>(),
-                )
-            } else {
-                (
-                    Replay::rows(&idx, (&r.post, POST_STATE_DIM), (&r.action, ACTION_DIM)),
-                    idx.iter().map(|&i| r.reward[i]).collect(),
-                )
-            };
-            self.last_loss.1 = Some(self.own_q.train_raw(&x, &y)?);
+            let x = if self.dqn { r.pre_action(&idx) } else { r.post_action(&idx) };
+            self.last_loss.1 = Some(self.own_q.train_raw(&x, &r.rewards(&idx))?);
             if !self.dqn {
-                let r = &self.replay;
-                let x = Replay::rows(&idx, (&r.pre, STATE_DIM), (&r.action, ACTION_DIM));
-                let y: Vec<f32> =
-                    idx.iter().flat_map(|&i| r.post[i * POST_STATE_DIM..(i + 1) * POST_STATE_DIM].to_vec()).collect();
+                let (x, y) = (r.pre_action(&idx), r.posts(&idx));
                 self.last_loss.0 = Some(self.transition.train_raw(&x, &y)?);
             }
         }
@@ -396,75 +173,52 @@ impl Learner {
             config: self.cfg.clone(),
             learned: self.learned,
             updates: self.updates,
-            in_use: self.in_use,
-            window: self.window.iter().copied().collect(),
-            other_window: self.other_window.iter().copied().collect(),
+            trust: self.trust.state(),
             explore_offset: self.explore_offset,
-            switches: self.switches,
             class_model_source: self.class_model_source.clone(),
-            replay_next: self.replay.next,
+            replay_next: self.replay.next(),
             last_loss_transition: self.last_loss.0,
             last_loss_reward: self.last_loss.1,
         }
     }
 
     /// Everything a restart needs, as named tensors (models, optimiser moments, replay).
-    pub fn tensors(&self) -> Result<Vec<NamedTensor>, candle_core::Error> {
-        let mut t = Vec::new();
-        t.extend(self.own_q.export("q.", true)?);
+    pub fn tensors(&self) -> Result<Vec<NamedTensor>, AgentError> {
+        let mut t = self.own_q.export("q.", true)?;
         if !self.dqn {
-            t.extend(self.transition.export("transition.", true)?);
+            t.extend(self.transition.export(ModelKind::Transition.prefix(), true)?);
             t.extend(self.class_q.export("class_q.", false)?);
         }
-        let r = &self.replay;
-        let n = r.len();
-        for (name, data, w) in [
-            ("replay.pre", &r.pre, STATE_DIM),
-            ("replay.action", &r.action, ACTION_DIM),
-            ("replay.post", &r.post, POST_STATE_DIM),
-            ("replay.reward", &r.reward, 1),
-        ] {
-            t.push(NamedTensor { name: name.into(), shape: vec![n, w], data: data.clone() });
-        }
+        t.extend(self.replay.export());
         Ok(t)
     }
 
-    /// Restores from a checkpoint written by the same method, class and architecture.
-    pub fn restore(&mut self, meta: &LearnerMeta, tensors: &HashMap<String, NamedTensor>) -> Result<(), String> {
+    /// Restores from a checkpoint written by the same method, class and architecture; a bad
+    /// checkpoint changes nothing.
+    pub fn restore(&mut self, meta: &LearnerMeta, tensors: &HashMap<String, NamedTensor>) -> Result<(), AgentError> {
         if meta.method != self.method() || meta.class != self.class {
-            return Err(format!(
+            return Err(AgentError::Model(format!(
                 "checkpoint is of a {} {} agent; this one is {} {}",
                 meta.class,
                 meta.method,
                 self.class,
                 self.method()
-            ));
+            )));
         }
         if meta.config.hidden != self.cfg.hidden {
-            return Err(format!("checkpoint has hidden width {}; this agent {}", meta.config.hidden, self.cfg.hidden));
+            return Err(AgentError::Model(format!(
+                "checkpoint has hidden width {}; this agent {}",
+                meta.config.hidden, self.cfg.hidden
+            )));
         }
-        let get = |name: &str, w: usize| -> Result<Vec<f32>, String> {
-            let t = tensors.get(name).ok_or_else(|| format!("missing tensor {name}"))?;
-            if t.shape.len() != 2 || t.shape[1] != w || t.data.len() != t.shape[0] * w {
-                return Err(format!("tensor {name} has shape {:?}; expected [n, {w}]", t.shape));
-            }
-            Ok(t.data.clone())
-        };
-        let replay = Replay {
-            capacity: self.cfg.replay,
-            next: meta.replay_next,
-            pre: get("replay.pre", STATE_DIM)?,
-            action: get("replay.action", ACTION_DIM)?,
-            post: get("replay.post", POST_STATE_DIM)?,
-            reward: get("replay.reward", 1)?,
-        };
+        let replay = Replay::import(self.cfg.replay, meta.replay_next, tensors)?;
         // Import into copies first so that a bad file changes nothing.
         let own_q = self.imported(&self.own_q.arch, "q.", tensors, true)?;
         let models = if self.dqn {
             None
         } else {
             Some((
-                self.imported(&self.transition.arch, "transition.", tensors, true)?,
+                self.imported(&self.transition.arch, ModelKind::Transition.prefix(), tensors, true)?,
                 self.imported(&self.class_q.arch, "class_q.", tensors, false)?,
             ))
         };
@@ -476,11 +230,8 @@ impl Learner {
         self.replay = replay;
         self.learned = meta.learned;
         self.updates = meta.updates;
-        self.in_use = meta.in_use;
-        self.window = meta.window.iter().copied().collect();
-        self.other_window = meta.other_window.iter().copied().collect();
+        self.trust.restore(&meta.trust);
         self.explore_offset = meta.explore_offset;
-        self.switches = meta.switches;
         self.class_model_source = meta.class_model_source.clone();
         self.last_loss = (meta.last_loss_transition, meta.last_loss_reward);
         Ok(())
@@ -488,35 +239,7 @@ impl Learner {
 
     /// Trust factors `(own, class)` over the current windows.
     pub fn trust_factors(&self) -> (f64, f64) {
-        let tf = |w: &VecDeque<f64>| 1.0 / (1.0 + w.iter().sum::<f64>());
-        match self.in_use {
-            InUse::Own => (tf(&self.window), tf(&self.other_window)),
-            InUse::Class => (tf(&self.other_window), tf(&self.window)),
-        }
-    }
-
-    /// What this object would publish for its class: its own reward model (`q.*`) and its
-    /// transition model (`transition.*`), or `None` when it must not — too few episodes, or a
-    /// trust factor below the class model's (a fresh model never becomes what the class hands on).
-    pub fn publication(&self, min_episodes: u64) -> Option<Publication> {
-        if self.dqn || self.learned < min_episodes || self.window.len() + self.other_window.len() == 0 {
-            return None;
-        }
-        let (own, class) = self.trust_factors();
-        if own < class {
-            return None;
-        }
-        let q = self.own_q.export("q.", false).ok()?;
-        let transition = self.transition.export("transition.", false).ok()?;
-        Some(Publication {
-            reward: q,
-            transition,
-            hidden: self.cfg.hidden,
-            trust_factor: own,
-            loss_reward: f64::from(self.last_loss.1.unwrap_or(f32::NAN)),
-            loss_transition: f64::from(self.last_loss.0.unwrap_or(f32::NAN)),
-            episodes: self.learned,
-        })
+        self.trust.trust_factors()
     }
 
     /// A new model of `arch` holding `tensors` under `prefix` (its initial weights are
@@ -527,25 +250,28 @@ impl Learner {
         prefix: &str,
         tensors: &HashMap<String, NamedTensor>,
         with_optimizer: bool,
-    ) -> Result<Mlp, String> {
-        let mut m = Mlp::new(arch.clone(), self.cfg.lr, &mut seed::rng(0, 0, 0)).map_err(|e| e.to_string())?;
+    ) -> Result<Mlp, AgentError> {
+        let mut m = Mlp::new(arch.clone(), self.cfg.lr, &mut seed::rng(0, seed::stream::PLACEHOLDER, 0))?;
         m.import(prefix, tensors, with_optimizer)?;
         Ok(m)
     }
 
     /// Makes `tensors` (`q.*`, a class reward model) this object's c.Q. Before the first
     /// episode the object then starts on it (it inherited); later it becomes the alternative.
-    pub fn inherit_reward(&mut self, tensors: &HashMap<String, NamedTensor>, source: &str) -> Result<(), String> {
+    pub fn inherit_reward(&mut self, tensors: &HashMap<String, NamedTensor>, source: &str) -> Result<(), AgentError> {
         if self.dqn {
-            return Err("dqn agents inherit nothing (PHYRE's baseline has no class model)".into());
+            return Err(AgentError::Model("dqn agents inherit nothing (PHYRE's baseline has no class model)".into()));
         }
-        let q = self.imported(&self.class_q.arch, "q.", tensors, false).map_err(|e| {
-            format!("cannot inherit {source}: {e} (this object's reward model is {:?})", self.class_q.arch)
+        let q = self.imported(&self.class_q.arch, ModelKind::Reward.prefix(), tensors, false).map_err(|e| {
+            AgentError::Model(format!(
+                "cannot inherit {source}: {e} (this object's reward model has architecture {:?})",
+                self.class_q.arch
+            ))
         })?;
         self.class_q = q;
         self.class_model_source = source.to_string();
         if self.learned == 0 {
-            self.in_use = InUse::Class;
+            self.trust.start_on(InUse::Class);
             // It starts from what its class knows: no random-exploration phase.
             self.explore_offset = self.cfg.epsilon_decay_episodes;
         }
@@ -554,20 +280,27 @@ impl Learner {
 
     /// Plugs a class transition model (`transition.*`) in as this object's own, which keeps
     /// learning online from there (PaP-offline when it was pretrained).
-    pub fn inherit_transition(&mut self, tensors: &HashMap<String, NamedTensor>, source: &str) -> Result<(), String> {
+    pub fn inherit_transition(
+        &mut self,
+        tensors: &HashMap<String, NamedTensor>,
+        source: &str,
+    ) -> Result<(), AgentError> {
         if self.dqn {
-            return Err("dqn agents have no transition model".into());
+            return Err(AgentError::Model("dqn agents have no transition model".into()));
         }
-        let t = self.imported(&self.transition.arch, "transition.", tensors, false).map_err(|e| {
-            format!("cannot inherit {source}: {e} (this object's transition model is {:?})", self.transition.arch)
+        let t = self.imported(&self.transition.arch, ModelKind::Transition.prefix(), tensors, false).map_err(|e| {
+            AgentError::Model(format!(
+                "cannot inherit {source}: {e} (this object's transition model has architecture {:?})",
+                self.transition.arch
+            ))
         })?;
         self.transition = t;
         Ok(())
     }
 
     /// The reward model in use, as a model file (`q.*` tensors) another object can inherit.
-    pub fn export_q(&self) -> Result<Vec<NamedTensor>, candle_core::Error> {
-        self.q_in_use().export("q.", false)
+    pub fn export_q(&self) -> Result<Vec<NamedTensor>, AgentError> {
+        Ok(self.q(self.trust.in_use() == InUse::Own).export(ModelKind::Reward.prefix(), false)?)
     }
 
     pub fn learned(&self) -> u64 {
@@ -577,66 +310,28 @@ impl Learner {
 
 impl Policy for Learner {
     fn act(&mut self, episode: u64, pre_state: &[f64]) -> Decision {
-        let mut explore = seed::rng(self.seed, STREAM_EXPLORE, episode);
+        let mut explore = seed::rng(self.seed, seed::stream::EXPLORE, episode);
         let eps = self.cfg.epsilon(self.learned + self.explore_offset);
         let action = if explore.random::<f64>() < eps {
-            self.random_action(&mut explore)
+            self.action_box.sample(&mut explore)
         } else {
-            let mut rng = seed::rng(self.seed, STREAM_CANDIDATES, episode);
-            let n = self.cfg.candidates;
-            let dims = &self.action_box.dims;
-            let mut candidates = Vec::with_capacity(n * ACTION_DIM);
-            for _ in 0..n {
-                for d in dims {
-                    candidates.push((d.min + rng.random::<f64>() * (d.max - d.min)) as f32);
-                }
-            }
+            let candidates = candidates::sample(&self.action_box, self.cfg.candidates, self.seed, episode);
             let pre: Vec<f32> = pre_state.iter().map(|&x| x as f32).collect();
-            let use_own = self.in_use == InUse::Own;
-            self.score(&pre, &candidates, use_own);
-            // First maximum wins ties; NaN scores never win.
-            let mut best = 0;
-            for (i, &q) in self.q.iter().enumerate() {
-                if q > self.q[best] || self.q[best].is_nan() {
-                    best = i;
-                }
-            }
-            // Candidates were drawn inside the box; the f32 round trip may not leave it.
-            let a = &candidates[best * ACTION_DIM..(best + 1) * ACTION_DIM];
-            a.iter().zip(&self.action_box.dims).map(|(&x, d)| f64::from(x).clamp(d.min, d.max)).collect()
+            self.score(&pre, &candidates, self.trust.in_use() == InUse::Own);
+            candidates::action(&self.action_box, &candidates, candidates::argmax(&self.buffers.q))
         };
-        Decision { action, model_in_use: self.model_in_use(), trust_factor: self.trust_factor() }
+        Decision { action, model_in_use: self.model_in_use(), trust_factor: self.trust_factor_now() }
     }
 
     fn learn(&mut self, t: &Transition) {
         if !self.dqn {
-            // Trust factor of the model in use, on what it predicts for the action taken.
-            let pre: Vec<f32> = t.pre_state.iter().map(|&x| x as f32).collect();
-            let a: Vec<f32> = t.action.iter().map(|&x| x as f32).collect();
-            let use_own = self.in_use == InUse::Own;
-            self.score(&pre, &a, use_own);
-            let err = (t.reward - f64::from(self.q[0])).abs();
-            self.window.push_back(if err.is_finite() { err } else { 1.0 });
-            while self.window.len() > self.cfg.trust_window {
-                self.window.pop_front();
-            }
-            // The other model's errors too: publishing compares the two trust factors.
-            self.score(&pre, &a, !use_own);
-            let err = (t.reward - f64::from(self.q[0])).abs();
-            self.other_window.push_back(if err.is_finite() { err } else { 1.0 });
-            while self.other_window.len() > self.cfg.trust_window {
-                self.other_window.pop_front();
-            }
-            if self.window.len() >= self.cfg.trust_window && self.trust_factor() <= self.cfg.trust_threshold {
-                let from = self.in_use;
-                self.in_use = if from == InUse::Own { InUse::Class } else { InUse::Own };
-                self.switches += 1;
-                self.window.clear();
-                self.other_window.clear();
+            let own = self.trust.in_use() == InUse::Own;
+            let (in_use, other) = (self.error(t, own), self.error(t, !own));
+            if let Some((from, to)) = self.trust.record(in_use, other) {
                 tracing::info!(
                     from = from.as_str(),
-                    to = self.in_use.as_str(),
-                    switches = self.switches,
+                    to = to.as_str(),
+                    switches = self.trust.switches(),
                     "trust factor at or below threshold: switching reward model"
                 );
             }
@@ -653,27 +348,65 @@ impl Policy for Learner {
     }
 
     fn model_in_use(&self) -> String {
-        if self.dqn { "dqn".into() } else { self.in_use.as_str().into() }
+        if self.dqn { "dqn".into() } else { self.trust.in_use().as_str().into() }
     }
 
     fn trust_factor_now(&self) -> f64 {
-        if self.dqn { 0.0 } else { self.trust_factor() }
+        if self.dqn { 0.0 } else { self.trust.trust_factor() }
     }
 
     fn switches(&self) -> u32 {
-        self.switches
+        self.trust.switches()
     }
 
     fn class_model(&self) -> String {
         if self.dqn { String::new() } else { self.class_model_source.clone() }
     }
 
-    fn as_learner(&self) -> Option<&Learner> {
-        Some(self)
+    fn checkpoint_state(&self) -> Result<Option<PolicyState>, AgentError> {
+        let meta_json = serde_json::to_string(&self.meta()).map_err(|e| AgentError::Model(e.to_string()))?;
+        Ok(Some(PolicyState { tensors: self.tensors()?, meta_json }))
     }
 
-    fn as_learner_mut(&mut self) -> Option<&mut Learner> {
-        Some(self)
+    fn restore_state(&mut self, state: &PolicyState) -> Result<(), AgentError> {
+        let meta: LearnerMeta = serde_json::from_str(&state.meta_json)
+            .map_err(|e| AgentError::Model(format!("learner state does not parse: {e}")))?;
+        let tensors: HashMap<String, NamedTensor> = state.tensors.iter().map(|t| (t.name.clone(), t.clone())).collect();
+        self.restore(&meta, &tensors)
+    }
+
+    /// Its own reward model and transition model — but only once it learned from
+    /// `min_episodes` and while its own trust factor is at least the class model's, so a fresh
+    /// near-random model never becomes what its class hands on.
+    fn publication(&self, min_episodes: u64) -> Option<Publication> {
+        if self.dqn || self.learned < min_episodes || !self.trust.has_evidence() {
+            return None;
+        }
+        let (own, class) = self.trust.trust_factors();
+        if own < class {
+            return None;
+        }
+        Some(Publication {
+            reward: self.own_q.export(ModelKind::Reward.prefix(), false).ok()?,
+            transition: self.transition.export(ModelKind::Transition.prefix(), false).ok()?,
+            hidden: self.cfg.hidden,
+            trust_factor: own,
+            loss_reward: f64::from(self.last_loss.1.unwrap_or(f32::NAN)),
+            loss_transition: f64::from(self.last_loss.0.unwrap_or(f32::NAN)),
+            episodes: self.learned,
+        })
+    }
+
+    fn inherit(
+        &mut self,
+        kind: ModelKind,
+        tensors: &HashMap<String, NamedTensor>,
+        source: &str,
+    ) -> Result<(), AgentError> {
+        match kind {
+            ModelKind::Reward => self.inherit_reward(tensors, source),
+            ModelKind::Transition => self.inherit_transition(tensors, source),
+        }
     }
 }
 
@@ -718,35 +451,30 @@ mod tests {
     }
 
     #[test]
-    fn epsilon_decays_linearly_to_its_floor() {
-        let c =
-            LearnConfig { epsilon_start: 1.0, epsilon_end: 0.1, epsilon_decay_episodes: 100, ..LearnConfig::default() };
-        assert_eq!(c.epsilon(0), 1.0);
-        assert!((c.epsilon(50) - 0.55).abs() < 1e-12);
-        assert_eq!(c.epsilon(100), 0.1);
-        assert_eq!(c.epsilon(10_000), 0.1);
-    }
-
-    #[test]
     fn a_low_trust_factor_switches_models_after_the_window() {
         // Threshold 1: any error at all switches, but never before K episodes.
         let c = LearnConfig { trust_window: 5, trust_threshold: 1.0, ..cfg() };
         let mut l = Learner::new(ClassName::RotatingWall, false, 1, c).unwrap();
         assert_eq!(l.model_in_use(), "own");
         drive(&mut l, 4);
-        assert_eq!(l.switches, 0, "switched before the trust window was full");
+        assert_eq!(l.switches(), 0, "switched before the trust window was full");
         drive(&mut l, 1);
-        assert_eq!((l.switches, l.model_in_use().as_str()), (1, "class"));
-        assert!(l.window.is_empty(), "the window restarts after a switch");
-        // Threshold 0: never switches.
-        let mut l = Learner::new(
-            ClassName::RotatingWall,
-            false,
-            1,
-            LearnConfig { trust_window: 5, trust_threshold: 0.0, ..cfg() },
-        )
-        .unwrap();
-        drive(&mut l, 30);
-        assert_eq!(l.switches, 0);
+        assert_eq!((l.switches(), l.model_in_use().as_str()), (1, "class"));
+    }
+
+    #[test]
+    fn checkpoint_state_restores_exactly_and_a_bad_one_changes_nothing() {
+        let mut a = Learner::new(ClassName::ArcWall, false, 3, cfg()).unwrap();
+        drive(&mut a, 30);
+        let state = a.checkpoint_state().unwrap().unwrap();
+        let mut b = Learner::new(ClassName::ArcWall, false, 4, cfg()).unwrap();
+        b.restore_state(&state).unwrap();
+        assert_eq!((b.tensors().unwrap(), b.meta().learned), (a.tensors().unwrap(), 30));
+        let mut bad = state.clone();
+        bad.tensors.retain(|t| t.name != "replay.post");
+        let mut c = Learner::new(ClassName::ArcWall, false, 4, cfg()).unwrap();
+        let before = c.tensors().unwrap();
+        assert!(c.restore_state(&bad).unwrap_err().to_string().contains("replay.post"));
+        assert_eq!(c.tensors().unwrap(), before);
     }
 }

@@ -1,14 +1,32 @@
 //! A PaPRL object agent: one active object's policy served over gRPC as `ObjectAgent`
 //! (`service`, `server`), and callable in-process through the same core (`agent::LocalLink`),
-//! so that the episode loop gets the same answers either way. Policies are in `policy`.
+//! so that the episode loop gets the same answers either way.
+//!
+//! The learning method is composed of one concept per file: hyperparameters (`config`), the
+//! replay buffer (`replay`), the candidate search (`candidates`), the trust factor (`trust`),
+//! the MLPs (`model`), and the learner that composes them (`learner`). Policies behind one trait
+//! (`policy`), built from a method name in one place (`method`); checkpoint files
+//! (`checkpoint`) and what they carry (`state`); the registry client (`registry_client`);
+//! offline training of class transition models (`pretrain`).
 
 pub mod agent;
+pub mod candidates;
 pub mod checkpoint;
+pub mod config;
+pub mod error;
 pub mod learner;
+pub mod method;
 pub mod model;
 pub mod policy;
+pub mod pretrain;
 pub mod registry_client;
+pub mod replay;
 pub mod server;
 pub mod service;
+pub mod state;
+pub mod trust;
 
-pub use server::{AgentArgs, Method, main_with, run};
+pub use config::LearnConfig;
+pub use error::AgentError;
+pub use method::{Method, build_policy};
+pub use server::{AgentArgs, main_with, run};

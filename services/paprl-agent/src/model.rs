@@ -3,8 +3,8 @@
 //!
 //! Shapes: `forward` takes `[batch, in]` and returns `[batch, out]` (normalised units);
 //! [`Mlp::predict`] takes raw rows and returns raw outputs. Variable names (`fc0.weight`
-//! `[hidden, in]`, `fc0.bias` `[hidden]`, `fc1.*`, `fc2.*`) are a file-format contract: they are
-//! the tensor names in checkpoints and, later, in the registry's safetensors.
+//! `[hidden, in]`, `fc0.bias` `[hidden]`, `fc1.*`, `fc2.*`, `norm.*`) are the file-format
+//! contract of `paprl_core::model_file`: the tensor names in checkpoints and in the registry.
 //!
 //! Two details are ours rather than candle-nn's, each for a reason:
 //! - weights are initialised from our seeded RNG, because candle's CPU RNG cannot be seeded;
@@ -17,8 +17,11 @@
 //! candle's forward within 1e-5.
 
 use candle_core::{Device, Tensor, Var};
+use paprl_core::model_file;
 use rand::Rng;
 use rand_chacha::ChaCha8Rng;
+
+use crate::error::AgentError;
 
 pub type Result<T> = std::result::Result<T, candle_core::Error>;
 
@@ -262,7 +265,7 @@ impl Mlp {
     }
 
     fn names(prefix: &str) -> Vec<String> {
-        (0..3).flat_map(|l| [format!("{prefix}fc{l}.weight"), format!("{prefix}fc{l}.bias")]).collect()
+        model_file::layer_names(prefix)
     }
 
     /// Weights (and, with `with_optimizer`, Adam's moments) as named tensors under `prefix`.
@@ -276,10 +279,11 @@ impl Mlp {
             });
         }
         let norm = |name: String, v: &[f32]| NamedTensor { name, shape: vec![v.len()], data: v.to_vec() };
-        out.push(norm(format!("{prefix}norm.input_mean"), &self.input_norm.mean));
-        out.push(norm(format!("{prefix}norm.input_std"), &self.input_norm.std));
-        out.push(norm(format!("{prefix}norm.output_mean"), &self.output_norm.mean));
-        out.push(norm(format!("{prefix}norm.output_std"), &self.output_norm.std));
+        let [im, is, om, os] = model_file::norm_names(prefix);
+        out.push(norm(im, &self.input_norm.mean));
+        out.push(norm(is, &self.input_norm.std));
+        out.push(norm(om, &self.output_norm.mean));
+        out.push(norm(os, &self.output_norm.std));
         if with_optimizer {
             for (i, name) in Self::names(prefix).into_iter().enumerate() {
                 for (kind, t) in [("m", &self.adam.m[i]), ("v", &self.adam.v[i])] {
@@ -302,14 +306,14 @@ impl Mlp {
         prefix: &str,
         tensors: &std::collections::HashMap<String, NamedTensor>,
         with_optimizer: bool,
-    ) -> std::result::Result<(), String> {
-        let get = |name: &str, shape: &[usize]| -> std::result::Result<Vec<f32>, String> {
-            let t = tensors.get(name).ok_or_else(|| format!("missing tensor {name}"))?;
-            if t.shape != shape {
-                return Err(format!("tensor {name} has shape {:?}; expected {shape:?}", t.shape));
+    ) -> std::result::Result<(), AgentError> {
+        let get = |name: &str, shape: &[usize]| -> std::result::Result<Vec<f32>, AgentError> {
+            let t = tensors.get(name).ok_or_else(|| AgentError::Model(format!("missing tensor {name}")))?;
+            if t.shape != shape || t.data.len() != shape.iter().product::<usize>() {
+                return Err(AgentError::Model(format!("tensor {name} has shape {:?}; expected {shape:?}", t.shape)));
             }
             if let Some(x) = t.data.iter().find(|x| !x.is_finite()) {
-                return Err(format!("tensor {name} holds a non-finite value ({x})"));
+                return Err(AgentError::Model(format!("tensor {name} holds a non-finite value ({x})")));
             }
             Ok(t.data.clone())
         };
@@ -318,12 +322,14 @@ impl Mlp {
         let weights: Vec<Vec<f32>> =
             names.iter().zip(&shapes).map(|(n, s)| get(n, s)).collect::<std::result::Result<_, _>>()?;
         let (i, o) = (self.arch.input, self.arch.output);
-        let norms = [
-            get(&format!("{prefix}norm.input_mean"), &[i])?,
-            get(&format!("{prefix}norm.input_std"), &[i])?,
-            get(&format!("{prefix}norm.output_mean"), &[o])?,
-            get(&format!("{prefix}norm.output_std"), &[o])?,
-        ];
+        let [im, is, om, os] = model_file::norm_names(prefix);
+        let norms = [get(&im, &[i])?, get(&is, &[i])?, get(&om, &[o])?, get(&os, &[o])?];
+        // A zero or negative standard deviation would divide by zero or flip every feature.
+        for (name, v) in [(&is, &norms[1]), (&os, &norms[3])] {
+            if let Some(x) = v.iter().find(|&&x| x <= 0.0) {
+                return Err(AgentError::Model(format!("tensor {name} holds a standard deviation of {x}; must be > 0")));
+            }
+        }
         let moments = if with_optimizer {
             let mut ms = Vec::new();
             for (n, s) in names.iter().zip(&shapes) {
@@ -334,9 +340,8 @@ impl Mlp {
             None
         };
         // Everything parsed and checked: now apply.
-        let set = |var: &Var, data: Vec<f32>, shape: &[usize]| -> std::result::Result<(), String> {
-            let t = Tensor::from_vec(data, shape, &Device::Cpu).map_err(|e| e.to_string())?;
-            var.set(&t).map_err(|e| e.to_string())
+        let set = |var: &Var, data: Vec<f32>, shape: &[usize]| -> std::result::Result<(), AgentError> {
+            Ok(var.set(&Tensor::from_vec(data, shape, &Device::Cpu)?)?)
         };
         for ((var, data), shape) in self.vars.iter().zip(weights).zip(&shapes) {
             set(var, data, shape)?;
@@ -346,22 +351,12 @@ impl Mlp {
         self.output_norm = Normalizer { mean: om, std: os };
         if let Some((ms, t)) = moments {
             for (k, ((m, v), shape)) in ms.into_iter().zip(&shapes).enumerate() {
-                self.adam.m[k] = Tensor::from_vec(m, shape.as_slice(), &Device::Cpu).map_err(|e| e.to_string())?;
-                self.adam.v[k] = Tensor::from_vec(v, shape.as_slice(), &Device::Cpu).map_err(|e| e.to_string())?;
+                self.adam.m[k] = Tensor::from_vec(m, shape.as_slice(), &Device::Cpu)?;
+                self.adam.v[k] = Tensor::from_vec(v, shape.as_slice(), &Device::Cpu)?;
             }
             self.adam.t = t;
         }
-        self.refresh_fast().map_err(|e| e.to_string())
-    }
-
-    /// Copies weights and normalisers (not the optimiser) from `other` of the same arch.
-    pub fn copy_weights_from(&mut self, other: &Mlp) -> Result<()> {
-        for (a, b) in self.vars.iter().zip(&other.vars) {
-            a.set(&b.as_tensor().copy()?)?;
-        }
-        self.input_norm = other.input_norm.clone();
-        self.output_norm = other.output_norm.clone();
-        self.refresh_fast()
+        Ok(self.refresh_fast()?)
     }
 }
 
@@ -546,10 +541,13 @@ mod tests {
         let before = b.export("", true).unwrap();
         let mut bad = saved.clone();
         bad.get_mut("q.fc1.weight").unwrap().shape = vec![3, 3];
-        assert!(b.import("q.", &bad, true).unwrap_err().contains("q.fc1.weight"));
+        assert!(b.import("q.", &bad, true).unwrap_err().to_string().contains("q.fc1.weight"));
         let mut bad = saved.clone();
         bad.get_mut("q.fc2.bias").unwrap().data[0] = f32::NAN;
-        assert!(b.import("q.", &bad, true).unwrap_err().contains("non-finite"));
+        assert!(b.import("q.", &bad, true).unwrap_err().to_string().contains("non-finite"));
+        let mut bad = saved.clone();
+        bad.get_mut("q.norm.input_std").unwrap().data[3] = 0.0;
+        assert!(b.import("q.", &bad, true).unwrap_err().to_string().contains("standard deviation of 0"));
         let mut bad = saved;
         bad.remove("q.norm.input_std");
         assert!(b.import("q.", &bad, true).is_err());

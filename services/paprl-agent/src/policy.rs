@@ -1,8 +1,15 @@
-//! Policies: how an object chooses its attributes from the ball's pre-interaction state, and
-//! what it learns from the outcome. The reference policies (`random`, `fixed`) learn nothing;
-//! the learning methods plug in behind the same trait.
+//! Policies: how an object chooses its attributes from the ball's pre-interaction state, what
+//! it learns from the outcome, and the capabilities the agent needs of a policy without
+//! knowing which one it holds — checkpoint state, what it would publish for its class, and
+//! inheriting a class model. The reference policies (`random`, `fixed`) learn nothing and keep
+//! the defaults; the learning methods (`learner.rs`) implement all of it.
 
-use paprl_core::{ActionBox, ClassName, seed};
+use std::collections::HashMap;
+
+use paprl_core::{ActionBox, ClassName, ModelKind, seed};
+
+use crate::error::AgentError;
+use crate::model::NamedTensor;
 
 /// One observed interaction and its global reward.
 #[derive(Clone, Debug, PartialEq)]
@@ -20,6 +27,26 @@ pub struct Decision {
     pub action: Vec<f64>,
     pub model_in_use: String,
     pub trust_factor: f64,
+}
+
+/// What a checkpoint holds of a policy: tensors and a JSON document of everything else.
+#[derive(Clone, Debug, PartialEq)]
+pub struct PolicyState {
+    pub tensors: Vec<NamedTensor>,
+    pub meta_json: String,
+}
+
+/// Class models an object offers its class: its reward model (`q.*`) and its transition model
+/// (`transition.*`), with what the registry records about them.
+#[derive(Clone, Debug)]
+pub struct Publication {
+    pub reward: Vec<NamedTensor>,
+    pub transition: Vec<NamedTensor>,
+    pub hidden: usize,
+    pub trust_factor: f64,
+    pub loss_reward: f64,
+    pub loss_transition: f64,
+    pub episodes: u64,
 }
 
 pub trait Policy: Send {
@@ -42,12 +69,29 @@ pub trait Policy: Send {
     fn class_model(&self) -> String {
         String::new()
     }
-    /// The learning policies expose their models (checkpoints, publishing).
-    fn as_learner(&self) -> Option<&crate::learner::Learner> {
+    /// What a checkpoint must keep to resume this policy exactly; `None` when it holds nothing.
+    fn checkpoint_state(&self) -> Result<Option<PolicyState>, AgentError> {
+        Ok(None)
+    }
+    /// Restores what [`checkpoint_state`](Self::checkpoint_state) returned; on error nothing
+    /// changed.
+    fn restore_state(&mut self, _state: &PolicyState) -> Result<(), AgentError> {
+        Ok(())
+    }
+    /// The class models this object would publish now, or `None` when it must not (too few
+    /// episodes, or a model its class should not inherit).
+    fn publication(&self, _min_episodes: u64) -> Option<Publication> {
         None
     }
-    fn as_learner_mut(&mut self) -> Option<&mut crate::learner::Learner> {
-        None
+    /// Takes a class model of `kind` (tensors under the kind's prefix) from `source`; on error
+    /// nothing changed and the message says why.
+    fn inherit(
+        &mut self,
+        kind: ModelKind,
+        _tensors: &HashMap<String, NamedTensor>,
+        _source: &str,
+    ) -> Result<(), AgentError> {
+        Err(AgentError::Model(format!("a {} policy has no {kind} model to inherit into", self.method())))
     }
 }
 
@@ -81,9 +125,10 @@ pub struct FixedPolicy {
 }
 
 impl FixedPolicy {
-    /// `action` must already be validated against the class box.
-    pub fn new(action: Vec<f64>) -> Self {
-        FixedPolicy { action }
+    /// Checks `action` against the class's box.
+    pub fn new(class: ClassName, action: Vec<f64>) -> Result<Self, AgentError> {
+        class.action_box().validate(class, &action).map_err(|e| AgentError::Config(format!("--action: {e}")))?;
+        Ok(FixedPolicy { action })
     }
 }
 
@@ -114,5 +159,14 @@ mod tests {
         assert_eq!(q.act(5, &[]).action, a5);
         assert_ne!(q.act(6, &[]).action, a5);
         assert_ne!(RandomPolicy::new(ClassName::ArcWall, 8).act(5, &[]).action, a5);
+    }
+
+    #[test]
+    fn fixed_refuses_an_action_outside_the_box_and_inherits_nothing() {
+        let e = FixedPolicy::new(ClassName::ArcWall, vec![0.5, 0.5, 60.0]).err().unwrap();
+        assert!(e.to_string().contains("--action") && e.to_string().contains("omega"), "{e}");
+        let mut p = FixedPolicy::new(ClassName::ArcWall, vec![0.5, 0.5, 10.0]).unwrap();
+        assert!(p.inherit(ModelKind::Reward, &HashMap::new(), "x").is_err());
+        assert!(p.checkpoint_state().unwrap().is_none());
     }
 }

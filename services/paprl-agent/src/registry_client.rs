@@ -1,12 +1,12 @@
 //! The agent's side of the class registry: fetch the latest class models at start-up (and keep
-//! retrying in the background while the registry is unreachable), and publish this object's
-//! models as new versions.
+//! retrying in the background while the registry is unreachable), and publish models as new
+//! versions ([`publish_model`], also what `paprl pretrain` publishes through).
 
 use std::collections::HashMap;
 use std::sync::Arc;
 use std::time::Duration;
 
-use paprl_core::ClassName;
+use paprl_core::{ClassName, ModelKind, ModelMetadata};
 use paprl_proto::v1::class_registry_client::ClassRegistryClient;
 use paprl_proto::v1::{GetModelRequest, ModelInfo, PutModelRequest};
 use tokio_util::sync::CancellationToken;
@@ -14,103 +14,134 @@ use tonic::Code;
 use tonic::transport::Channel;
 
 use crate::agent::AgentHandle;
-use crate::learner::Publication;
+use crate::error::AgentError;
 use crate::model::NamedTensor;
+use crate::policy::Publication;
 
 /// How long one registry call may take.
 pub const REGISTRY_TIMEOUT: Duration = Duration::from_secs(3);
 /// Pause between background attempts while the registry is unreachable.
 pub const RETRY_EVERY: Duration = Duration::from_secs(2);
 
+/// A connection to the registry at `addr`.
+pub async fn connect(addr: &str) -> Result<ClassRegistryClient<Channel>, AgentError> {
+    let ep = tonic::transport::Endpoint::from_shared(paprl_core::server::to_uri(addr))
+        .map_err(|e| AgentError::Registry(format!("{addr} is not a valid address ({e}); expected host:port")))?
+        .connect_timeout(REGISTRY_TIMEOUT)
+        .timeout(REGISTRY_TIMEOUT);
+    Ok(ClassRegistryClient::new(ep.connect().await.map_err(|e| AgentError::Registry(format!("{addr}: {e}")))?))
+}
+
+/// What one published model says about itself besides its tensors.
+pub struct ModelRecord {
+    pub class: ClassName,
+    pub kind: ModelKind,
+    pub metadata: ModelMetadata,
+    pub producer_object_id: u64,
+    pub trust_factor: f64,
+    pub loss: f64,
+}
+
+/// Uploads one model; returns the version the registry assigned.
+pub async fn publish_model(
+    client: &mut ClassRegistryClient<Channel>,
+    token: Option<&str>,
+    record: &ModelRecord,
+    tensors: &[NamedTensor],
+) -> Result<u64, AgentError> {
+    let weights = crate::checkpoint::encode(tensors, Default::default())?;
+    let finite = |x: f64| if x.is_finite() { x } else { 0.0 };
+    let mut req = tonic::Request::new(PutModelRequest {
+        info: Some(ModelInfo {
+            class_name: record.class.as_str().into(),
+            kind: record.kind.as_str().into(),
+            metadata_json: record.metadata.to_json(),
+            producer_object_id: record.producer_object_id,
+            trust_factor: finite(record.trust_factor),
+            loss: finite(record.loss),
+            ..Default::default()
+        }),
+        weights,
+    });
+    if let Some(t) = token {
+        let v = format!("Bearer {t}")
+            .parse()
+            .map_err(|_| AgentError::Config("--token holds characters not allowed in gRPC metadata".into()))?;
+        req.metadata_mut().insert("authorization", v);
+    }
+    let r = client
+        .put_model(req)
+        .await
+        .map_err(|s| AgentError::Registry(format!("PutModel {}: {}: {}", record.kind, s.code(), s.message())))?;
+    Ok(r.into_inner().info.map_or(0, |i| i.version))
+}
+
 pub struct Registry {
     pub addr: String,
+    // Not `Debug`: the token must never reach a log line.
     pub token: Option<String>,
     pub object_id: std::sync::atomic::AtomicU64,
 }
 
-/// The latest class models: (version, tensors) for `reward` and `transition`, each `None` when
-/// the class has none yet.
-pub type ClassModels = (Option<(u64, HashMap<String, NamedTensor>)>, Option<(u64, HashMap<String, NamedTensor>)>);
+/// The latest model of one kind: its version and tensors.
+pub type Fetched = Option<(u64, HashMap<String, NamedTensor>)>;
 
 impl Registry {
-    async fn client(&self) -> Result<ClassRegistryClient<Channel>, String> {
-        let ep = tonic::transport::Endpoint::from_shared(paprl_core::server::to_uri(&self.addr))
-            .map_err(|e| e.to_string())?
-            .connect_timeout(REGISTRY_TIMEOUT)
-            .timeout(REGISTRY_TIMEOUT);
-        Ok(ClassRegistryClient::new(ep.connect().await.map_err(|e| format!("registry {}: {e}", self.addr))?))
-    }
-
-    pub async fn fetch(&self, class: ClassName) -> Result<ClassModels, String> {
-        let mut c = self.client().await?;
-        let mut get = async |kind: &str| -> Result<Option<(u64, HashMap<String, NamedTensor>)>, String> {
-            let req = GetModelRequest { class_name: class.as_str().into(), kind: kind.into(), version: 0 };
-            match c.get_model(req).await {
+    /// The latest class model of every kind (`None` for a kind the class has none of yet).
+    pub async fn fetch(&self, class: ClassName) -> Result<Vec<(ModelKind, Fetched)>, AgentError> {
+        let mut c = connect(&self.addr).await?;
+        let mut out = Vec::new();
+        for kind in ModelKind::ALL {
+            let req = GetModelRequest { class_name: class.as_str().into(), kind: kind.as_str().into(), version: 0 };
+            let fetched = match c.get_model(req).await {
                 Ok(r) => {
                     let r = r.into_inner();
                     let version = r.info.map_or(0, |i| i.version);
-                    let file = crate::checkpoint::decode(&r.weights).map_err(|e| format!("{kind} v{version}: {e}"))?;
-                    Ok(Some((version, file.tensors)))
+                    let file = crate::checkpoint::decode(&r.weights)
+                        .map_err(|e| AgentError::Registry(format!("{kind} v{version}: {e}")))?;
+                    Some((version, file.tensors))
                 }
-                Err(s) if s.code() == Code::NotFound => Ok(None),
-                Err(s) => Err(format!("GetModel {kind}: {}: {}", s.code(), s.message())),
-            }
-        };
-        let reward = get("reward").await?;
-        let transition = get("transition").await?;
-        Ok((reward, transition))
+                Err(s) if s.code() == Code::NotFound => None,
+                Err(s) => return Err(AgentError::Registry(format!("GetModel {kind}: {}: {}", s.code(), s.message()))),
+            };
+            out.push((kind, fetched));
+        }
+        Ok(out)
     }
 
-    pub async fn publish(&self, class: ClassName, p: &Publication) -> Result<Vec<u64>, String> {
-        let mut c = self.client().await?;
+    /// Publishes a reward and a transition model; returns their versions.
+    pub async fn publish(&self, class: ClassName, p: &Publication) -> Result<Vec<u64>, AgentError> {
+        let mut c = connect(&self.addr).await?;
         let mut versions = Vec::new();
         for (kind, tensors, loss) in
-            [("reward", &p.reward, p.loss_reward), ("transition", &p.transition, p.loss_transition)]
+            [(ModelKind::Reward, &p.reward, p.loss_reward), (ModelKind::Transition, &p.transition, p.loss_transition)]
         {
-            let weights = crate::checkpoint::encode(tensors, Default::default()).map_err(|e| e.to_string())?;
-            let metadata =
-                serde_json::json!({ "hidden": p.hidden, "architecture": "mlp-relu-2x", "episodes": p.episodes });
-            let mut req = tonic::Request::new(PutModelRequest {
-                info: Some(ModelInfo {
-                    class_name: class.as_str().into(),
-                    kind: kind.into(),
-                    metadata_json: metadata.to_string(),
-                    producer_object_id: self.object_id.load(std::sync::atomic::Ordering::Relaxed),
-                    trust_factor: p.trust_factor,
-                    loss: if loss.is_finite() { loss } else { 0.0 },
-                    ..Default::default()
-                }),
-                weights,
-            });
-            if let Some(t) = &self.token {
-                let v = format!("Bearer {t}")
-                    .parse()
-                    .map_err(|_| "--token holds characters not allowed in metadata".to_string())?;
-                req.metadata_mut().insert("authorization", v);
-            }
-            let r = c.put_model(req).await.map_err(|s| format!("PutModel {kind}: {}: {}", s.code(), s.message()))?;
-            versions.push(r.into_inner().info.map_or(0, |i| i.version));
+            let record = ModelRecord {
+                class,
+                kind,
+                metadata: ModelMetadata { episodes: Some(p.episodes), ..ModelMetadata::new(p.hidden) },
+                producer_object_id: self.object_id.load(std::sync::atomic::Ordering::Relaxed),
+                trust_factor: p.trust_factor,
+                loss,
+            };
+            versions.push(publish_model(&mut c, self.token.as_deref(), &record, tensors).await?);
         }
         Ok(versions)
     }
 }
 
 /// Applies fetched class models to the agent; logs what it could and could not inherit.
-pub fn apply(handle: &AgentHandle, addr: &str, models: ClassModels) {
+pub fn apply(handle: &AgentHandle, addr: &str, models: Vec<(ModelKind, Fetched)>) {
     let mut agent = handle.lock();
     let class = agent.class();
-    let Some(learner) = agent.policy_mut().as_learner_mut() else { return };
-    match models.0 {
-        Some((v, t)) => match learner.inherit_reward(&t, &format!("registry {addr} {class} reward v{v}")) {
-            Ok(()) => tracing::info!(version = v, "inherited the class reward model c.Q"),
-            Err(e) => tracing::warn!(error = %e, "not inheriting the class reward model"),
-        },
-        None => tracing::info!("the class has no reward model yet; c.Q stays fresh"),
-    }
-    if let Some((v, t)) = models.1 {
-        match learner.inherit_transition(&t, &format!("registry {addr} {class} transition v{v}")) {
-            Ok(()) => tracing::info!(version = v, "plugged in the class transition model"),
-            Err(e) => tracing::warn!(error = %e, "not inheriting the class transition model"),
+    for (kind, fetched) in models {
+        let Some((v, tensors)) = fetched else {
+            tracing::info!(%kind, "the class has no {kind} model yet");
+            continue;
+        };
+        match agent.policy_mut().inherit(kind, &tensors, &format!("registry {addr} {class} {kind} v{v}")) {
+            Ok(()) => tracing::info!(version = v, %kind, "inherited the class model"),
+            Err(e) => tracing::warn!(error = %e, %kind, "not inheriting the class model"),
         }
     }
 }

@@ -8,8 +8,9 @@ use std::sync::Arc;
 use std::time::Duration;
 
 use anyhow::{Context, bail};
-use clap::{Parser, ValueEnum};
+use clap::Parser;
 use paprl_core::ClassName;
+use paprl_core::server::ServerFlags;
 use paprl_proto::v1::environment_client::EnvironmentClient;
 use paprl_proto::v1::object_agent_server::ObjectAgentServer;
 use paprl_proto::v1::{JoinRequest, LeaveRequest, Vec2};
@@ -17,34 +18,12 @@ use tokio::net::TcpListener;
 use tokio_util::sync::CancellationToken;
 
 use crate::agent::{Agent, AgentHandle};
-use crate::policy::{FixedPolicy, Policy, RandomPolicy};
+use crate::method::{Method, build_policy};
+use crate::policy::Policy;
 use crate::service::AgentService;
 
-#[derive(Clone, Copy, Debug, PartialEq, Eq, ValueEnum)]
-pub enum Method {
-    /// The paper's: transition model + reward model, argmax over sampled candidates, trust factor.
-    Pap,
-    /// PHYRE's DQN baseline: Q(pre-state, action), the same argmax, no transition model.
-    Dqn,
-    /// Uniform-random actions from the class's box.
-    Random,
-    /// The same action every episode (`--action`, or the box's centre).
-    Fixed,
-}
-
-impl Method {
-    pub fn as_str(self) -> &'static str {
-        match self {
-            Method::Pap => "pap",
-            Method::Dqn => "dqn",
-            Method::Random => "random",
-            Method::Fixed => "fixed",
-        }
-    }
-}
-
 fn parse_class(s: &str) -> Result<ClassName, String> {
-    s.parse().map_err(|e: paprl_core::class::UnknownClass| e.to_string())
+    s.parse().map_err(|e: paprl_core::CoreError| e.to_string())
 }
 
 fn parse_floats(s: &str) -> Result<Vec<f64>, String> {
@@ -68,8 +47,14 @@ fn parse_xy(s: &str) -> Result<(f64, f64), String> {
 
 /// Flags of `paprl-agent` (and `paprl serve agent`); each also reads a `PAPRL_…` variable.
 #[derive(Parser, Debug, Clone)]
-#[command(name = "paprl-agent", about = "PaPRL object agent: serves ObjectAgent for one active object")]
+#[command(
+    name = "paprl-agent",
+    about = "PaPRL object agent: serves ObjectAgent for one active object",
+    mut_arg("listen", |a| a.default_value(DEFAULT_LISTEN))
+)]
 pub struct AgentArgs {
+    #[command(flatten)]
+    pub server: ServerFlags,
     /// The environment server to join.
     #[arg(long, env = "PAPRL_ENV", default_value = "127.0.0.1:50051")]
     pub env: String,
@@ -84,17 +69,9 @@ pub struct AgentArgs {
     /// With --method fixed: the action, comma-separated (rotating-wall f,e,theta_rad; arc-wall f,e,omega_deg_s).
     #[arg(long, env = "PAPRL_ACTION", value_parser = parse_action, allow_hyphen_values = true)]
     pub action: Option<Floats>,
-    /// Address to listen on; port 0 picks a free port.
-    #[arg(long, env = "PAPRL_LISTEN", default_value = "127.0.0.1:0")]
-    pub listen: String,
     /// The address the environment should dial (default: the bound listen address).
     #[arg(long, env = "PAPRL_ADVERTISE")]
     pub advertise: Option<String>,
-    /// Write the bound host:port to this file once listening.
-    #[arg(long, env = "PAPRL_PORT_FILE")]
-    pub port_file: Option<PathBuf>,
-    #[arg(long, env = "PAPRL_SEED", default_value_t = 0)]
-    pub seed: u64,
     /// When the environment removes the object, join again instead of exiting.
     #[arg(long, env = "PAPRL_REJOIN")]
     pub rejoin: bool,
@@ -120,24 +97,15 @@ pub struct AgentArgs {
     #[arg(long, env = "PAPRL_PUBLISH_EVERY", default_value_t = 200)]
     pub publish_every: u64,
     #[command(flatten)]
-    pub learn: crate::learner::LearnConfig,
+    pub learn: crate::config::LearnConfig,
 }
 
+/// Where an agent listens unless told: loopback, a free port (the env is told the address).
+pub const DEFAULT_LISTEN: &str = "127.0.0.1:0";
+
 impl AgentArgs {
-    pub fn policy(&self) -> anyhow::Result<Box<dyn Policy>> {
-        Ok(match self.method {
-            Method::Pap | Method::Dqn => Box::new(
-                crate::learner::Learner::new(self.class, self.method == Method::Dqn, self.seed, self.learn.clone())
-                    .map_err(|e| anyhow::anyhow!(e))?,
-            ),
-            Method::Random => Box::new(RandomPolicy::new(self.class, self.seed)),
-            Method::Fixed => {
-                let b = self.class.action_box();
-                let a = self.action.clone().map_or_else(|| b.midpoint(), |f| f.0);
-                b.validate(self.class, &a).with_context(|| "--action")?;
-                Box::new(FixedPolicy::new(a))
-            }
-        })
+    pub fn policy(&self) -> Result<Box<dyn Policy>, crate::AgentError> {
+        build_policy(self.method, self.class, self.server.seed, &self.learn, self.action.clone().map(|f| f.0))
     }
 }
 
@@ -210,7 +178,7 @@ pub async fn run(
     }
     let mut agent = Agent::new(args.class, args.policy()?);
     if let Some(dir) = &args.state_dir {
-        agent = agent.with_state_dir(dir.clone(), args.checkpoint_every).map_err(|e| anyhow::anyhow!(e))?;
+        agent = agent.with_state_dir(dir.clone(), args.checkpoint_every)?;
     }
     let handle = AgentHandle::new(agent);
     let token = CancellationToken::new();
@@ -241,14 +209,14 @@ pub async fn run(
             }
         });
     }
-    let (router, _health) = paprl_core::server::router_with_standard_services("paprl.v1.ObjectAgent").await;
+    const SERVICE: &str = "paprl.v1.ObjectAgent";
+    let (router, health) = paprl_core::server::router_with_standard_services(SERVICE).await;
     let svc = ObjectAgentServer::new(AgentService::new(handle.clone(), advertise.clone()));
     let t = token.clone();
-    let server = tokio::spawn(
-        router
-            .add_service(svc)
-            .serve_with_incoming_shutdown(paprl_core::server::incoming(listener), async move { t.cancelled().await }),
-    );
+    let server =
+        tokio::spawn(paprl_core::server::serve(router.add_service(svc), listener, health, SERVICE, async move {
+            t.cancelled().await
+        }));
     let t = token.clone();
     let signal = tokio::spawn(async move {
         shutdown.await;
@@ -319,7 +287,8 @@ async fn serve_membership(
 /// The whole `paprl-agent` process.
 pub async fn main_with(args: AgentArgs) -> anyhow::Result<()> {
     paprl_core::server::init_tracing();
-    let (listener, local) = paprl_core::server::bind(&args.listen, args.port_file.as_deref()).await?;
+    let (listener, local) =
+        args.server.bind().await.with_context(|| format!("listening on {}", args.server.listen()))?;
     tracing::info!(listen = %local, config = ?args, "paprl-agent serving");
     run(listener, args, paprl_core::server::shutdown_signal()).await
 }

@@ -6,11 +6,14 @@ use std::str::FromStr;
 
 use serde::{Deserialize, Serialize};
 
+use crate::error::CoreError;
+
 /// Friction and restitution range shared by every class, from the paper.
 pub const COEFF_RANGE: (f64, f64) = (0.4, 0.9);
 /// Rotating wall pose range, radians (±π/10).
 pub const WALL_THETA_RANGE_RAD: (f64, f64) = (-std::f64::consts::PI / 10.0, std::f64::consts::PI / 10.0);
-/// Arc wall angular velocity range, **degrees per second** (the paper's [−50, 50]; see DESIGN).
+/// Arc wall angular velocity range, **degrees per second** (the paper's [−50, 50]; at that many
+/// rad/s a 2 m arc's rim would move at 100 m/s; see docs/design.md).
 pub const ARC_OMEGA_RANGE_DEG_S: (f64, f64) = (-50.0, 50.0);
 
 /// A class of active object.
@@ -61,18 +64,13 @@ impl fmt::Display for ClassName {
     }
 }
 
-/// The error for an unknown class name; its message lists the known ones.
-#[derive(Debug, thiserror::Error)]
-#[error("unknown class {0:?}; expected one of: rotating-wall, arc-wall")]
-pub struct UnknownClass(pub String);
-
 impl FromStr for ClassName {
-    type Err = UnknownClass;
+    type Err = CoreError;
     fn from_str(s: &str) -> Result<Self, Self::Err> {
         match s {
             "rotating-wall" => Ok(ClassName::RotatingWall),
             "arc-wall" => Ok(ClassName::ArcWall),
-            other => Err(UnknownClass(other.to_string())),
+            other => Err(CoreError::UnknownClass(other.to_string())),
         }
     }
 }

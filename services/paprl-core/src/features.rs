@@ -1,5 +1,7 @@
-//! The feature layout exchanged between the environment and the agents (DESIGN §"Settled
-//! details"): ball state before and after an interaction, and the ball's attribute ranges.
+//! The feature layout exchanged between the environment and the agents (docs/design.md,
+//! "Features"): ball state before and after an interaction, and the ball's attribute ranges.
+
+use crate::error::CoreError;
 
 /// Version of the layout below; bump when an index changes meaning.
 pub const SCHEMA_VERSION: u32 = 1;
@@ -32,12 +34,12 @@ pub fn schema() -> paprl_proto::v1::Schema {
 }
 
 /// Checks a vector's length and finiteness; `field` names it in the message.
-pub fn check_vector(field: &str, v: &[f64], expected: usize) -> Result<(), String> {
+pub fn check_vector(field: &str, v: &[f64], expected: usize) -> Result<(), CoreError> {
     if v.len() != expected {
-        return Err(format!("{field} has {} values; expected {expected}", v.len()));
+        return Err(CoreError::WrongLength { field: field.into(), got: v.len(), expected });
     }
-    if let Some((i, x)) = v.iter().enumerate().find(|(_, x)| !x.is_finite()) {
-        return Err(format!("{field}[{i}] = {x} is not finite"));
+    if let Some((index, &value)) = v.iter().enumerate().find(|(_, x)| !x.is_finite()) {
+        return Err(CoreError::NotFinite { field: field.into(), index, value });
     }
     Ok(())
 }

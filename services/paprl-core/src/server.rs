@@ -1,12 +1,47 @@
-//! Plumbing every PaPRL server shares: binding the listen address (port 0 logs and optionally
-//! writes the bound port), the standard health and reflection services, the shutdown signal,
-//! and tracing set-up for the binaries.
+//! Plumbing every PaPRL server shares: the flags every server takes ([`ServerFlags`]), binding
+//! the listen address (port 0 logs and optionally writes the bound port), the standard health
+//! and reflection services, serving until shutdown with health NOT_SERVING while draining, the
+//! shutdown signal, and tracing set-up for the binaries.
 
+use std::future::Future;
+use std::io::IsTerminal;
 use std::net::SocketAddr;
-use std::path::Path;
+use std::path::{Path, PathBuf};
 
 use tokio::net::TcpListener;
 use tokio_stream::wrappers::TcpListenerStream;
+
+/// The flags every server binary takes, flattened into each one's clap struct. Each binary sets
+/// its own default listen address with `mut_arg("listen", …)`.
+#[derive(clap::Args, Debug, Clone, PartialEq)]
+pub struct ServerFlags {
+    /// Address to listen on (HOST:PORT); port 0 picks a free port, and the bound address is logged.
+    #[arg(long, env = "PAPRL_LISTEN")]
+    pub listen: Option<String>,
+    /// Write the bound host:port to this file once listening (atomically).
+    #[arg(long, env = "PAPRL_PORT_FILE")]
+    pub port_file: Option<PathBuf>,
+    /// The one seed of the process: every random draw derives from it.
+    #[arg(long, env = "PAPRL_SEED", default_value_t = 0)]
+    pub seed: u64,
+}
+
+impl ServerFlags {
+    /// Flags for a server started in code (tests, in-process harnesses): port 0 on loopback.
+    pub fn ephemeral(seed: u64) -> Self {
+        ServerFlags { listen: Some("127.0.0.1:0".into()), port_file: None, seed }
+    }
+
+    /// The listen address (each binary's clap default fills it; loopback port 0 otherwise).
+    pub fn listen(&self) -> &str {
+        self.listen.as_deref().unwrap_or("127.0.0.1:0")
+    }
+
+    /// Binds the listen address and writes the port file.
+    pub async fn bind(&self) -> std::io::Result<(TcpListener, SocketAddr)> {
+        bind(self.listen(), self.port_file.as_deref()).await
+    }
+}
 
 /// Binds `addr` and, if `port_file` is given, writes the bound `host:port` there atomically
 /// (write to a temp file, then rename) so that a reader never sees a partial address.
@@ -56,6 +91,25 @@ pub async fn router_with_standard_services(
     (router, reporter)
 }
 
+/// Serves `router` on `listener` until `shutdown` resolves. Health turns NOT_SERVING (for
+/// `service_name` and the whole server) as soon as the drain starts, so a load balancer or probe
+/// stops sending new work while in-flight calls finish.
+pub async fn serve(
+    router: tonic::transport::server::Router,
+    listener: TcpListener,
+    health: tonic_health::server::HealthReporter,
+    service_name: &'static str,
+    shutdown: impl Future<Output = ()> + Send + 'static,
+) -> Result<(), tonic::transport::Error> {
+    let signal = async move {
+        shutdown.await;
+        health.set_service_status(service_name, tonic_health::ServingStatus::NotServing).await;
+        health.set_service_status("", tonic_health::ServingStatus::NotServing).await;
+        tracing::info!(service = service_name, "draining: health is NOT_SERVING");
+    };
+    router.serve_with_incoming_shutdown(incoming(listener), signal).await
+}
+
 /// Resolves on SIGTERM or ctrl-c.
 pub async fn shutdown_signal() {
     let ctrl_c = async {
@@ -78,11 +132,16 @@ pub async fn shutdown_signal() {
     }
 }
 
-/// Tracing for binaries: `RUST_LOG` filter (default `info`), logs to stderr.
+/// Tracing for binaries: `RUST_LOG` filter (default `info`), logs to stderr, with colours only
+/// when stderr is a terminal (log files and container logs stay plain text).
 pub fn init_tracing() {
     let filter = tracing_subscriber::EnvFilter::try_from_default_env()
         .unwrap_or_else(|_| tracing_subscriber::EnvFilter::new("info"));
-    let _ = tracing_subscriber::fmt().with_env_filter(filter).with_writer(std::io::stderr).try_init();
+    let _ = tracing_subscriber::fmt()
+        .with_env_filter(filter)
+        .with_writer(std::io::stderr)
+        .with_ansi(std::io::stderr().is_terminal())
+        .try_init();
 }
 
 /// Normalises an agent address to a URI tonic can dial (`host:port` → `http://host:port`).

@@ -10,6 +10,8 @@ use paprl_proto::v1::{DecideRequest, DecideResponse, EndEpisodeRequest, RemovedR
 use tonic::transport::{Channel, Endpoint};
 use tonic::{Request, Status};
 
+use crate::error::EnvError;
+
 pub struct GrpcLink {
     endpoint: String,
     client: ObjectAgentClient<Channel>,
@@ -20,10 +22,14 @@ pub struct GrpcLink {
 impl GrpcLink {
     /// A lazily connected client: a `Join` never waits on the agent, and a dead agent shows up
     /// as failed decisions, which the world counts.
-    pub fn new(endpoint: &str, decide_timeout: Duration, end_episode_timeout: Duration) -> Result<GrpcLink, String> {
+    pub fn new(endpoint: &str, decide_timeout: Duration, end_episode_timeout: Duration) -> Result<GrpcLink, EnvError> {
         let uri = paprl_core::server::to_uri(endpoint);
         let ep = Endpoint::from_shared(uri.clone())
-            .map_err(|e| format!("endpoint {endpoint:?} is not a valid address ({e}); expected host:port"))?
+            .map_err(|e| {
+                EnvError::InvalidArgument(format!(
+                    "endpoint {endpoint:?} is not a valid address ({e}); expected host:port"
+                ))
+            })?
             .connect_timeout(Duration::from_secs(2))
             .tcp_nodelay(true);
         Ok(GrpcLink {

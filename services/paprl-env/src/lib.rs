@@ -1,16 +1,26 @@
-//! The PaPRL environment server: the basket-ball platform in rapier2d (`scene`, `physics`,
-//! `trigger`, `reward`), the wait-and-see episode loop over a table of joined objects
-//! (`world`), its gRPC face (`service`), the gRPC client of each agent (`client`), the oracle
-//! (`oracle`) and the server entry point (`run`). Learning lives in `paprl-agent`.
+//! The PaPRL environment server. One concept per file: the scene format and built-in scenes
+//! (`scene`), the rapier wrapper (`physics`), building a world for a set of occupied slots
+//! (`template`), the ball's draw (`ball`), the action-independent trigger (`trigger`), the
+//! reward (`reward`), one episode as a state machine (`episode`), the table of joined objects
+//! and the wait-and-see loop over it (`world`), its gRPC face (`service`), the gRPC client of
+//! each agent (`client`), the oracle (`oracle`), the reward-free simulator of PaP-offline
+//! (`simulator`), the crate's errors (`error`) and the server entry point (`server`). Learning
+//! lives in `paprl-agent`; this crate never imports it.
 
+pub mod ball;
 pub mod client;
+pub mod episode;
+pub mod error;
 pub mod oracle;
 pub mod physics;
 pub mod reward;
 pub mod scene;
 pub mod server;
 pub mod service;
+pub mod simulator;
+pub mod template;
 pub mod trigger;
 pub mod world;
 
+pub use error::EnvError;
 pub use server::{EnvArgs, main_with, run};

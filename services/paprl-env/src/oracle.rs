@@ -12,7 +12,9 @@ use paprl_core::seed;
 use rand_chacha::ChaCha8Rng;
 use rapier2d::prelude::PhysicsPipeline;
 
-use crate::physics::{Advance, BallDraw, Episode, Template, run_episode};
+use crate::ball::BallDraw;
+use crate::episode::{Advance, Episode, Outcome, run_episode};
+use crate::template::Template;
 
 /// The best actions found for one episode.
 #[derive(Clone, Debug)]
@@ -85,7 +87,7 @@ pub fn search(template: &Template, draw: &BallDraw, budget: usize, rng: &mut Cha
 }
 
 /// Replays `actions` from the episode start; the oracle's result must equal it.
-pub fn replay(template: &Template, draw: &BallDraw, actions: &[Option<Vec<f64>>]) -> crate::physics::Outcome {
+pub fn replay(template: &Template, draw: &BallDraw, actions: &[Option<Vec<f64>>]) -> Outcome {
     let mut pipeline = PhysicsPipeline::new();
     run_episode(template, draw, &mut pipeline, |k, _| actions[k].clone())
 }
@@ -201,7 +203,7 @@ mod tests {
     use super::*;
     use crate::scene::{BUILTIN_NAMES, builtin};
 
-    /// DESIGN's bar, on every built-in scene: the oracle puts the ball in the basket in at least
+    /// The bar of docs/design.md, on every built-in scene: the oracle puts the ball in the basket in at least
     /// 60 % of episodes, uniform-random actions in at most 15 %; and every best branch replays
     /// to the same reward from the episode start. (Seeded, so the figures are exact, not noisy.)
     #[test]

@@ -1,4 +1,4 @@
-//! The global reward (DESIGN decision 3): `1` when the ball ends in the basket, otherwise
+//! The global reward (docs/design.md, decision 3): `1` when the ball ends in the basket, otherwise
 //! `1 / (1 + min_t d_t)` with `d` the distance in metres from the ball's centre to the basket's
 //! centre. The shift keeps every miss strictly below a basket.
 

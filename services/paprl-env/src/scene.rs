@@ -6,6 +6,8 @@
 use paprl_core::ClassName;
 use serde::{Deserialize, Serialize};
 
+use crate::error::EnvError;
+
 /// Default world size, metres.
 pub const WORLD_SIZE_M: f64 = 20.0;
 pub const GRAVITY_M_S2: f64 = -9.81;
@@ -136,35 +138,28 @@ fn spawn_omega() -> [f64; 2] {
     [-1.0, 1.0]
 }
 
-/// Why a scene is not usable.
-#[derive(Debug, thiserror::Error)]
-pub enum SceneError {
-    #[error("unknown scene {0:?}; built-in scenes: {names}", names = BUILTIN_NAMES.join(", "))]
-    Unknown(String),
-    #[error("reading scene file {path}: {source}")]
-    Io { path: String, source: std::io::Error },
-    #[error("parsing scene file {path}: {source}")]
-    Parse { path: String, source: Box<toml::de::Error> },
-    #[error("scene {scene}: {field}: {reason}")]
-    Invalid { scene: String, field: String, reason: String },
-}
-
 pub const BUILTIN_NAMES: [&str; 5] = ["single-rotating", "single-arc", "two-rotating", "two-arc", "mixed"];
 
 impl SceneSpec {
     /// A built-in scene by name, or a TOML file by path.
-    pub fn load(name_or_path: &str) -> Result<SceneSpec, SceneError> {
+    pub fn load(name_or_path: &str) -> Result<SceneSpec, EnvError> {
         if let Some(s) = builtin(name_or_path) {
             return Ok(s);
         }
         let path = std::path::Path::new(name_or_path);
         if !path.exists() {
-            return Err(SceneError::Unknown(name_or_path.into()));
+            // A name with a path separator or an extension was meant as a file.
+            let looks_like_file = name_or_path.contains(std::path::MAIN_SEPARATOR) || path.extension().is_some();
+            return Err(if looks_like_file {
+                EnvError::NoSuchSceneFile(name_or_path.into())
+            } else {
+                EnvError::UnknownScene(name_or_path.into())
+            });
         }
         let text =
-            std::fs::read_to_string(path).map_err(|source| SceneError::Io { path: name_or_path.into(), source })?;
+            std::fs::read_to_string(path).map_err(|source| EnvError::SceneIo { path: name_or_path.into(), source })?;
         let spec = SceneSpec::from_toml(&text)
-            .map_err(|source| SceneError::Parse { path: name_or_path.into(), source: Box::new(source) })?;
+            .map_err(|source| EnvError::SceneParse { path: name_or_path.into(), source: Box::new(source) })?;
         spec.validate()?;
         Ok(spec)
     }
@@ -179,9 +174,12 @@ impl SceneSpec {
     }
 
     /// Checks every number is finite and every part lies where it can work.
-    pub fn validate(&self) -> Result<(), SceneError> {
-        let bad =
-            |field: &str, reason: String| SceneError::Invalid { scene: self.name.clone(), field: field.into(), reason };
+    pub fn validate(&self) -> Result<(), EnvError> {
+        let bad = |field: &str, reason: String| EnvError::SceneInvalid {
+            scene: self.name.clone(),
+            field: field.into(),
+            reason,
+        };
         let pos = |field: &str, v: f64| {
             if v.is_finite() && v > 0.0 { Ok(()) } else { Err(bad(field, format!("{v} must be finite and > 0"))) }
         };
@@ -273,7 +271,7 @@ fn scene(name: &str, spawn_x: [f64; 2], basket_x: [f64; 2], slots: Vec<SlotSpec>
     }
 }
 
-/// The built-in scenes (DESIGN's measured layout, re-tuned for rapier where the README says).
+/// The built-in scenes (the layout measured solvable in a pymunk prototype, checked in rapier by `paprl oracle`).
 pub fn builtin(name: &str) -> Option<SceneSpec> {
     use ClassName::{ArcWall as Arc, RotatingWall as Wall};
     Some(match name {
@@ -340,6 +338,8 @@ mod tests {
         let mut s = builtin("single-arc").unwrap();
         s.slots[0].size = f64::NAN;
         assert!(s.validate().is_err());
-        assert!(matches!(SceneSpec::load("no-such-scene"), Err(SceneError::Unknown(_))));
+        assert!(matches!(SceneSpec::load("no-such-scene"), Err(EnvError::UnknownScene(_))));
+        let e = SceneSpec::load("scenes/missing.toml").unwrap_err();
+        assert!(e.to_string().starts_with("no such scene file scenes/missing.toml"), "{e}");
     }
 }

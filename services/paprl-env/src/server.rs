@@ -3,11 +3,12 @@
 //! every agent it was removed.
 
 use std::future::Future;
-use std::path::PathBuf;
 use std::sync::Arc;
 use std::time::Duration;
 
+use anyhow::Context;
 use clap::Parser;
+use paprl_core::server::ServerFlags;
 use paprl_proto::v1::environment_server::EnvironmentServer;
 use tokio::net::TcpListener;
 use tokio_util::sync::CancellationToken;
@@ -18,17 +19,16 @@ use crate::world::{World, WorldConfig};
 
 /// Flags of `paprl-env` (and `paprl serve env`); each also reads a `PAPRL_…` variable.
 #[derive(Parser, Debug, Clone)]
-#[command(name = "paprl-env", about = "PaPRL environment server: the rapier2d scene and the episode loop")]
+#[command(
+    name = "paprl-env",
+    about = "PaPRL environment server: the rapier2d scene and the episode loop",
+    mut_arg("listen", |a| a.default_value(DEFAULT_LISTEN))
+)]
 pub struct EnvArgs {
-    /// Address to listen on; port 0 picks a free port (the bound address is logged).
-    #[arg(long, env = "PAPRL_LISTEN", default_value = "127.0.0.1:50051")]
-    pub listen: String,
-    /// Write the bound host:port to this file once listening.
-    #[arg(long, env = "PAPRL_PORT_FILE")]
-    pub port_file: Option<PathBuf>,
-    /// World seed: every episode's randomness derives from (seed, episode index).
-    #[arg(long, env = "PAPRL_SEED", default_value_t = 0)]
-    pub seed: u64,
+    /// `--listen`, `--port-file`, and `--seed` (the world seed: every episode's randomness
+    /// derives from (seed, episode index)).
+    #[command(flatten)]
+    pub server: ServerFlags,
     /// Built-in scene name (single-rotating, single-arc, two-rotating, two-arc, mixed) or a TOML file.
     #[arg(long, env = "PAPRL_SCENE", default_value = "single-rotating")]
     pub scene: String,
@@ -61,10 +61,13 @@ pub struct EnvArgs {
     pub max_message_bytes: usize,
 }
 
+/// Where the environment listens unless told (the address every client defaults to).
+pub const DEFAULT_LISTEN: &str = "127.0.0.1:50051";
+
 impl EnvArgs {
     pub fn world_config(&self) -> WorldConfig {
         WorldConfig {
-            seed: self.seed,
+            seed: self.server.seed,
             decide_timeout: Duration::from_millis(self.decide_timeout_ms),
             end_episode_timeout: Duration::from_millis(self.end_episode_timeout_ms),
             max_consecutive_failures: self.max_failures,
@@ -84,7 +87,8 @@ pub async fn run(
 ) -> anyhow::Result<()> {
     let world = World::new(scene, args.world_config());
     let token = CancellationToken::new();
-    let (router, _health) = paprl_core::server::router_with_standard_services("paprl.v1.Environment").await;
+    const SERVICE: &str = "paprl.v1.Environment";
+    let (router, health) = paprl_core::server::router_with_standard_services(SERVICE).await;
     let svc = EnvironmentServer::new(EnvService::new(world.clone(), args.autorun, token.clone()))
         .max_decoding_message_size(args.max_message_bytes)
         .max_encoding_message_size(args.max_message_bytes);
@@ -95,7 +99,7 @@ pub async fn run(
         shutdown.await;
         t.cancel();
     };
-    router.add_service(svc).serve_with_incoming_shutdown(paprl_core::server::incoming(listener), signal).await?;
+    paprl_core::server::serve(router.add_service(svc), listener, health, SERVICE, signal).await?;
     if let Some(h) = autorun {
         let _ = h.await;
     }
@@ -137,8 +141,9 @@ async fn autorun_loop(world: Arc<World>, token: CancellationToken, interval_ms: 
 /// The whole `paprl-env` process: tracing, scene, bind, serve until SIGTERM / ctrl-c.
 pub async fn main_with(args: EnvArgs) -> anyhow::Result<()> {
     paprl_core::server::init_tracing();
-    let scene = SceneSpec::load(&args.scene)?;
-    let (listener, local) = paprl_core::server::bind(&args.listen, args.port_file.as_deref()).await?;
-    tracing::info!(listen = %local, scene = %scene.name, seed = args.seed, autorun = args.autorun, config = ?args, "paprl-env serving");
+    let scene = SceneSpec::load(&args.scene).context("--scene")?;
+    let (listener, local) =
+        args.server.bind().await.with_context(|| format!("listening on {}", args.server.listen()))?;
+    tracing::info!(listen = %local, scene = %scene.name, seed = args.server.seed, autorun = args.autorun, config = ?args, "paprl-env serving");
     run(listener, args, scene, paprl_core::server::shutdown_signal()).await
 }

@@ -14,22 +14,11 @@ use tokio_util::sync::CancellationToken;
 use tonic::{Request, Response, Status};
 
 use crate::client::GrpcLink;
-use crate::world::{JoinSpec, World, WorldError};
+use crate::world::{JoinSpec, World};
 
 /// Longest accepted `endpoint`, and `method`, in bytes.
 pub const MAX_ENDPOINT_LEN: usize = 256;
 pub const MAX_METHOD_LEN: usize = 32;
-
-impl From<WorldError> for Status {
-    fn from(e: WorldError) -> Status {
-        match e {
-            WorldError::InvalidArgument(m) => Status::invalid_argument(m),
-            WorldError::NotFound(m) => Status::not_found(m),
-            WorldError::FailedPrecondition(m) => Status::failed_precondition(m),
-            WorldError::ResourceExhausted(m) => Status::resource_exhausted(m),
-        }
-    }
-}
 
 pub struct EnvService {
     world: Arc<World>,
@@ -51,7 +40,7 @@ fn validate_join(req: &JoinRequest, world: &World) -> Result<JoinSpec, Status> {
     let class: ClassName = req
         .class_name
         .parse()
-        .map_err(|e: paprl_core::class::UnknownClass| Status::invalid_argument(format!("class_name: {e}")))?;
+        .map_err(|e: paprl_core::CoreError| Status::invalid_argument(format!("class_name: {e}")))?;
     if req.endpoint.is_empty() {
         return Err(Status::invalid_argument("endpoint is required: host:port of the agent's ObjectAgent service"));
     }
@@ -97,8 +86,7 @@ fn validate_join(req: &JoinRequest, world: &World) -> Result<JoinSpec, Status> {
         }
     };
     let cfg = world.config();
-    let link =
-        GrpcLink::new(&req.endpoint, cfg.decide_timeout, cfg.end_episode_timeout).map_err(Status::invalid_argument)?;
+    let link = GrpcLink::new(&req.endpoint, cfg.decide_timeout, cfg.end_episode_timeout)?;
     Ok(JoinSpec { class, position, method: req.method.clone(), link: Arc::new(link) })
 }
 

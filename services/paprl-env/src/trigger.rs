@@ -1,4 +1,4 @@
-//! The interaction trigger (DESIGN decision 5): whether the ball is close enough to an object
+//! The interaction trigger (docs/design.md, decision 5): whether the ball is close enough to an object
 //! that the object must decide now. It is computed from geometry the action cannot change —
 //! the union of every pose a rotating wall may take, and an arc at rest — so the trajectory up
 //! to a decision is the same whatever the agent will choose.

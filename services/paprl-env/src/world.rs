@@ -12,8 +12,11 @@ use paprl_proto::v1::{DecideRequest, EndEpisodeRequest, EpisodeResult, ObjectInf
 use rapier2d::prelude::PhysicsPipeline;
 use tokio::sync::broadcast;
 
-use crate::physics::{Advance, BallDraw, Episode, Template};
+use crate::ball::BallDraw;
+use crate::episode::{Advance, Episode};
+use crate::error::EnvError;
 use crate::scene::{SLOT_MATCH_TOLERANCE_M, SceneSpec};
+use crate::template::Template;
 
 /// Limits and deadlines of a world; every one is a server flag.
 #[derive(Clone, Debug)]
@@ -28,6 +31,19 @@ pub struct WorldConfig {
     pub watch_buffer: usize,
 }
 
+impl WorldConfig {
+    /// For a world whose agents are called in-process: deadlines no decision on a loaded machine
+    /// could miss (an in-process call cannot hang, but a slow one must never be cut short, or
+    /// the run would depend on the machine's load).
+    pub fn in_process() -> Self {
+        WorldConfig {
+            decide_timeout: Duration::from_secs(600),
+            end_episode_timeout: Duration::from_secs(600),
+            ..WorldConfig::default()
+        }
+    }
+}
+
 impl Default for WorldConfig {
     fn default() -> Self {
         WorldConfig {
@@ -40,19 +56,6 @@ impl Default for WorldConfig {
             watch_buffer: 1024,
         }
     }
-}
-
-/// Why the world refused a request; `service.rs` maps each to a gRPC status.
-#[derive(Debug, thiserror::Error)]
-pub enum WorldError {
-    #[error("{0}")]
-    InvalidArgument(String),
-    #[error("{0}")]
-    NotFound(String),
-    #[error("{0}")]
-    FailedPrecondition(String),
-    #[error("{0}")]
-    ResourceExhausted(String),
 }
 
 #[derive(Clone, Copy, Debug, PartialEq, Eq)]
@@ -174,11 +177,11 @@ impl World {
     }
 
     /// Adds an object; it takes part from the next episode on.
-    pub fn join(&self, spec: JoinSpec) -> Result<Joined, WorldError> {
+    pub fn join(&self, spec: JoinSpec) -> Result<Joined, EnvError> {
         let joined = {
             let mut st = self.state();
             if st.objects.len() >= self.cfg.max_objects {
-                return Err(WorldError::ResourceExhausted(format!(
+                return Err(EnvError::ResourceExhausted(format!(
                     "the world holds {} objects, the limit (--max-objects) is {}",
                     st.objects.len(),
                     self.cfg.max_objects
@@ -188,7 +191,7 @@ impl World {
             let of_class: Vec<usize> =
                 (0..self.scene.slots.len()).filter(|&i| self.scene.slots[i].class == spec.class).collect();
             if of_class.is_empty() {
-                return Err(WorldError::FailedPrecondition(format!(
+                return Err(EnvError::FailedPrecondition(format!(
                     "scene {} has no {} slot",
                     self.scene.name, spec.class
                 )));
@@ -204,21 +207,21 @@ impl World {
                             .iter()
                             .map(|&i| format!("({}, {})", self.scene.slots[i].x, self.scene.slots[i].y))
                             .collect();
-                        return Err(WorldError::InvalidArgument(format!(
+                        return Err(EnvError::InvalidArgument(format!(
                             "position: no {} slot within {SLOT_MATCH_TOLERANCE_M} m of ({x}, {y}); its slots are at {}",
                             spec.class,
                             centres.join(", ")
                         )));
                     };
                     if taken(i, &st) {
-                        return Err(WorldError::FailedPrecondition(format!(
+                        return Err(EnvError::FailedPrecondition(format!(
                             "slot {i} at ({x}, {y}) is taken (an object that leaves frees it at the next episode boundary)"
                         )));
                     }
                     i
                 }
                 None => of_class.iter().copied().find(|&i| !taken(i, &st)).ok_or_else(|| {
-                    WorldError::FailedPrecondition(format!(
+                    EnvError::FailedPrecondition(format!(
                         "every {} slot of scene {} is taken ({} slots)",
                         spec.class,
                         self.scene.name,
@@ -260,11 +263,11 @@ impl World {
     }
 
     /// Removes an object at the next episode boundary.
-    pub fn leave(&self, object_id: u64) -> Result<(), WorldError> {
+    pub fn leave(&self, object_id: u64) -> Result<(), EnvError> {
         {
             let mut st = self.state();
             let Some(e) = st.objects.get_mut(&object_id) else {
-                return Err(WorldError::NotFound(format!("object_id {object_id} is not in this world")));
+                return Err(EnvError::NotFound(format!("object_id {object_id} is not in this world")));
             };
             e.phase = match e.phase {
                 // It never took part: nothing to wait for.
@@ -389,6 +392,47 @@ impl World {
     /// Runs one episode: applies the boundary, runs the wait-and-see loop, delivers every
     /// `EndEpisode`, updates the table and publishes the result to watchers.
     pub async fn run_episode(&self, runner: &mut Runner) -> EpisodeResult {
+        let (participants, episode) = self.begin_episode();
+        let template = runner.template(&self.scene, &participants);
+        let draw = BallDraw::for_episode(&self.scene, self.cfg.seed, episode);
+        let mut ep = Episode::new(&template, &draw);
+        let mut outcomes: Vec<ObjectOutcome> = participants
+            .iter()
+            .map(|p| ObjectOutcome { object_id: p.id, class_name: p.class.as_str().into(), ..Default::default() })
+            .collect();
+        while let Advance::Decide { index, pre_state } = ep.advance(&mut runner.pipeline) {
+            let action = self.decide(&participants[index], episode, &pre_state, &mut outcomes[index]).await;
+            ep.apply(action.as_deref());
+        }
+        // advance() returned Done, so the outcome exists.
+        let outcome = ep.outcome().expect("episode finished");
+        for (out, it) in outcomes.iter_mut().zip(&outcome.interactions) {
+            if let Some(post) = it.post_state {
+                out.post_state = post.to_vec();
+            }
+        }
+        self.deliver_end_episodes(&participants, &mut outcomes, episode, outcome.reward, outcome.in_basket()).await;
+        let removed = self.settle(&outcomes);
+        let result = EpisodeResult {
+            episode,
+            seed: paprl_core::seed::derive(self.cfg.seed, paprl_core::seed::stream::EPISODE, episode),
+            reward: outcome.reward,
+            in_basket: outcome.in_basket(),
+            outcome: outcome.termination.as_str().into(),
+            steps: outcome.steps,
+            min_distance: outcome.min_distance,
+            objects: outcomes,
+            removed,
+        };
+        tracing::debug!(episode, reward = result.reward, in_basket = result.in_basket, "episode finished");
+        // No watcher is fine.
+        let _ = self.watch.send(result.clone());
+        result
+    }
+
+    /// The episode boundary: pending joins and leaves take effect, and the episode index is
+    /// taken. Returns the objects that take part, in ascending id (the trigger service order).
+    fn begin_episode(&self) -> (Vec<Participant>, u64) {
         let (participants, episode, notices) = {
             let mut st = self.state();
             let notices = Self::apply_boundary(&mut st);
@@ -402,76 +446,69 @@ impl World {
             (participants, episode, notices)
         };
         notify_removed(notices);
+        (participants, episode)
+    }
 
-        let slots: Vec<usize> = participants.iter().map(|p| p.slot).collect();
-        let template = match &runner.cache {
-            Some((key, t)) if *key == slots => t.clone(),
-            _ => {
-                let t = Arc::new(Template::new(&self.scene, &slots));
-                runner.cache = Some((slots, t.clone()));
-                t
-            }
+    /// Asks one object for its action under the Decide deadline; records the answer (or the
+    /// failure) in `out`. `None` means the object keeps its defaults.
+    async fn decide(
+        &self,
+        p: &Participant,
+        episode: u64,
+        pre_state: &[f64],
+        out: &mut ObjectOutcome,
+    ) -> Option<Vec<f64>> {
+        out.triggered = true;
+        out.pre_state = pre_state.to_vec();
+        let req = DecideRequest { object_id: p.id, episode, pre_state: pre_state.to_vec() };
+        let answer = match tokio::time::timeout(self.cfg.decide_timeout, p.link.decide(req)).await {
+            Err(_) => Err(format!("Decide missed its deadline of {:?}", self.cfg.decide_timeout)),
+            Ok(Err(status)) => Err(format!("Decide failed: {}: {}", status.code(), status.message())),
+            Ok(Ok(resp)) => match p.class.action_box().validate(p.class, &resp.action) {
+                Ok(()) => Ok(resp),
+                Err(e) => Err(format!("Decide returned an invalid action: {e}")),
+            },
         };
-        let episode_seed = paprl_core::seed::derive(self.cfg.seed, paprl_core::seed::stream::EPISODE, episode);
-        let draw = BallDraw::for_episode(&self.scene, self.cfg.seed, episode);
-        let mut ep = Episode::new(&template, &draw);
-        let mut outcomes: Vec<ObjectOutcome> = participants
-            .iter()
-            .map(|p| ObjectOutcome { object_id: p.id, class_name: p.class.as_str().into(), ..Default::default() })
-            .collect();
-
-        while let Advance::Decide { index, pre_state } = ep.advance(&mut runner.pipeline) {
-            let p = &participants[index];
-            let out = &mut outcomes[index];
-            out.triggered = true;
-            out.pre_state = pre_state.to_vec();
-            let req = DecideRequest { object_id: p.id, episode, pre_state: pre_state.to_vec() };
-            let answer = match tokio::time::timeout(self.cfg.decide_timeout, p.link.decide(req)).await {
-                Err(_) => Err(format!("Decide missed its deadline of {:?}", self.cfg.decide_timeout)),
-                Ok(Err(status)) => Err(format!("Decide failed: {}: {}", status.code(), status.message())),
-                Ok(Ok(resp)) => match p.class.action_box().validate(p.class, &resp.action) {
-                    Ok(()) => Ok(resp),
-                    Err(e) => Err(format!("Decide returned an invalid action: {e}")),
-                },
-            };
-            match answer {
-                Ok(resp) => {
-                    ep.apply(Some(&resp.action));
-                    out.acted = true;
-                    out.action = resp.action;
-                    out.model_in_use = resp.model_in_use;
-                    out.trust_factor = resp.trust_factor;
-                }
-                Err(reason) => {
-                    tracing::warn!(object_id = p.id, episode, %reason, "decision failed; the object keeps its defaults");
-                    ep.apply(None);
-                    out.failed = true;
-                    out.failure = reason;
-                }
+        match answer {
+            Ok(resp) => {
+                out.acted = true;
+                out.action = resp.action.clone();
+                out.model_in_use = resp.model_in_use;
+                out.trust_factor = resp.trust_factor;
+                Some(resp.action)
+            }
+            Err(reason) => {
+                tracing::warn!(object_id = p.id, episode, %reason, "decision failed; the object keeps its defaults");
+                out.failed = true;
+                out.failure = reason;
+                None
             }
         }
-        // advance() returned Done, so the outcome exists.
-        let outcome = ep.outcome().expect("episode finished");
-        for (out, it) in outcomes.iter_mut().zip(&outcome.interactions) {
-            if let Some(post) = it.post_state {
-                out.post_state = post.to_vec();
-            }
-        }
+    }
 
-        // Every object that acted gets exactly one EndEpisode; the next episode waits for all.
-        let in_basket = outcome.in_basket();
-        let deliveries = participants.iter().zip(&outcomes).filter(|(_, o)| o.acted).map(|(p, o)| {
+    /// Every object that acted gets exactly one EndEpisode, all at once, each under its
+    /// deadline; the next episode waits for all. A failed delivery is recorded in the object's
+    /// outcome (`failed`, `failure`): it counts as the failure it is.
+    async fn deliver_end_episodes(
+        &self,
+        participants: &[Participant],
+        outcomes: &mut [ObjectOutcome],
+        episode: u64,
+        reward: f64,
+        in_basket: bool,
+    ) {
+        let deadline = self.cfg.end_episode_timeout;
+        let deliveries = participants.iter().zip(outcomes.iter()).filter(|(_, o)| o.acted).map(|(p, o)| {
             let req = EndEpisodeRequest {
                 object_id: p.id,
                 episode,
                 pre_state: o.pre_state.clone(),
                 action: o.action.clone(),
                 post_state: o.post_state.clone(),
-                reward: outcome.reward,
+                reward,
                 in_basket,
             };
             let link = p.link.clone();
-            let deadline = self.cfg.end_episode_timeout;
             async move {
                 match tokio::time::timeout(deadline, link.end_episode(req)).await {
                     Err(_) => Err(format!("EndEpisode missed its deadline of {deadline:?}")),
@@ -481,27 +518,30 @@ impl World {
             }
         });
         let delivered: Vec<Result<(), String>> = futures::future::join_all(deliveries).await;
-        let mut end_failures: BTreeMap<u64, String> = BTreeMap::new();
-        for ((p, _), r) in participants.iter().zip(&outcomes).filter(|(_, o)| o.acted).zip(delivered) {
+        for (out, r) in outcomes.iter_mut().filter(|o| o.acted).zip(delivered) {
             if let Err(reason) = r {
-                tracing::warn!(object_id = p.id, episode, %reason, "EndEpisode not delivered");
-                end_failures.insert(p.id, reason);
+                tracing::warn!(object_id = out.object_id, episode, %reason, "EndEpisode not delivered");
+                out.failed = true;
+                out.failure = reason;
             }
         }
+    }
 
+    /// Updates the table from the episode's outcomes: counters, model in use, failures; removes
+    /// objects past `max_consecutive_failures` (telling their agents) and returns their ids.
+    fn settle(&self, outcomes: &[ObjectOutcome]) -> Vec<u64> {
         let mut removed = Vec::new();
         let notices = {
             let mut st = self.state();
             let mut notices = Vec::new();
-            for out in &outcomes {
+            for out in outcomes {
                 let Some(e) = st.objects.get_mut(&out.object_id) else { continue };
                 if out.acted {
                     e.decisions += 1;
                     e.model_in_use = out.model_in_use.clone();
                     e.trust_factor = out.trust_factor;
                 }
-                let failed = out.failed || end_failures.contains_key(&out.object_id);
-                if failed {
+                if out.failed {
                     e.failures += 1;
                     e.consecutive_failures += 1;
                 } else if out.acted {
@@ -523,21 +563,136 @@ impl World {
             notices
         };
         notify_removed(notices);
+        removed
+    }
+}
 
-        let result = EpisodeResult {
-            episode,
-            seed: episode_seed,
-            reward: outcome.reward,
-            in_basket,
-            outcome: outcome.termination.as_str().into(),
-            steps: outcome.steps,
-            min_distance: outcome.min_distance,
-            objects: outcomes,
-            removed,
-        };
-        tracing::debug!(episode, reward = result.reward, in_basket, "episode finished");
-        // No watcher is fine.
-        let _ = self.watch.send(result.clone());
-        result
+impl Runner {
+    /// The world for this set of participants: built once per membership, then reused.
+    fn template(&mut self, scene: &SceneSpec, participants: &[Participant]) -> Arc<Template> {
+        let slots: Vec<usize> = participants.iter().map(|p| p.slot).collect();
+        match &self.cache {
+            Some((key, t)) if *key == slots => t.clone(),
+            _ => {
+                let t = Arc::new(Template::new(scene, &slots));
+                self.cache = Some((slots, t.clone()));
+                t
+            }
+        }
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use async_trait::async_trait;
+    use paprl_proto::v1::DecideResponse;
+    use std::sync::atomic::{AtomicU64, Ordering};
+    use tonic::Status;
+
+    /// An agent in a test: answers with the box's centre (or fails), counts EndEpisodes.
+    struct Stub {
+        class: ClassName,
+        fail_decide: bool,
+        fail_end: bool,
+        ends: AtomicU64,
+        removed: Mutex<Option<String>>,
+    }
+
+    impl Stub {
+        fn new(class: ClassName, fail_decide: bool, fail_end: bool) -> Arc<Stub> {
+            Arc::new(Stub { class, fail_decide, fail_end, ends: AtomicU64::new(0), removed: Mutex::new(None) })
+        }
+    }
+
+    #[async_trait]
+    impl ObjectLink for Stub {
+        async fn decide(&self, _req: DecideRequest) -> Result<DecideResponse, Status> {
+            if self.fail_decide {
+                return Err(Status::unavailable("stub down"));
+            }
+            Ok(DecideResponse {
+                action: self.class.action_box().midpoint(),
+                model_in_use: "stub".into(),
+                trust_factor: 0.5,
+            })
+        }
+        async fn end_episode(&self, _req: EndEpisodeRequest) -> Result<(), Status> {
+            self.ends.fetch_add(1, Ordering::SeqCst);
+            if self.fail_end { Err(Status::unavailable("stub gone")) } else { Ok(()) }
+        }
+        async fn removed(&self, _object_id: u64, reason: &str) {
+            *self.removed.lock().unwrap() = Some(reason.to_string());
+        }
+        fn endpoint(&self) -> String {
+            "stub".into()
+        }
+    }
+
+    fn world(scene: &str, max_failures: u32) -> Arc<World> {
+        let cfg = WorldConfig { seed: 3, max_consecutive_failures: max_failures, ..WorldConfig::default() };
+        World::new(crate::scene::builtin(scene).unwrap(), cfg)
+    }
+
+    fn spec(class: ClassName, link: Arc<Stub>) -> JoinSpec {
+        JoinSpec { class, position: None, method: "stub".into(), link }
+    }
+
+    #[tokio::test]
+    async fn joins_and_leaves_take_effect_at_the_boundary_and_slots_fill_in_order() {
+        let w = world("two-rotating", 3);
+        let a = w.join(spec(ClassName::RotatingWall, Stub::new(ClassName::RotatingWall, false, false))).unwrap();
+        let b = w.join(spec(ClassName::RotatingWall, Stub::new(ClassName::RotatingWall, false, false))).unwrap();
+        assert_eq!((a.object_id, a.slot, b.object_id, b.slot), (1, 0, 2, 1));
+        assert!(matches!(
+            w.join(spec(ClassName::RotatingWall, Stub::new(ClassName::RotatingWall, false, false))),
+            Err(EnvError::FailedPrecondition(_))
+        ));
+        let mut runner = w.runner().await;
+        let r = w.run_episode(&mut runner).await;
+        assert_eq!(r.objects.iter().map(|o| o.object_id).collect::<Vec<_>>(), vec![1, 2]);
+        // A leave while the runner is held waits for the next boundary.
+        w.leave(1).unwrap();
+        assert_eq!(w.object_count(), 2);
+        let r = w.run_episode(&mut runner).await;
+        assert_eq!(r.objects.iter().map(|o| o.object_id).collect::<Vec<_>>(), vec![2]);
+        assert_eq!(w.object_count(), 1);
+        drop(runner);
+        // Ids are never reused; the freed slot is taken again.
+        let c = w.join(spec(ClassName::RotatingWall, Stub::new(ClassName::RotatingWall, false, false))).unwrap();
+        assert_eq!((c.object_id, c.slot), (3, 0));
+    }
+
+    #[tokio::test]
+    async fn each_acting_object_gets_one_end_episode_and_failures_remove_it() {
+        let w = world("single-rotating", 2);
+        let stub = Stub::new(ClassName::RotatingWall, false, true);
+        w.join(spec(ClassName::RotatingWall, stub.clone())).unwrap();
+        let mut runner = w.runner().await;
+        let first = w.run_episode(&mut runner).await;
+        let o = &first.objects[0];
+        assert!(o.acted && o.failed, "a failed EndEpisode is reported: {o:?}");
+        assert!(o.failure.contains("EndEpisode failed"), "{}", o.failure);
+        assert_eq!(stub.ends.load(Ordering::SeqCst), 1);
+        let second = w.run_episode(&mut runner).await;
+        assert_eq!(second.removed, vec![1], "removed after --max-failures consecutive failures");
+        assert_eq!(stub.ends.load(Ordering::SeqCst), 2, "exactly one EndEpisode per acted episode");
+        assert_eq!(w.object_count(), 0);
+        drop(runner);
+    }
+
+    #[tokio::test]
+    async fn a_failed_decide_keeps_the_defaults_and_gets_no_end_episode() {
+        let w = world("single-rotating", 10);
+        let down = Stub::new(ClassName::RotatingWall, true, false);
+        w.join(spec(ClassName::RotatingWall, down.clone())).unwrap();
+        let mut runner = w.runner().await;
+        for _ in 0..3 {
+            let r = w.run_episode(&mut runner).await;
+            let o = &r.objects[0];
+            assert!(o.triggered && !o.acted && o.failed && o.action.is_empty(), "{o:?}");
+        }
+        assert_eq!(down.ends.load(Ordering::SeqCst), 0);
+        assert_eq!(w.list_objects()[0].consecutive_failures, 3);
     }
 }

@@ -3,9 +3,11 @@
 //! an `object_store` store, `validate` checks uploads, `service` is the gRPC face, `server` the
 //! process.
 
+pub mod error;
 pub mod server;
 pub mod service;
 pub mod store;
 pub mod validate;
 
+pub use error::RegistryError;
 pub use server::{RegistryArgs, main_with, run};

@@ -1,9 +1,10 @@
 //! The registry process: flags and `run(listener, args, shutdown)`.
 
 use std::future::Future;
-use std::path::PathBuf;
 
+use anyhow::Context;
 use clap::Parser;
+use paprl_core::server::ServerFlags;
 use paprl_proto::v1::class_registry_server::ClassRegistryServer;
 use tokio::net::TcpListener;
 
@@ -12,17 +13,16 @@ use crate::store::ModelStore;
 
 /// Flags of `paprl-registry` (and `paprl serve registry`); each also reads a `PAPRL_…` variable.
 #[derive(Parser, Debug, Clone)]
-#[command(name = "paprl-registry", about = "PaPRL class registry: versioned class models")]
+#[command(
+    name = "paprl-registry",
+    about = "PaPRL class registry: versioned class models",
+    mut_arg("listen", |a| a.default_value(DEFAULT_LISTEN))
+)]
 pub struct RegistryArgs {
-    /// Address to listen on; port 0 picks a free port.
-    #[arg(long, env = "PAPRL_LISTEN", default_value = "127.0.0.1:50052")]
-    pub listen: String,
-    /// Write the bound host:port to this file once listening.
-    #[arg(long, env = "PAPRL_PORT_FILE")]
-    pub port_file: Option<PathBuf>,
-    /// Unused by the registry (it draws nothing at random); accepted like every binary's.
-    #[arg(long, env = "PAPRL_SEED", default_value_t = 0)]
-    pub seed: u64,
+    /// `--listen`, `--port-file` and `--seed` (the registry draws nothing at random; accepted
+    /// like every server's).
+    #[command(flatten)]
+    pub server: ServerFlags,
     /// Where models are kept: a directory, `file:///…`, or an object-store URL (`s3://bucket/prefix`).
     #[arg(long, env = "PAPRL_STORE", default_value = "./registry-data")]
     pub store: String,
@@ -34,6 +34,9 @@ pub struct RegistryArgs {
     pub max_upload_bytes: usize,
 }
 
+/// Where the registry listens unless told.
+pub const DEFAULT_LISTEN: &str = "127.0.0.1:50052";
+
 pub async fn run(
     listener: TcpListener,
     args: RegistryArgs,
@@ -41,17 +44,19 @@ pub async fn run(
 ) -> anyhow::Result<()> {
     let store = ModelStore::open(&args.store)?;
     let svc = RegistryService::open(store, args.token.clone(), args.max_upload_bytes).await?;
-    let (router, _health) = paprl_core::server::router_with_standard_services("paprl.v1.ClassRegistry").await;
+    const SERVICE: &str = "paprl.v1.ClassRegistry";
+    let (router, health) = paprl_core::server::router_with_standard_services(SERVICE).await;
     // Let oversized uploads reach our own check (a precise RESOURCE_EXHAUSTED naming the flag).
     let limit = args.max_upload_bytes.saturating_mul(2).max(4 << 20);
     let svc = ClassRegistryServer::new(svc).max_decoding_message_size(limit).max_encoding_message_size(limit);
-    router.add_service(svc).serve_with_incoming_shutdown(paprl_core::server::incoming(listener), shutdown).await?;
+    paprl_core::server::serve(router.add_service(svc), listener, health, SERVICE, shutdown).await?;
     Ok(())
 }
 
 pub async fn main_with(args: RegistryArgs) -> anyhow::Result<()> {
     paprl_core::server::init_tracing();
-    let (listener, local) = paprl_core::server::bind(&args.listen, args.port_file.as_deref()).await?;
+    let (listener, local) =
+        args.server.bind().await.with_context(|| format!("listening on {}", args.server.listen()))?;
     tracing::info!(listen = %local, store = %args.store, token = args.token.is_some(), "paprl-registry serving");
     run(listener, args, paprl_core::server::shutdown_signal()).await
 }

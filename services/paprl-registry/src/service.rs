@@ -4,7 +4,6 @@
 
 use std::collections::{BTreeMap, HashMap};
 use std::pin::Pin;
-use std::sync::Arc;
 
 use futures::Stream;
 use paprl_proto::v1::class_registry_server::ClassRegistry;
@@ -12,6 +11,7 @@ use paprl_proto::v1::*;
 use tokio::sync::{Mutex, broadcast};
 use tonic::{Request, Response, Status};
 
+use crate::error::RegistryError;
 use crate::store::{INFO_KEY, Line, ModelStore, StoredInfo};
 use crate::validate;
 
@@ -27,14 +27,14 @@ fn now_ms() -> u64 {
     std::time::SystemTime::now().duration_since(std::time::UNIX_EPOCH).map_or(0, |d| d.as_millis() as u64)
 }
 
-fn check_class_kind(class: &str, kind: &str) -> Result<(), Status> {
+fn check_class_kind(class: &str, kind: &str) -> Result<(), RegistryError> {
     if class.is_empty() {
-        return Err(Status::invalid_argument("class_name is required; expected one of: rotating-wall, arc-wall"));
+        return Err(RegistryError::InvalidArgument(
+            "class_name is required; expected one of: rotating-wall, arc-wall".into(),
+        ));
     }
-    class.parse::<paprl_core::ClassName>().map_err(|e| Status::invalid_argument(format!("class_name: {e}")))?;
-    if !validate::KINDS.contains(&kind) {
-        return Err(Status::invalid_argument(format!("kind = {kind:?}; expected \"reward\" or \"transition\"")));
-    }
+    class.parse::<paprl_core::ClassName>().map_err(|e| RegistryError::InvalidArgument(format!("class_name: {e}")))?;
+    kind.parse::<paprl_core::ModelKind>()?;
     Ok(())
 }
 
@@ -53,13 +53,17 @@ impl RegistryService {
         })
     }
 
-    fn authorise<T>(&self, req: &Request<T>) -> Result<(), Status> {
+    fn authorise<T>(&self, req: &Request<T>) -> Result<(), RegistryError> {
         let Some(token) = &self.token else { return Ok(()) };
         let given = req.metadata().get("authorization").and_then(|v| v.to_str().ok());
         match given {
             Some(v) if v.strip_prefix("Bearer ") == Some(token.as_str()) => Ok(()),
-            Some(_) => Err(Status::unauthenticated("authorization: the bearer token is not this registry's")),
-            None => Err(Status::unauthenticated("PutModel needs metadata authorization: Bearer <token> (--token)")),
+            Some(_) => {
+                Err(RegistryError::Unauthenticated("authorization: the bearer token is not this registry's".into()))
+            }
+            None => Err(RegistryError::Unauthenticated(
+                "PutModel needs metadata authorization: Bearer <token> (--token)".into(),
+            )),
         }
     }
 }
@@ -93,7 +97,7 @@ impl ClassRegistry for RegistryService {
             };
             found.cloned().ok_or_else(|| {
                 let have = versions.map_or(0, |v| v.len());
-                Status::not_found(format!(
+                RegistryError::NotFound(format!(
                     "no {} model of class {} at version {} ({have} versions stored)",
                     r.kind,
                     r.class_name,
@@ -101,11 +105,7 @@ impl ClassRegistry for RegistryService {
                 ))
             })?
         };
-        let weights = self
-            .store
-            .get(&info.class_name, &info.kind, info.version)
-            .await
-            .map_err(|e| Status::unavailable(e.to_string()))?;
+        let weights = self.store.get(&info.class_name, &info.kind, info.version).await?;
         Ok(Response::new(GetModelResponse { info: Some(info), weights }))
     }
 
@@ -113,29 +113,32 @@ impl ClassRegistry for RegistryService {
         self.authorise(&request)?;
         let r = request.into_inner();
         let Some(mut info) = r.info else {
-            return Err(Status::invalid_argument("info is required (class_name, kind, metadata_json)"));
+            return Err(
+                RegistryError::InvalidArgument("info is required (class_name, kind, metadata_json)".into()).into()
+            );
         };
         if r.weights.len() > self.max_upload_bytes {
-            return Err(Status::resource_exhausted(format!(
+            return Err(RegistryError::ResourceExhausted(format!(
                 "weights are {} bytes; at most {} (--max-upload-bytes)",
                 r.weights.len(),
                 self.max_upload_bytes
-            )));
+            ))
+            .into());
         }
         check_class_kind(&info.class_name, &info.kind)?;
         if info.version != 0 {
-            return Err(Status::invalid_argument(format!(
+            return Err(RegistryError::InvalidArgument(format!(
                 "info.version = {}; the registry assigns versions, send 0",
                 info.version
-            )));
+            ))
+            .into());
         }
         for (field, v) in [("info.trust_factor", info.trust_factor), ("info.loss", info.loss)] {
             if !v.is_finite() {
-                return Err(Status::invalid_argument(format!("{field} = {v} is not finite")));
+                return Err(RegistryError::InvalidArgument(format!("{field} = {v} is not finite")).into());
             }
         }
-        validate::validate(&info.class_name, &info.kind, &info.metadata_json, &r.weights)
-            .map_err(Status::invalid_argument)?;
+        validate::validate(&info.class_name, &info.kind, &info.metadata_json, &r.weights)?;
 
         // One writer at a time: versions are dense and assigned in acknowledgement order.
         let mut index = self.index.lock().await;
@@ -144,15 +147,15 @@ impl ClassRegistry for RegistryService {
         info.created_unix_ms = now_ms();
         info.size_bytes = r.weights.len() as u64;
         // Re-encode with the info in the metadata, keeping the validated tensors as they are.
-        let st =
-            safetensors::SafeTensors::deserialize(&r.weights).map_err(|e| Status::invalid_argument(e.to_string()))?;
+        let internal = |e: String| RegistryError::Internal(e);
+        let st = safetensors::SafeTensors::deserialize(&r.weights).map_err(|e| internal(e.to_string()))?;
         let mut meta = HashMap::new();
         meta.insert(
             INFO_KEY.to_string(),
-            serde_json::to_string(&StoredInfo::from(&info)).map_err(|e| Status::internal(e.to_string()))?,
+            serde_json::to_string(&StoredInfo::from(&info)).map_err(|e| internal(e.to_string()))?,
         );
-        let bytes = safetensors::serialize(st.tensors(), Some(meta)).map_err(|e| Status::internal(e.to_string()))?;
-        self.store.put(&info, bytes).await.map_err(|e| Status::unavailable(format!("store: {e}")))?;
+        let bytes = safetensors::serialize(st.tensors(), Some(meta)).map_err(|e| internal(e.to_string()))?;
+        self.store.put(&info, bytes).await?;
         index.entry(line).or_default().push(info.clone());
         drop(index);
         tracing::info!(class = %info.class_name, kind = %info.kind, version = info.version, producer = info.producer_object_id, "model stored");
@@ -168,7 +171,9 @@ impl ClassRegistry for RegistryService {
     ) -> Result<Response<Self::WatchModelsStream>, Status> {
         let class = request.into_inner().class_name;
         if !class.is_empty() {
-            class.parse::<paprl_core::ClassName>().map_err(|e| Status::invalid_argument(format!("class_name: {e}")))?;
+            class
+                .parse::<paprl_core::ClassName>()
+                .map_err(|e| RegistryError::InvalidArgument(format!("class_name: {e}")))?;
         }
         let rx = self.events.subscribe();
         let stream = futures::stream::unfold(rx, move |mut rx| {
@@ -186,6 +191,3 @@ impl ClassRegistry for RegistryService {
         Ok(Response::new(Box::pin(stream)))
     }
 }
-
-/// Shared so a process can hold the service and serve it.
-pub type Shared = Arc<RegistryService>;

@@ -16,15 +16,7 @@ use object_store::path::Path;
 use object_store::{ObjectStore, ObjectStoreExt, PutMode, PutPayload};
 use paprl_proto::v1::ModelInfo;
 
-#[derive(Debug, thiserror::Error)]
-pub enum StoreError {
-    #[error("store {0}: {1}")]
-    Open(String, String),
-    #[error("store: {0}")]
-    Backend(#[from] object_store::Error),
-    #[error("stored object {0} is corrupt: {1}")]
-    Corrupt(String, String),
-}
+use crate::error::RegistryError;
 
 /// Key of a model line: (class, kind).
 pub type Line = (String, String);
@@ -44,8 +36,8 @@ pub fn object_path(class: &str, kind: &str, version: u64) -> Path {
 impl ModelStore {
     /// A directory path or `file://…` opens a local store (created if missing); other URLs
     /// (`s3://bucket/prefix`, …) go through `object_store::parse_url`.
-    pub fn open(location: &str) -> Result<ModelStore, StoreError> {
-        let err = |e: String| StoreError::Open(location.to_string(), e);
+    pub fn open(location: &str) -> Result<ModelStore, RegistryError> {
+        let err = |e: String| RegistryError::Open(location.to_string(), e);
         let dir = match location.strip_prefix("file://") {
             Some(p) => Some(std::path::PathBuf::from(p)),
             None if !location.contains("://") => Some(std::path::PathBuf::from(location)),
@@ -70,7 +62,7 @@ impl ModelStore {
     }
 
     /// Every stored version, by line, in version order.
-    pub async fn load_index(&self) -> Result<BTreeMap<Line, Vec<ModelInfo>>, StoreError> {
+    pub async fn load_index(&self) -> Result<BTreeMap<Line, Vec<ModelInfo>>, RegistryError> {
         let prefix = Path::from("models");
         let metas: Vec<_> = self.store.list(Some(&prefix)).try_collect().await?;
         let mut index: BTreeMap<Line, Vec<ModelInfo>> = BTreeMap::new();
@@ -79,7 +71,7 @@ impl ModelStore {
                 continue; // staging files of an interrupted local put
             }
             let bytes = self.store.get(&meta.location).await?.bytes().await?;
-            let info = info_of(&bytes).map_err(|e| StoreError::Corrupt(meta.location.to_string(), e))?;
+            let info = info_of(&bytes).map_err(|e| RegistryError::Corrupt(meta.location.to_string(), e))?;
             index.entry((info.class_name.clone(), info.kind.clone())).or_default().push(info);
         }
         for v in index.values_mut() {
@@ -89,13 +81,13 @@ impl ModelStore {
     }
 
     /// Stores a new version; fails if that version exists (it never overwrites).
-    pub async fn put(&self, info: &ModelInfo, bytes: Vec<u8>) -> Result<(), StoreError> {
+    pub async fn put(&self, info: &ModelInfo, bytes: Vec<u8>) -> Result<(), RegistryError> {
         let path = object_path(&info.class_name, &info.kind, info.version);
         self.store.put_opts(&path, PutPayload::from(bytes), PutMode::Create.into()).await?;
         Ok(())
     }
 
-    pub async fn get(&self, class: &str, kind: &str, version: u64) -> Result<Vec<u8>, StoreError> {
+    pub async fn get(&self, class: &str, kind: &str, version: u64) -> Result<Vec<u8>, RegistryError> {
         let path = object_path(class, kind, version);
         Ok(self.store.get(&path).await?.bytes().await?.to_vec())
     }

@@ -5,8 +5,10 @@ use std::time::Instant;
 
 use clap::{Args, Subcommand};
 use paprl_core::seed;
-use paprl_env::physics::{BallDraw, Template, run_episode};
+use paprl_env::ball::BallDraw;
+use paprl_env::episode::run_episode;
 use paprl_env::scene::{BUILTIN_NAMES, SceneSpec};
+use paprl_env::template::Template;
 use rand::Rng;
 use rapier2d::prelude::PhysicsPipeline;
 
@@ -76,7 +78,7 @@ fn physics(b: PhysicsBench) -> anyhow::Result<()> {
             let t0 = Instant::now();
             for e in 0..b.episodes {
                 let draw = BallDraw::for_episode(&scene, b.seed, e);
-                let mut rng = seed::rng(b.seed, seed::stream::ORACLE, e);
+                let mut rng = seed::rng(b.seed, seed::stream::BENCH, e);
                 let o = run_episode(&template, &draw, &mut pipeline, |k, _| {
                     Some(template.objects[k].class.action_box().sample(&mut rng))
                 });
@@ -116,8 +118,9 @@ fn pre_state(rng: &mut rand_chacha::ChaCha8Rng) -> Vec<f64> {
 }
 
 async fn agent(b: AgentBench) -> anyhow::Result<()> {
+    use paprl_agent::LearnConfig;
     use paprl_agent::agent::{Agent, AgentHandle};
-    use paprl_agent::learner::{LearnConfig, Learner};
+    use paprl_agent::learner::Learner;
     use paprl_agent::policy::{Policy, Transition};
     use paprl_core::ClassName;
     use paprl_proto::v1::DecideRequest;
@@ -131,8 +134,8 @@ async fn agent(b: AgentBench) -> anyhow::Result<()> {
         epsilon_end: 0.0,
         ..LearnConfig::default()
     };
-    let mut learner = Learner::new(class, false, 1, cfg).map_err(|e| anyhow::anyhow!(e))?;
-    let mut rng = seed::rng(7, 0, 0);
+    let mut learner = Learner::new(class, false, 1, cfg)?;
+    let mut rng = seed::rng(7, seed::stream::BENCH, 0);
     // Training throughput on synthetic interactions (4 minibatch updates of each model per call).
     let warm = 64;
     let timed = 200;
@@ -189,7 +192,7 @@ async fn agent(b: AgentBench) -> anyhow::Result<()> {
             let req = DecideRequest { object_id: 0, episode, pre_state: pre_state(&mut rng) };
             episode += 1;
             let t0 = Instant::now();
-            let _ = handle.lock().decide(&req).map_err(|e| anyhow::anyhow!(e.to_string()))?;
+            let _ = handle.lock().decide(&req)?;
             if !warm_up {
                 local.push(t0.elapsed().as_secs_f64());
             }

@@ -1,5 +1,6 @@
-//! Small commands: the oracle report, and clients of a running environment (`objects`,
-//! `watch`, `run`, `leave`).
+//! Small commands: the oracle report, and clients of a running world (`objects`, `watch`,
+//! `run`, `join`, `leave`, `describe`). A refusal from a server is told in the command line's
+//! words ([`explain`]).
 
 use std::io::Write as _;
 use std::path::PathBuf;
@@ -9,8 +10,8 @@ use anyhow::Context;
 use clap::Args;
 use futures::StreamExt;
 use paprl_env::oracle;
-use paprl_env::physics::Template;
 use paprl_env::scene::{BUILTIN_NAMES, SceneSpec};
+use paprl_env::template::Template;
 use paprl_proto::v1::environment_client::EnvironmentClient;
 use paprl_proto::v1::{LeaveRequest, ListObjectsRequest, RunEpisodesRequest, WatchEpisodesRequest};
 use tonic::transport::Channel;
@@ -25,14 +26,27 @@ pub struct EnvAddr {
 }
 
 pub async fn connect(env: &str) -> anyhow::Result<EnvironmentClient<Channel>> {
-    EnvironmentClient::connect(paprl_core::server::to_uri(env))
-        .await
-        .with_context(|| format!("connecting to the environment at {env}"))
+    EnvironmentClient::connect(paprl_core::server::to_uri(env)).await.map_err(|e| {
+        anyhow::anyhow!("cannot reach the environment at {env} ({e}); is paprl-env running there? (--env HOST:PORT)")
+    })
+}
+
+/// A server's refusal, said for a person at the command line: what went wrong and what to do.
+pub fn explain(what: &str, s: tonic::Status) -> anyhow::Error {
+    use tonic::Code;
+    let hint = match s.code() {
+        Code::Unavailable => " (the server went away or cannot be reached; is it still running?)",
+        Code::Unauthenticated => " (pass the server's token with --token or PAPRL_TOKEN)",
+        Code::DeadlineExceeded => " (the server did not answer in time)",
+        _ => "",
+    };
+    anyhow::anyhow!("{what}: {}{hint}", s.message())
 }
 
 pub async fn objects(a: EnvAddr) -> anyhow::Result<()> {
     let mut c = connect(&a.env).await?;
-    let objs = c.list_objects(ListObjectsRequest {}).await?.into_inner().objects;
+    let objs =
+        c.list_objects(ListObjectsRequest {}).await.map_err(|s| explain("listing objects", s))?.into_inner().objects;
     println!(
         "{:>6}  {:<14} {:>4}  {:<14} {:<8} {:<8} {:>9} {:>8} {:<6} {:>6}  endpoint",
         "id", "class", "slot", "position", "method", "state", "decisions", "failures", "model", "trust"
@@ -68,11 +82,12 @@ pub struct WatchArgs {
 
 pub async fn watch(a: WatchArgs) -> anyhow::Result<()> {
     let mut c = connect(&a.env.env).await?;
-    let mut stream = c.watch_episodes(WatchEpisodesRequest {}).await?.into_inner();
+    let mut stream =
+        c.watch_episodes(WatchEpisodesRequest {}).await.map_err(|s| explain("watching episodes", s))?.into_inner();
     let mut seen = 0;
     println!("{CSV_HEADER},dropped");
     while let Some(msg) = stream.next().await {
-        let msg = msg?;
+        let msg = msg.map_err(|s| explain("watching episodes", s))?;
         if let Some(r) = msg.result {
             println!("{},{}", csv_row(&r), msg.dropped);
             seen += 1;
@@ -88,7 +103,7 @@ pub async fn watch(a: WatchArgs) -> anyhow::Result<()> {
 pub struct RunArgs {
     #[command(flatten)]
     pub env: EnvAddr,
-    #[arg(long, default_value_t = 100)]
+    #[arg(long, default_value_t = 100, value_parser = clap::value_parser!(u32).range(1..))]
     pub episodes: u32,
     /// Also write every episode as CSV here.
     #[arg(long)]
@@ -116,12 +131,12 @@ pub async fn stream_episodes(
         }
         None => None,
     };
-    let mut stream = c.run_episodes(RunEpisodesRequest { episodes }).await?.into_inner();
-    let bar = indicatif::ProgressBar::new(u64::from(episodes));
-    bar.set_style(
-        indicatif::ProgressStyle::with_template("{bar:40} {pos}/{len} episodes  {per_sec}  eta {eta}  {msg}")
-            .unwrap_or_else(|_| indicatif::ProgressStyle::default_bar()),
-    );
+    let mut stream = c
+        .run_episodes(RunEpisodesRequest { episodes })
+        .await
+        .map_err(|s| explain(&format!("the environment refused to run {episodes} episodes"), s))?
+        .into_inner();
+    let bar = crate::progress::bar(u64::from(episodes), "episodes");
     let mut summary = Summary::default();
     loop {
         tokio::select! {
@@ -132,7 +147,7 @@ pub async fn stream_episodes(
             next = stream.next() => match next {
                 None => break,
                 Some(r) => {
-                    let r = r?;
+                    let r = r.map_err(|s| explain("running episodes", s))?;
                     if let Some(f) = csv.as_mut() {
                         writeln!(f, "{}", csv_row(&r))?;
                     }
@@ -156,7 +171,9 @@ pub struct LeaveArgs {
 
 pub async fn leave(a: LeaveArgs) -> anyhow::Result<()> {
     let mut c = connect(&a.env.env).await?;
-    c.leave(LeaveRequest { object_id: a.object_id }).await?;
+    c.leave(LeaveRequest { object_id: a.object_id })
+        .await
+        .map_err(|s| explain(&format!("object {} cannot leave", a.object_id), s))?;
     println!("object {} leaves at the next episode boundary", a.object_id);
     Ok(())
 }
@@ -195,7 +212,7 @@ pub async fn oracle(a: OracleArgs) -> anyhow::Result<()> {
     );
     for scene in scenes {
         let template = Template::new(&scene, &(0..scene.slots.len()).collect::<Vec<_>>());
-        let bar = indicatif::ProgressBar::new(a.episodes);
+        let bar = crate::progress::bar(a.episodes, "episodes");
         bar.set_message(scene.name.clone());
         let t0 = Instant::now();
         let (episodes, budget, seed, threads) = (a.episodes, a.budget, a.seed, a.threads);
@@ -248,7 +265,11 @@ pub async fn describe(a: DescribeArgs) -> anyhow::Result<()> {
     let mut c = paprl_proto::v1::object_agent_client::ObjectAgentClient::connect(paprl_core::server::to_uri(&a.agent))
         .await
         .with_context(|| format!("connecting to the agent at {}", a.agent))?;
-    let d = c.describe(paprl_proto::v1::DescribeRequest {}).await?.into_inner();
+    let d = c
+        .describe(paprl_proto::v1::DescribeRequest {})
+        .await
+        .map_err(|s| explain("describing the agent", s))?
+        .into_inner();
     println!("object_id              {}", d.object_id);
     println!("class                  {}", d.class_name);
     println!("method                 {}", d.method);
@@ -294,51 +315,33 @@ pub struct JoinArgs {
 /// Starts `paprl serve agent` detached (its own process group, so the terminal's ctrl-c does not
 /// reach it), waits until the environment lists it, and reports its id and pid.
 pub async fn join(a: JoinArgs) -> anyhow::Result<()> {
-    use std::os::unix::process::CommandExt;
     let mut c = connect(&a.env.env).await?;
-    let before: Vec<u64> =
-        c.list_objects(ListObjectsRequest {}).await?.into_inner().objects.iter().map(|o| o.object_id).collect();
-    std::fs::create_dir_all(&a.log_dir)?;
+    let list = async |c: &mut EnvironmentClient<Channel>| -> anyhow::Result<Vec<paprl_proto::v1::ObjectInfo>> {
+        Ok(c.list_objects(ListObjectsRequest {}).await.map_err(|s| explain("listing objects", s))?.into_inner().objects)
+    };
+    let before: Vec<u64> = list(&mut c).await?.iter().map(|o| o.object_id).collect();
+    std::fs::create_dir_all(&a.log_dir).with_context(|| format!("creating {}", a.log_dir.display()))?;
     let log = a.log_dir.join(format!("agent-{}-{}.log", a.class, std::process::id()));
-    let mut cmd = std::process::Command::new(std::env::current_exe()?);
-    cmd.args([
-        "serve",
-        "agent",
-        "--env",
-        &a.env.env,
-        "--class",
-        &a.class,
-        "--method",
-        a.method.as_str(),
-        "--seed",
-        &a.seed.to_string(),
-        "--listen",
-        "127.0.0.1:0",
-        "--join-timeout-s",
-        "20",
-    ]);
+    let mut args: Vec<String> = ["agent", "--env", &a.env.env, "--class", &a.class, "--method", a.method.as_str()]
+        .iter()
+        .map(|s| s.to_string())
+        .collect();
+    args.extend(["--seed".into(), a.seed.to_string(), "--listen".into(), "127.0.0.1:0".into()]);
+    args.extend(["--join-timeout-s".into(), JOIN_TIMEOUT.as_secs().to_string()]);
     if let Some(at) = &a.at {
-        cmd.args(["--at", at]);
+        args.extend(["--at".into(), at.clone()]);
     }
     if let Some(r) = &a.registry {
-        cmd.args(["--registry", r]);
+        args.extend(["--registry".into(), r.clone()]);
     }
     if let Some(d) = &a.state_dir {
-        cmd.arg("--state-dir").arg(d);
+        args.extend(["--state-dir".into(), d.display().to_string()]);
     }
-    for (k, _) in std::env::vars() {
-        if k.starts_with("PAPRL_") && k != "PAPRL_TOKEN" {
-            cmd.env_remove(&k);
-        }
-    }
-    cmd.stdin(std::process::Stdio::null())
-        .stdout(std::process::Stdio::null())
-        .stderr(std::fs::File::create(&log)?)
-        .process_group(0);
-    let mut child = cmd.spawn().context("starting the agent")?;
-    let deadline = Instant::now() + std::time::Duration::from_secs(25);
+    let mut child = paprl_lab::launch::spawn_detached(&std::env::current_exe()?, &args, &log)?;
+    // The agent's own join timeout, plus a margin for it to start.
+    let deadline = Instant::now() + JOIN_TIMEOUT + std::time::Duration::from_secs(5);
     loop {
-        let objs = c.list_objects(ListObjectsRequest {}).await?.into_inner().objects;
+        let objs = list(&mut c).await?;
         if let Some(o) = objs.iter().find(|o| !before.contains(&o.object_id)) {
             println!(
                 "object {} ({} at slot {}) joined; agent pid {}, log {}",
@@ -354,8 +357,11 @@ pub async fn join(a: JoinArgs) -> anyhow::Result<()> {
             anyhow::bail!("the agent exited with {status} before joining; see {}", log.display());
         }
         if Instant::now() > deadline {
-            anyhow::bail!("the agent did not join within 25 s; see {}", log.display());
+            anyhow::bail!("the agent did not join within {:?}; see {}", JOIN_TIMEOUT, log.display());
         }
         tokio::time::sleep(std::time::Duration::from_millis(50)).await;
     }
 }
+
+/// How long a `paprl join` agent keeps trying to join.
+pub const JOIN_TIMEOUT: std::time::Duration = std::time::Duration::from_secs(20);

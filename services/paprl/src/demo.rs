@@ -9,17 +9,18 @@ use std::time::{Duration, Instant};
 use anyhow::{Context, bail};
 use clap::Args;
 use paprl_env::scene::SceneSpec;
+use paprl_lab::harness::agent_seed;
+use paprl_lab::launch::{self, Service};
 use paprl_proto::v1::ListObjectsRequest;
 use paprl_proto::v1::environment_client::EnvironmentClient;
-
-use crate::launch::{self, Service};
 
 #[derive(Args, Debug)]
 pub struct DemoArgs {
     /// Built-in scene name or TOML file.
     #[arg(long, default_value = "two-rotating")]
     pub scene: String,
-    #[arg(long, default_value_t = 1000)]
+    /// Episodes to run (at least 2: an object joins halfway).
+    #[arg(long, default_value_t = 1000, value_parser = clap::value_parser!(u32).range(2..))]
     pub episodes: u32,
     #[arg(long, default_value_t = 0)]
     pub seed: u64,
@@ -32,7 +33,7 @@ pub struct DemoArgs {
 }
 
 pub async fn run(a: DemoArgs) -> anyhow::Result<()> {
-    let scene = SceneSpec::load(&a.scene)?;
+    let scene = SceneSpec::load(&a.scene).context("--scene")?;
     let exe = std::env::current_exe().context("locating this executable")?;
     let tmp = tempfile::tempdir()?;
     let dir = match &a.log_dir {
@@ -88,7 +89,12 @@ fn agent_args(a: &DemoArgs, env: &str, registry: &str, slot: &paprl_env::scene::
 async fn wait_objects(client: &mut EnvironmentClient<tonic::transport::Channel>, n: usize) -> anyhow::Result<Vec<u64>> {
     let deadline = Instant::now() + launch::START_TIMEOUT;
     loop {
-        let objs = client.list_objects(ListObjectsRequest {}).await?.into_inner().objects;
+        let objs = client
+            .list_objects(ListObjectsRequest {})
+            .await
+            .map_err(|s| crate::commands::explain("listing objects", s))?
+            .into_inner()
+            .objects;
         if objs.len() == n {
             return Ok(objs.iter().map(|o| o.object_id).collect());
         }
@@ -128,8 +134,12 @@ async fn drive(
     let reg_addr = services[0].addr.clone();
     launch::wait_healthy(&reg_addr, "paprl.v1.ClassRegistry", launch::START_TIMEOUT).await?;
     eprintln!("registry     {reg_addr}  store {}", store.display());
+    // The demo asks for its episodes in two calls; the env allows exactly that many per call.
     let env_args: Vec<String> =
-        ["env", "--scene", &a.scene, "--seed", &a.seed.to_string()].iter().map(|s| s.to_string()).collect();
+        ["env", "--scene", &a.scene, "--seed", &a.seed.to_string(), "--max-episodes-per-call", &a.episodes.to_string()]
+            .iter()
+            .map(|s| s.to_string())
+            .collect();
     services.push(launch::spawn(exe, dir, "env", &env_args).await?);
     let env_addr = services[1].addr.clone();
     launch::wait_healthy(&env_addr, "paprl.v1.Environment", launch::START_TIMEOUT).await?;
@@ -140,7 +150,7 @@ async fn drive(
     // there is replaced halfway by a newcomer.
     let late = if n >= 2 { n - 1 } else { 0 };
     let initial: Vec<usize> = if n >= 2 { (0..n - 1).collect() } else { vec![0] };
-    let seed_of = |i: u64| paprl_core::seed::derive(a.seed, paprl_core::seed::stream::AGENT_INIT, i);
+    let seed_of = |i: u64| agent_seed(a.seed, i as usize);
     let mut client = crate::commands::connect(&env_addr).await?;
     let mut agent_index = Vec::new();
     for &i in &initial {
@@ -213,10 +223,10 @@ async fn drive(
         if late_describe.class_model.is_empty() { "none" } else { late_describe.class_model.as_str() },
     );
     // The same episodes with uniform-random agents in every slot, in-process (fast), as the baseline.
-    let bar = indicatif::ProgressBar::hidden();
     let total = summary.results.len() as u64;
     let random =
-        crate::learn::run_curve(scene, paprl_agent::Method::Random, a.seed, total, &Default::default(), &bar).await?;
+        paprl_lab::harness::run_curve(scene, paprl_agent::Method::Random, a.seed, total, &Default::default(), |_| {})
+            .await?;
     println!(
         "\nlearning curve: mean reward per block, next to random agents (every slot filled) on the same episodes\n"
     );

@@ -1,15 +1,16 @@
-//! The `paprl` command line: `demo` (the whole system as local processes), `oracle`, `bench`,
-//! `learn` (learning curves in one process), `serve env|agent|registry` (the same `run()` the
-//! thin `paprl-env` / `paprl-agent` / `paprl-registry` binaries call, so `paprl` can start every
-//! process of a world from itself), and small clients of a running world (`objects`, `watch`,
-//! `run`, `leave`, `describe`).
+//! The `paprl` command line: it parses flags, calls the libraries, and prints. `demo` (the whole
+//! system as local processes), `oracle`, `bench`, `learn` (learning curves in one process),
+//! `pretrain` (PaP-offline), `serve env|agent|registry` (the same `run()` the thin `paprl-env` /
+//! `paprl-agent` / `paprl-registry` binaries call, so `paprl` can start every process of a world
+//! from itself), and small clients of a running world (`objects`, `watch`, `run`, `join`,
+//! `leave`, `describe`). The work itself lives in the service crates and `paprl-lab`.
 
 pub mod bench;
 pub mod commands;
 pub mod demo;
-pub mod launch;
 pub mod learn;
 pub mod pretrain;
+pub mod progress;
 pub mod report;
 
 use std::process::ExitCode;

@@ -1,16 +1,43 @@
-//! Starting PaPRL services as child processes of this binary (`paprl serve …`), waiting until
-//! their health check says SERVING, and stopping them: SIGTERM, a grace period, then SIGKILL.
-//! Used by `paprl demo` and by the integration tests.
+//! Starting PaPRL services as child processes of a `paprl` binary (`paprl serve …`), waiting
+//! until their health check says SERVING, and stopping them: SIGTERM, a grace period, then
+//! SIGKILL. Also the detached agent `paprl join` leaves running. Used by `paprl demo`, `paprl
+//! join` and the integration tests.
 
 use std::path::{Path, PathBuf};
 use std::process::Stdio;
 use std::time::{Duration, Instant};
 
-use anyhow::{Context, bail};
 use tokio::process::{Child, Command};
 use tonic_health::pb::HealthCheckRequest;
 use tonic_health::pb::health_check_response::ServingStatus;
 use tonic_health::pb::health_client::HealthClient;
+
+use crate::error::LabError;
+
+/// `exe serve <args…>` with every inherited `PAPRL_*` variable removed but those in `keep`: the
+/// child gets explicit flags only (a shared `PAPRL_LISTEN` or `PAPRL_SEED` would collide).
+fn serve_command(exe: &Path, args: &[String], keep: &[&str]) -> std::process::Command {
+    let mut cmd = std::process::Command::new(exe);
+    cmd.arg("serve").args(args);
+    for (k, _) in std::env::vars() {
+        if k.starts_with("PAPRL_") && !keep.contains(&k.as_str()) {
+            cmd.env_remove(&k);
+        }
+    }
+    cmd.stdin(Stdio::null()).stdout(Stdio::null());
+    cmd
+}
+
+/// Starts `exe serve <args…>` in a process group of its own (the terminal's ctrl-c does not
+/// reach it), its stderr in `log`, and leaves it running; `PAPRL_TOKEN` is passed on so a token
+/// need not appear on its command line.
+pub fn spawn_detached(exe: &Path, args: &[String], log: &Path) -> Result<std::process::Child, LabError> {
+    use std::os::unix::process::CommandExt;
+    let log_file = std::fs::File::create(log).map_err(LabError::io(format!("creating {}", log.display())))?;
+    let mut cmd = serve_command(exe, args, &["PAPRL_TOKEN"]);
+    cmd.stderr(log_file).process_group(0);
+    cmd.spawn().map_err(LabError::io(format!("starting {} serve {}", exe.display(), args.join(" "))))
+}
 
 /// How long a child may take to bind and report its address.
 pub const START_TIMEOUT: Duration = Duration::from_secs(20);
@@ -26,22 +53,19 @@ pub struct Service {
 }
 
 /// Starts `exe serve <args…> --listen 127.0.0.1:0 --port-file …` with its stderr in
-/// `dir/<name>.log`, and waits for its address. Inherited `PAPRL_*` variables are removed:
-/// the child gets explicit flags only (a shared `PAPRL_LISTEN` or `PAPRL_SEED` would collide).
-pub async fn spawn(exe: &Path, dir: &Path, name: &str, args: &[String]) -> anyhow::Result<Service> {
+/// `dir/<name>.log`, and waits for its address (bounded by [`START_TIMEOUT`]). The child is
+/// killed if the [`Service`] is dropped.
+pub async fn spawn(exe: &Path, dir: &Path, name: &str, args: &[String]) -> Result<Service, LabError> {
     let port_file = dir.join(format!("{name}.port"));
     let log = dir.join(format!("{name}.log"));
     let _ = std::fs::remove_file(&port_file);
-    let mut cmd = Command::new(exe);
-    cmd.arg("serve").args(args).arg("--listen").arg("127.0.0.1:0").arg("--port-file").arg(&port_file);
-    for (k, _) in std::env::vars() {
-        if k.starts_with("PAPRL_") {
-            cmd.env_remove(&k);
-        }
-    }
-    let log_file = std::fs::File::create(&log).with_context(|| format!("creating {}", log.display()))?;
-    cmd.stdin(Stdio::null()).stdout(Stdio::null()).stderr(log_file).kill_on_drop(true);
-    let mut child = cmd.spawn().with_context(|| format!("starting {} serve {}", exe.display(), args.join(" ")))?;
+    let log_file = std::fs::File::create(&log).map_err(LabError::io(format!("creating {}", log.display())))?;
+    let mut std_cmd = serve_command(exe, args, &[]);
+    std_cmd.arg("--listen").arg("127.0.0.1:0").arg("--port-file").arg(&port_file).stderr(log_file);
+    let mut cmd = Command::from(std_cmd);
+    cmd.kill_on_drop(true);
+    let mut child =
+        cmd.spawn().map_err(LabError::io(format!("starting {} serve {}", exe.display(), args.join(" "))))?;
     let started = Instant::now();
     loop {
         if let Ok(addr) = std::fs::read_to_string(&port_file) {
@@ -49,18 +73,24 @@ pub async fn spawn(exe: &Path, dir: &Path, name: &str, args: &[String]) -> anyho
                 return Ok(Service { name: name.into(), addr, child, log });
             }
         }
-        if let Some(status) = child.try_wait()? {
-            bail!("{name} exited with {status} before listening; see {}", log.display());
+        if let Some(status) = child.try_wait().map_err(LabError::io(format!("waiting for {name}")))? {
+            return Err(LabError::Process(format!(
+                "{name} exited with {status} before listening; see {}",
+                log.display()
+            )));
         }
         if started.elapsed() > START_TIMEOUT {
-            bail!("{name} did not report its address within {START_TIMEOUT:?}; see {}", log.display());
+            return Err(LabError::Process(format!(
+                "{name} did not report its address within {START_TIMEOUT:?}; see {}",
+                log.display()
+            )));
         }
         tokio::time::sleep(Duration::from_millis(20)).await;
     }
 }
 
 /// Waits until `addr` answers the standard health check with SERVING for `service`.
-pub async fn wait_healthy(addr: &str, service: &str, timeout: Duration) -> anyhow::Result<()> {
+pub async fn wait_healthy(addr: &str, service: &str, timeout: Duration) -> Result<(), LabError> {
     let started = Instant::now();
     let uri = paprl_core::server::to_uri(addr);
     loop {
@@ -74,7 +104,7 @@ pub async fn wait_healthy(addr: &str, service: &str, timeout: Duration) -> anyho
             return Ok(());
         }
         if started.elapsed() > timeout {
-            bail!("{addr} did not report {service} SERVING within {timeout:?}");
+            return Err(LabError::Process(format!("{addr} did not report {service} SERVING within {timeout:?}")));
         }
         tokio::time::sleep(Duration::from_millis(25)).await;
     }

@@ -1,0 +1,145 @@
+//! The learning methods' hyperparameters: one struct, every field a documented agent flag with
+//! its default, validated once, and the ε-greedy schedule they define.
+
+use std::path::PathBuf;
+
+use clap::Args;
+use serde::{Deserialize, Serialize};
+
+use crate::error::AgentError;
+
+/// Hyperparameters of the learning methods; every one is an agent flag.
+#[derive(Args, Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct LearnConfig {
+    /// Hidden width of every MLP (two hidden layers).
+    #[arg(long, env = "PAPRL_HIDDEN", default_value_t = 64)]
+    pub hidden: usize,
+    /// Adam learning rate.
+    #[arg(long, env = "PAPRL_LR", default_value_t = 1e-3)]
+    pub lr: f64,
+    /// Minibatch size.
+    #[arg(long, env = "PAPRL_BATCH", default_value_t = 64)]
+    pub batch: usize,
+    /// Minibatch updates of each model after every episode the object acted in.
+    #[arg(long, env = "PAPRL_UPDATES_PER_EPISODE", default_value_t = 4)]
+    pub updates_per_episode: usize,
+    /// Interactions observed before training starts.
+    #[arg(long, env = "PAPRL_LEARNING_STARTS", default_value_t = 32)]
+    pub learning_starts: usize,
+    /// Replay buffer capacity (the oldest interactions are overwritten).
+    #[arg(long, env = "PAPRL_REPLAY", default_value_t = 10_000)]
+    pub replay: usize,
+    /// Candidate actions scored per decision (the paper follows PHYRE: 10,000).
+    #[arg(long, env = "PAPRL_CANDIDATES", default_value_t = 10_000)]
+    pub candidates: usize,
+    /// ε at the first episode.
+    #[arg(long, env = "PAPRL_EPSILON_START", default_value_t = 1.0)]
+    pub epsilon_start: f64,
+    /// ε after the decay.
+    #[arg(long, env = "PAPRL_EPSILON_END", default_value_t = 0.05)]
+    pub epsilon_end: f64,
+    /// Episodes (that the object learned from) over which ε decays linearly.
+    #[arg(long, env = "PAPRL_EPSILON_DECAY_EPISODES", default_value_t = 500)]
+    pub epsilon_decay_episodes: u64,
+    /// Trust window K: episodes summed in TF = 1 / (1 + Σ |r − Q(p(s, a), a)|).
+    #[arg(long, env = "PAPRL_TRUST_WINDOW", default_value_t = 20)]
+    pub trust_window: usize,
+    /// Trust threshold h: when TF ≤ h the object switches to the other model (own ↔ class).
+    #[arg(long, env = "PAPRL_TRUST_THRESHOLD", default_value_t = 0.1)]
+    pub trust_threshold: f64,
+    /// The class reward model c.Q to inherit: another agent's checkpoint
+    /// (`STATE_DIR/agent.safetensors`), whose own o.Q becomes this object's c.Q. Without it c.Q
+    /// is a freshly initialised, frozen network (until the registry supplies one).
+    #[arg(long, env = "PAPRL_CLASS_MODEL")]
+    pub class_model: Option<PathBuf>,
+}
+
+impl Default for LearnConfig {
+    fn default() -> Self {
+        LearnConfig {
+            hidden: 64,
+            lr: 1e-3,
+            batch: 64,
+            updates_per_episode: 4,
+            learning_starts: 32,
+            replay: 10_000,
+            candidates: 10_000,
+            epsilon_start: 1.0,
+            epsilon_end: 0.05,
+            epsilon_decay_episodes: 500,
+            trust_window: 20,
+            trust_threshold: 0.1,
+            class_model: None,
+        }
+    }
+}
+
+impl LearnConfig {
+    /// Checks every value's range; the message names the flag.
+    pub fn validate(&self) -> Result<(), AgentError> {
+        let pos = |name: &str, v: usize| {
+            if v == 0 { Err(AgentError::Config(format!("--{name} must be at least 1"))) } else { Ok(()) }
+        };
+        pos("hidden", self.hidden)?;
+        pos("batch", self.batch)?;
+        pos("replay", self.replay)?;
+        pos("candidates", self.candidates)?;
+        pos("trust-window", self.trust_window)?;
+        if self.hidden > paprl_core::model_file::MAX_HIDDEN {
+            return Err(AgentError::Config(format!(
+                "--hidden {} is above {}, the widest a registry accepts",
+                self.hidden,
+                paprl_core::model_file::MAX_HIDDEN
+            )));
+        }
+        if !(self.lr.is_finite() && self.lr > 0.0) {
+            return Err(AgentError::Config(format!("--lr {} must be finite and > 0", self.lr)));
+        }
+        for (n, v) in [
+            ("epsilon-start", self.epsilon_start),
+            ("epsilon-end", self.epsilon_end),
+            ("trust-threshold", self.trust_threshold),
+        ] {
+            if !(0.0..=1.0).contains(&v) {
+                return Err(AgentError::Config(format!("--{n} {v} is outside [0, 1]")));
+            }
+        }
+        Ok(())
+    }
+
+    /// ε after `learned` episodes: linear from `epsilon_start` to `epsilon_end`.
+    pub fn epsilon(&self, learned: u64) -> f64 {
+        if self.epsilon_decay_episodes == 0 || learned >= self.epsilon_decay_episodes {
+            return self.epsilon_end;
+        }
+        let f = learned as f64 / self.epsilon_decay_episodes as f64;
+        self.epsilon_start + f * (self.epsilon_end - self.epsilon_start)
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn epsilon_decays_linearly_to_its_floor() {
+        let c =
+            LearnConfig { epsilon_start: 1.0, epsilon_end: 0.1, epsilon_decay_episodes: 100, ..LearnConfig::default() };
+        assert_eq!(c.epsilon(0), 1.0);
+        assert!((c.epsilon(50) - 0.55).abs() < 1e-12);
+        assert_eq!(c.epsilon(100), 0.1);
+        assert_eq!(c.epsilon(10_000), 0.1);
+    }
+
+    #[test]
+    fn defaults_match_the_flags_and_validate() {
+        let parsed = <LearnConfig as clap::FromArgMatches>::from_arg_matches(
+            &<LearnConfig as clap::Args>::augment_args(clap::Command::new("t")).get_matches_from(["t"]),
+        )
+        .unwrap();
+        assert_eq!(parsed, LearnConfig::default());
+        LearnConfig::default().validate().unwrap();
+        let e = LearnConfig { trust_threshold: 2.0, ..LearnConfig::default() }.validate().unwrap_err();
+        assert!(e.to_string().contains("--trust-threshold 2 is outside [0, 1]"), "{e}");
+    }
+}

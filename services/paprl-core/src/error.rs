@@ -1,0 +1,20 @@
+//! The shared vocabulary's one error type. Each variant's message names the field or value and
+//! what is allowed, because these messages reach users through every service.
+
+use crate::class::ActionError;
+
+#[derive(Debug, thiserror::Error, PartialEq)]
+pub enum CoreError {
+    #[error("unknown class {0:?}; expected one of: rotating-wall, arc-wall")]
+    UnknownClass(String),
+    #[error("kind = {0:?}; expected \"reward\" or \"transition\"")]
+    UnknownKind(String),
+    #[error(transparent)]
+    Action(#[from] ActionError),
+    #[error("{field} has {got} values; expected {expected}")]
+    WrongLength { field: String, got: usize, expected: usize },
+    #[error("{field}[{index}] = {value} is not finite")]
+    NotFinite { field: String, index: usize, value: f64 },
+    #[error("info.metadata_json: {0}")]
+    Metadata(String),
+}

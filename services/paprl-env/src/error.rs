@@ -1,0 +1,44 @@
+//! The environment crate's one error type, and its one mapping to a gRPC status. Messages name
+//! the field or flag and what is allowed.
+
+use tonic::Status;
+
+use crate::scene::BUILTIN_NAMES;
+
+#[derive(Debug, thiserror::Error)]
+pub enum EnvError {
+    #[error("{0}")]
+    InvalidArgument(String),
+    #[error("{0}")]
+    NotFound(String),
+    #[error("{0}")]
+    FailedPrecondition(String),
+    #[error("{0}")]
+    ResourceExhausted(String),
+    #[error("unknown scene {0:?}; built-in scenes: {names} (or the path of a TOML file)", names = BUILTIN_NAMES.join(", "))]
+    UnknownScene(String),
+    #[error("no such scene file {0} (built-in scenes: {names})", names = BUILTIN_NAMES.join(", "))]
+    NoSuchSceneFile(String),
+    #[error("reading scene file {path}: {source}")]
+    SceneIo { path: String, source: std::io::Error },
+    #[error("parsing scene file {path}: {source}")]
+    SceneParse { path: String, source: Box<toml::de::Error> },
+    #[error("scene {scene}: {field}: {reason}")]
+    SceneInvalid { scene: String, field: String, reason: String },
+}
+
+impl From<EnvError> for Status {
+    fn from(e: EnvError) -> Status {
+        match e {
+            EnvError::InvalidArgument(m) => Status::invalid_argument(m),
+            EnvError::NotFound(m) => Status::not_found(m),
+            EnvError::FailedPrecondition(m) => Status::failed_precondition(m),
+            EnvError::ResourceExhausted(m) => Status::resource_exhausted(m),
+            e @ (EnvError::UnknownScene(_)
+            | EnvError::NoSuchSceneFile(_)
+            | EnvError::SceneParse { .. }
+            | EnvError::SceneInvalid { .. }) => Status::invalid_argument(e.to_string()),
+            e @ EnvError::SceneIo { .. } => Status::internal(e.to_string()),
+        }
+    }
+}

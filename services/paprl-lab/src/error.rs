@@ -1,0 +1,22 @@
+//! The harness crate's one error type.
+
+#[derive(Debug, thiserror::Error)]
+pub enum LabError {
+    #[error(transparent)]
+    Env(#[from] paprl_env::EnvError),
+    #[error(transparent)]
+    Agent(#[from] paprl_agent::AgentError),
+    #[error("{context}: {source}")]
+    Io { context: String, source: std::io::Error },
+    /// A child process that did not start, report its address, or turn healthy; the message
+    /// says which and where its log is.
+    #[error("{0}")]
+    Process(String),
+}
+
+impl LabError {
+    pub fn io(context: impl Into<String>) -> impl FnOnce(std::io::Error) -> LabError {
+        let context = context.into();
+        move |source| LabError::Io { context, source }
+    }
+}

@@ -1,0 +1,109 @@
+//! PaP-offline end to end: the environment's reward-free simulator produces interactions of one
+//! class, the agent's offline trainer fits the class transition model to them, and the model is
+//! written to a file and/or published to a registry (kind `transition`, `"pretrained": true`) for
+//! objects of the class to plug in.
+
+use std::path::Path;
+use std::time::Instant;
+
+use paprl_agent::model::NamedTensor;
+use paprl_agent::pretrain::{TrainReport, train_transition};
+use paprl_agent::registry_client::{ModelRecord, connect, publish_model};
+use paprl_core::{ClassName, ModelKind, ModelMetadata};
+use paprl_env::simulator::{default_size, simulate, solo_scene};
+
+use crate::error::LabError;
+
+/// What to pre-train.
+#[derive(Clone, Debug)]
+pub struct PretrainSpec {
+    pub class: ClassName,
+    /// Wall length or arc radius, metres (default: the built-in scenes' size of the class).
+    pub size: Option<f64>,
+    pub episodes: u64,
+    pub epochs: usize,
+    pub hidden: usize,
+    pub seed: u64,
+    pub threads: usize,
+}
+
+/// The trained model and how it was made.
+pub struct Pretrained {
+    pub class: ClassName,
+    pub size: f64,
+    pub hidden: usize,
+    pub interactions: usize,
+    pub simulated_steps: u64,
+    pub simulate_secs: f64,
+    pub train_secs: f64,
+    pub report: TrainReport,
+    /// `transition.*` tensors.
+    pub tensors: Vec<NamedTensor>,
+}
+
+/// Fewest interactions worth training on.
+pub const MIN_INTERACTIONS: usize = 100;
+
+/// Simulates and trains (CPU-bound: call from a blocking thread); `on_epoch` after each pass.
+pub fn pretrain(spec: &PretrainSpec, on_epoch: impl FnMut()) -> Result<Pretrained, LabError> {
+    let size = spec.size.unwrap_or_else(|| default_size(spec.class));
+    let scene = solo_scene(spec.class, size);
+    scene.validate()?;
+    let t0 = Instant::now();
+    let data = simulate(&scene, spec.seed, spec.episodes, spec.threads);
+    let simulate_secs = t0.elapsed().as_secs_f64();
+    if data.len() < MIN_INTERACTIONS {
+        return Err(LabError::Process(format!(
+            "only {} interactions in {} episodes: too few to train on (at least {MIN_INTERACTIONS}); raise --episodes",
+            data.len(),
+            spec.episodes
+        )));
+    }
+    let t1 = Instant::now();
+    let (model, report) = train_transition(&data.x, &data.y, spec.hidden, spec.epochs, spec.seed, on_epoch)?;
+    let tensors = model.export(ModelKind::Transition.prefix(), false).map_err(paprl_agent::AgentError::from)?;
+    Ok(Pretrained {
+        class: spec.class,
+        size,
+        hidden: spec.hidden,
+        interactions: data.len(),
+        simulated_steps: data.steps,
+        simulate_secs,
+        train_secs: t1.elapsed().as_secs_f64(),
+        report,
+        tensors,
+    })
+}
+
+impl Pretrained {
+    pub fn metadata(&self) -> ModelMetadata {
+        ModelMetadata {
+            pretrained: true,
+            interactions: Some(self.interactions as u64),
+            size: Some(self.size),
+            ..ModelMetadata::new(self.hidden)
+        }
+    }
+
+    /// Writes the model as a safetensors file (atomically).
+    pub fn write(&self, path: &Path) -> Result<(), LabError> {
+        let mut meta = std::collections::HashMap::new();
+        meta.insert("metadata_json".to_string(), self.metadata().to_json());
+        let bytes = paprl_agent::checkpoint::encode(&self.tensors, meta)?;
+        Ok(paprl_agent::checkpoint::write_atomic(path, &bytes)?)
+    }
+
+    /// Publishes the model to the registry at `addr`; returns its version.
+    pub async fn publish(&self, addr: &str, token: Option<&str>) -> Result<u64, LabError> {
+        let mut c = connect(addr).await?;
+        let record = ModelRecord {
+            class: self.class,
+            kind: ModelKind::Transition,
+            metadata: self.metadata(),
+            producer_object_id: 0,
+            trust_factor: 0.0,
+            loss: self.report.held_out_mse,
+        };
+        Ok(publish_model(&mut c, token, &record, &self.tensors).await?)
+    }
+}

@@ -1,0 +1,47 @@
+//! The registry's one error type, and its one mapping to a gRPC status: a version that is not
+//! there is NOT_FOUND (also when the store says so), an unreachable or failing store is
+//! UNAVAILABLE, a refused upload INVALID_ARGUMENT or RESOURCE_EXHAUSTED.
+
+use tonic::Status;
+
+#[derive(Debug, thiserror::Error)]
+pub enum RegistryError {
+    #[error("{0}")]
+    InvalidArgument(String),
+    #[error("{0}")]
+    NotFound(String),
+    #[error("{0}")]
+    Unauthenticated(String),
+    #[error("{0}")]
+    ResourceExhausted(String),
+    #[error("store {0}: {1}")]
+    Open(String, String),
+    #[error("store: {0}")]
+    Backend(#[from] object_store::Error),
+    #[error("stored object {0} is corrupt: {1}")]
+    Corrupt(String, String),
+    #[error("{0}")]
+    Internal(String),
+}
+
+impl From<RegistryError> for Status {
+    fn from(e: RegistryError) -> Status {
+        match e {
+            RegistryError::InvalidArgument(m) => Status::invalid_argument(m),
+            RegistryError::NotFound(m) => Status::not_found(m),
+            RegistryError::Unauthenticated(m) => Status::unauthenticated(m),
+            RegistryError::ResourceExhausted(m) => Status::resource_exhausted(m),
+            RegistryError::Backend(object_store::Error::NotFound { path, .. }) => {
+                Status::not_found(format!("the store has no object {path}"))
+            }
+            e @ (RegistryError::Open(..) | RegistryError::Backend(_)) => Status::unavailable(e.to_string()),
+            e @ (RegistryError::Corrupt(..) | RegistryError::Internal(_)) => Status::internal(e.to_string()),
+        }
+    }
+}
+
+impl From<paprl_core::CoreError> for RegistryError {
+    fn from(e: paprl_core::CoreError) -> Self {
+        RegistryError::InvalidArgument(e.to_string())
+    }
+}
