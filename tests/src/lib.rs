@@ -1,6 +1,7 @@
 //! Helpers for the integration tests: servers started in this process on `127.0.0.1:0`
-//! (`InProcessEnv`, `InProcessAgent`), processes started from the test binary (through
-//! `paprl::launch`), and `eventually`, a bounded poll instead of sleeps.
+//! (`InProcessEnv`, `InProcessAgent`, `InProcessRegistry`), processes started from the test
+//! binary (through `paprl_lab::launch`), a port held but refusing connections
+//! (`reserve_port`), and `eventually`, a bounded poll instead of sleeps.
 
 use std::future::Future;
 use std::time::{Duration, Instant};
@@ -12,7 +13,7 @@ use tokio::sync::oneshot;
 use tokio::task::JoinHandle;
 use tonic::transport::Channel;
 
-pub use paprl::launch;
+pub use paprl_lab::launch;
 
 /// Polls `check` every 20 ms until it returns `Some`, for at most `timeout`.
 pub async fn eventually<T, F, Fut>(what: &str, timeout: Duration, mut check: F) -> T
@@ -32,6 +33,19 @@ where
 
 pub const TIMEOUT: Duration = Duration::from_secs(30);
 
+/// A Decide deadline no decision misses on a loaded machine, for tests whose assertions need
+/// every decision to arrive (equality across transports, counts of EndEpisode).
+pub const GENEROUS_DECIDE_MS: &str = "60000";
+
+/// A loopback port that is bound (nobody else can take it) but not listening, so connections
+/// to it are refused at once; `listen()` on the socket later serves on that same port.
+pub fn reserve_port() -> (tokio::net::TcpSocket, String) {
+    let socket = tokio::net::TcpSocket::new_v4().expect("socket");
+    socket.bind("127.0.0.1:0".parse().expect("address")).expect("bind");
+    let addr = socket.local_addr().expect("bound").to_string();
+    (socket, addr)
+}
+
 /// An environment server running in this process.
 pub struct InProcessEnv {
     pub addr: String,
@@ -41,8 +55,13 @@ pub struct InProcessEnv {
 
 impl InProcessEnv {
     /// Starts `paprl-env` with these flags (`--listen` is always 127.0.0.1:0).
+    /// Unless the flags say otherwise, the Decide deadline is generous, so that no test's
+    /// counts depend on the machine's load.
     pub async fn start(flags: &[&str]) -> InProcessEnv {
         let mut argv = vec!["paprl-env"];
+        if !flags.contains(&"--decide-timeout-ms") {
+            argv.extend(["--decide-timeout-ms", GENEROUS_DECIDE_MS]);
+        }
         argv.extend_from_slice(flags);
         let args = paprl_env::EnvArgs::try_parse_from(argv).expect("env flags");
         let scene = paprl_env::scene::SceneSpec::load(&args.scene).expect("scene");

@@ -5,11 +5,12 @@
 use futures::StreamExt;
 use paprl_agent::policy::RandomPolicy;
 use paprl_env::world::World;
+use paprl_lab::harness::join_in_process;
 use paprl_proto::v1::*;
 use paprl_tests::*;
 
 const SEED: u64 = 17;
-const EPISODES: u32 = 60;
+const EPISODES: u32 = 100;
 const AGENT_SEEDS: [u64; 3] = [101, 202, 303];
 
 fn scene() -> paprl_env::scene::SceneSpec {
@@ -17,11 +18,17 @@ fn scene() -> paprl_env::scene::SceneSpec {
 }
 
 async fn in_process() -> Vec<EpisodeResult> {
-    let args =
-        <paprl_env::EnvArgs as clap::Parser>::try_parse_from(["paprl-env", "--seed", &SEED.to_string()]).unwrap();
+    let args = <paprl_env::EnvArgs as clap::Parser>::try_parse_from([
+        "paprl-env",
+        "--seed",
+        &SEED.to_string(),
+        "--decide-timeout-ms",
+        GENEROUS_DECIDE_MS,
+    ])
+    .unwrap();
     let world = World::new(scene(), args.world_config());
     for (slot, seed) in scene().slots.iter().zip(AGENT_SEEDS) {
-        paprl::learn::join_in_process(&world, slot, "random", Box::new(RandomPolicy::new(slot.class, seed))).unwrap();
+        join_in_process(&world, slot, "random", Box::new(RandomPolicy::new(slot.class, seed))).unwrap();
     }
     let mut runner = world.runner().await;
     let mut out = Vec::new();
@@ -32,7 +39,16 @@ async fn in_process() -> Vec<EpisodeResult> {
 }
 
 async fn over_grpc(batches: &[u32]) -> Vec<EpisodeResult> {
-    let env = InProcessEnv::start(&["--scene", "mixed", "--seed", &SEED.to_string()]).await;
+    // A generous deadline: the equality must not depend on the machine's load.
+    let env = InProcessEnv::start(&[
+        "--scene",
+        "mixed",
+        "--seed",
+        &SEED.to_string(),
+        "--decide-timeout-ms",
+        GENEROUS_DECIDE_MS,
+    ])
+    .await;
     let mut c = env.client().await;
     let mut agents = Vec::new();
     for (i, (slot, seed)) in scene().slots.iter().zip(AGENT_SEEDS).enumerate() {
@@ -63,7 +79,8 @@ async fn in_process_and_grpc_give_identical_episodes() {
     let remote = over_grpc(&[EPISODES]).await;
     assert_eq!(local.len(), remote.len());
     let acted: usize = local.iter().map(|r| r.objects.iter().filter(|o| o.acted).count()).sum();
-    assert!(acted > 60, "objects hardly acted ({acted}); the comparison would be vacuous");
+    assert!(acted > 100, "objects hardly acted ({acted}); the comparison would be vacuous");
+    assert!(local.iter().all(|r| r.objects.iter().all(|o| !o.failed)), "a decision failed: the runs may differ");
     for (a, b) in local.iter().zip(&remote) {
         assert_eq!(a, b, "episode {} differs", a.episode);
         assert_eq!(a.reward.to_bits(), b.reward.to_bits());
@@ -72,7 +89,8 @@ async fn in_process_and_grpc_give_identical_episodes() {
 
 #[tokio::test(flavor = "multi_thread", worker_threads = 2)]
 async fn fifty_plus_fifty_equals_one_hundred() {
-    let whole = over_grpc(&[60]).await;
-    let split = over_grpc(&[25, 35]).await;
+    let whole = over_grpc(&[100]).await;
+    let split = over_grpc(&[50, 50]).await;
+    assert_eq!(whole.len(), 100);
     assert_eq!(whole, split);
 }

@@ -133,25 +133,43 @@ async fn one_run_at_a_time_and_watchers_see_every_episode() {
 
 #[tokio::test(flavor = "multi_thread", worker_threads = 2)]
 async fn a_slow_watcher_is_told_what_it_missed() {
+    const WINDOW: u32 = 64 * 1024;
+    const EPISODES: u32 = 5000;
     let env = InProcessEnv::start(&["--scene", "single-rotating", "--watch-buffer", "4"]).await;
     let mut c = env.client().await;
-    let mut watch = c.watch_episodes(WatchEpisodesRequest {}).await.unwrap().into_inner();
+    // The watcher's own connection, with HTTP/2 windows of 64 KiB stated explicitly (tonic's
+    // defaults are larger): a watcher that does not read holds at most that much in flight.
+    let ch = tonic::transport::Endpoint::from_shared(format!("http://{}", env.addr))
+        .unwrap()
+        .initial_stream_window_size(Some(WINDOW))
+        .initial_connection_window_size(Some(WINDOW))
+        .connect()
+        .await
+        .unwrap();
+    let mut watch = environment_client::EnvironmentClient::new(ch)
+        .watch_episodes(WatchEpisodesRequest {})
+        .await
+        .unwrap()
+        .into_inner();
     // No object: episodes are just the ball falling, fast. The watcher reads nothing meanwhile;
-    // 2000 results overflow HTTP/2's 64 KiB flow-control window, so the server must drop.
-    let mut run = c.run_episodes(RunEpisodesRequest { episodes: 2000 }).await.unwrap().into_inner();
+    // 5000 results (~50 bytes each on the wire) are several windows' worth, so the server must drop.
+    let mut run = c.run_episodes(RunEpisodesRequest { episodes: EPISODES }).await.unwrap().into_inner();
+    let mut ran = 0;
     while let Some(r) = run.next().await {
         r.unwrap();
+        ran += 1;
     }
+    assert_eq!(ran, EPISODES, "the world stalled behind a watcher that does not read");
     let mut got = Vec::new();
     let mut dropped = 0;
-    while got.len() + (dropped as usize) < 2000 {
+    while got.len() + (dropped as usize) < EPISODES as usize {
         let w = tokio::time::timeout(TIMEOUT, watch.next()).await.unwrap().unwrap().unwrap();
         dropped += w.dropped;
         got.push(w.result.unwrap().episode);
     }
     assert!(dropped > 0, "nothing dropped with a buffer of 4");
-    assert_eq!(got.len() + dropped as usize, 2000);
-    assert_eq!(*got.last().unwrap(), 1999);
+    assert_eq!(got.len() + dropped as usize, EPISODES as usize);
+    assert_eq!(*got.last().unwrap(), u64::from(EPISODES) - 1);
     assert!(got.windows(2).all(|w| w[0] < w[1]), "results out of order");
     env.stop().await;
 }
@@ -217,11 +235,22 @@ async fn autorun_plays_episodes_while_objects_are_joined() {
     for _ in 0..5 {
         let w = tokio::time::timeout(TIMEOUT, watch.next()).await.unwrap().unwrap().unwrap();
         let r = w.result.unwrap();
+        assert_eq!(r.objects.len(), 1, "an autorun episode without the joined object");
         if let Some(prev) = last {
             assert!(r.episode > prev);
         }
         last = Some(r.episode);
     }
+    // The last object leaves: episodes stop. Watched for half a second (25 polls), bounded.
     agent.stop().await;
+    wait_objects(&mut c, 0).await;
+    let next = |mut c: environment_client::EnvironmentClient<tonic::transport::Channel>| async move {
+        c.get_scene(GetSceneRequest {}).await.unwrap().into_inner().next_episode
+    };
+    let stopped_at = next(c.clone()).await;
+    for _ in 0..25 {
+        tokio::time::sleep(std::time::Duration::from_millis(20)).await;
+        assert_eq!(next(c.clone()).await, stopped_at, "autorun kept running episodes with no object joined");
+    }
     env.stop().await;
 }

@@ -62,8 +62,10 @@ async fn a_later_object_inherits_what_its_class_learned() {
         "inherited {:?}, latest was v{final_version}",
         d.class_model
     );
-    let r = run_episodes(&mut c, 5).await;
-    assert!(r.iter().all(|e| e.objects.iter().all(|o| !o.acted || o.model_in_use == "class")));
+    let r = run_episodes(&mut c, 10).await;
+    let acted: Vec<&ObjectOutcome> = r.iter().flat_map(|e| &e.objects).filter(|o| o.acted).collect();
+    assert!(!acted.is_empty(), "the heir never acted: nothing was checked");
+    assert!(acted.iter().all(|o| o.model_in_use == "class"), "the heir acted on its own model: {acted:?}");
     heir.stop().await;
     env.stop().await;
     reg.stop().await;
@@ -71,10 +73,8 @@ async fn a_later_object_inherits_what_its_class_learned() {
 
 #[tokio::test(flavor = "multi_thread", worker_threads = 2)]
 async fn an_unreachable_registry_means_fresh_models_then_inheritance_in_the_background() {
-    // Reserve a port for the registry that is not there yet.
-    let (listener, addr) = paprl_core::server::bind("127.0.0.1:0", None).await.unwrap();
-    drop(listener);
-    let addr = addr.to_string();
+    // The registry's port, held but refusing connections until the registry appears on it.
+    let (socket, addr) = reserve_port();
     let env = InProcessEnv::start(&["--scene", "single-rotating"]).await;
     let mut flags = vec!["--env", &env.addr, "--class", "rotating-wall", "--method", "pap", "--registry", &addr];
     flags.extend(FAST);
@@ -86,7 +86,7 @@ async fn an_unreachable_registry_means_fresh_models_then_inheritance_in_the_back
 
     // The registry appears with a class model; the agent picks it up by itself.
     let store = tempfile::tempdir().unwrap();
-    let listener = tokio::net::TcpListener::bind(&addr).await.unwrap();
+    let listener = socket.listen(128).unwrap();
     let reg = InProcessRegistry::start_on(Some(listener), &["--store", store.path().to_str().unwrap()]).await;
     let m =
         paprl_agent::learner::Learner::new(paprl_core::ClassName::RotatingWall, false, 9, Default::default()).unwrap();
@@ -122,25 +122,18 @@ async fn an_unreachable_registry_means_fresh_models_then_inheritance_in_the_back
 async fn pretrain_publishes_a_transition_model_objects_can_plug_in() {
     let store = tempfile::tempdir().unwrap();
     let reg = InProcessRegistry::start(&["--store", store.path().to_str().unwrap()]).await;
-    let args = <paprl::pretrain::PretrainArgs as clap::FromArgMatches>::from_arg_matches(
-        &<paprl::pretrain::PretrainArgs as clap::Args>::augment_args(clap::Command::new("pretrain")).get_matches_from(
-            [
-                "pretrain",
-                "--class",
-                "arc-wall",
-                "--episodes",
-                "3000",
-                "--epochs",
-                "40",
-                "--threads",
-                "2",
-                "--registry",
-                &reg.addr,
-            ],
-        ),
-    )
-    .unwrap();
-    paprl::pretrain::run(args).await.unwrap();
+    let spec = paprl_lab::pretrain::PretrainSpec {
+        class: paprl_core::ClassName::ArcWall,
+        size: None,
+        episodes: 3000,
+        epochs: 40,
+        hidden: 64,
+        seed: 0,
+        threads: 2,
+    };
+    let model =
+        tokio::task::spawn_blocking(move || paprl_lab::pretrain::pretrain(&spec, || {})).await.unwrap().unwrap();
+    assert_eq!(model.publish(&reg.addr, None).await.unwrap(), 1);
     let mut c = class_registry_client::ClassRegistryClient::connect(format!("http://{}", reg.addr)).await.unwrap();
     let m = c
         .get_model(GetModelRequest { class_name: "arc-wall".into(), kind: "transition".into(), version: 0 })
@@ -155,5 +148,8 @@ async fn pretrain_publishes_a_transition_model_objects_can_plug_in() {
     let mut l =
         paprl_agent::learner::Learner::new(paprl_core::ClassName::ArcWall, false, 1, Default::default()).unwrap();
     l.inherit_transition(&tensors, "registry").unwrap();
+    // What was published is exactly what was trained.
+    let trained: std::collections::HashMap<_, _> = model.tensors.iter().map(|t| (t.name.clone(), t.clone())).collect();
+    assert_eq!(tensors, trained);
     reg.stop().await;
 }

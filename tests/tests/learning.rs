@@ -2,12 +2,12 @@
 //! checkpointed agent restarted from its state dir continues exactly where it stopped; bad
 //! input leaves the models untouched.
 
-use paprl::learn::run_curve;
-use paprl_agent::Method;
 use paprl_agent::agent::Agent;
-use paprl_agent::learner::{LearnConfig, Learner};
+use paprl_agent::learner::Learner;
 use paprl_agent::policy::Policy;
+use paprl_agent::{LearnConfig, Method};
 use paprl_core::ClassName;
+use paprl_lab::harness::{join_in_process, run_curve};
 use paprl_proto::v1::{DecideRequest, EndEpisodeRequest};
 
 fn small() -> LearnConfig {
@@ -18,9 +18,8 @@ fn small() -> LearnConfig {
 #[tokio::test(flavor = "multi_thread", worker_threads = 2)]
 async fn pap_learns_single_rotating_far_beyond_random() {
     let scene = paprl_env::scene::builtin("single-rotating").unwrap();
-    let bar = indicatif::ProgressBar::hidden();
-    let pap = run_curve(&scene, Method::Pap, 0, 800, &small(), &bar).await.unwrap();
-    let random = run_curve(&scene, Method::Random, 0, 800, &small(), &bar).await.unwrap();
+    let pap = run_curve(&scene, Method::Pap, 0, 800, &small(), |_| {}).await.unwrap();
+    let random = run_curve(&scene, Method::Random, 0, 800, &small(), |_| {}).await.unwrap();
     let (p, r) = (pap.mean_last(200), random.mean_last(200));
     eprintln!("mean reward over episodes 600-799: pap {p:.3}, random {r:.3}");
     // Random's mean over 200 episodes has a standard error near 0.01; 0.2 is ~20 of them.
@@ -70,8 +69,10 @@ fn learner(seed: u64) -> Box<dyn Policy> {
     )
 }
 
-fn weights(agent: &Agent) -> Vec<paprl_agent::model::NamedTensor> {
-    agent.policy().as_learner().unwrap().tensors().unwrap()
+/// The agent's whole learned state: tensors (models, optimiser moments, replay) and the JSON of
+/// its counters and trust windows.
+fn weights(agent: &Agent) -> paprl_agent::policy::PolicyState {
+    agent.policy().checkpoint_state().unwrap().expect("a learner has state")
 }
 
 #[test]
@@ -94,13 +95,17 @@ fn a_restarted_agent_resumes_exactly_where_it_stopped() {
     let after = drive(&mut resumed, 20..40);
 
     assert_eq!([before, after].concat(), all, "the resumed agent chose different actions");
-    assert_eq!(weights(&resumed), weights(&straight), "weights, optimiser state or replay differ after resuming");
-    assert_eq!(resumed.policy().as_learner().unwrap().meta(), straight.policy().as_learner().unwrap().meta());
+    assert_eq!(
+        weights(&resumed),
+        weights(&straight),
+        "weights, optimiser state, replay or counters differ after resuming"
+    );
 
     // A checkpoint of another method is refused, not half-loaded.
     let dqn: Box<dyn Policy> =
         Box::new(Learner::new(ClassName::RotatingWall, true, 3, LearnConfig::default()).unwrap());
     let e = Agent::new(ClassName::RotatingWall, dqn).with_state_dir(dir.path().to_path_buf(), 10).err().unwrap();
+    let e = e.to_string();
     assert!(e.contains("pap") && e.contains("dqn"), "{e}");
 }
 
@@ -155,13 +160,13 @@ fn a_class_model_file_is_inherited_as_c_q() {
     assert_eq!(heir.model_in_use(), "class", "an object with an inherited c.Q starts on it");
     // c.Q is exactly the source's o.Q: same tensors under the reward model's names.
     let src: Vec<_> =
-        weights(&source).into_iter().filter(|t| t.name.starts_with("q.") && !t.name.contains("adam")).collect();
+        weights(&source).tensors.into_iter().filter(|t| t.name.starts_with("q.") && !t.name.contains("adam")).collect();
     let got: Vec<_> = heir.export_q().unwrap();
     assert_eq!(src, got);
     // A model of another architecture is refused with a message naming it.
     let wide =
         LearnConfig { class_model: Some(Agent::checkpoint_path(dir.path())), hidden: 32, ..LearnConfig::default() };
-    let e = Learner::new(ClassName::RotatingWall, false, 12, wide).err().unwrap();
+    let e = Learner::new(ClassName::RotatingWall, false, 12, wide).err().unwrap().to_string();
     assert!(e.contains("architecture") && e.contains("shape"), "{e}");
 }
 
@@ -179,14 +184,14 @@ async fn an_object_that_inherits_learns_faster_than_one_from_scratch() {
     // One object of the class learns for 600 episodes; its models are what the class knows.
     let mut teacher = Learner::new(ClassName::RotatingWall, false, 100, small()).unwrap();
     {
-        let world = World::new(scene.clone(), WorldConfig { seed: 50, ..WorldConfig::default() });
+        let world = World::new(scene.clone(), WorldConfig { seed: 50, ..WorldConfig::in_process() });
         let teacher_policy = Box::new(Learner::new(ClassName::RotatingWall, false, 100, small()).unwrap());
-        let handle = paprl::learn::join_in_process(&world, slot, "pap", teacher_policy).unwrap();
+        let handle = join_in_process(&world, slot, "pap", teacher_policy).unwrap();
         let mut runner = world.runner().await;
         for _ in 0..600 {
             world.run_episode(&mut runner).await;
         }
-        let pub_ = handle.lock().policy().as_learner().unwrap().publication(0).expect("the teacher would publish");
+        let pub_ = handle.lock().policy().publication(0).expect("the teacher would publish");
         let to_map = |v: Vec<paprl_agent::model::NamedTensor>| {
             v.into_iter().map(|t| (t.name.clone(), t)).collect::<std::collections::HashMap<_, _>>()
         };
@@ -208,13 +213,13 @@ async fn an_object_that_inherits_learns_faster_than_one_from_scratch() {
     let mut report = Vec::new();
     for world_seed in [1u64, 2, 3] {
         let run = async |inherit: bool| -> Vec<f64> {
-            let world = World::new(scene.clone(), WorldConfig { seed: world_seed, ..WorldConfig::default() });
+            let world = World::new(scene.clone(), WorldConfig { seed: world_seed, ..WorldConfig::in_process() });
             let mut l = Learner::new(ClassName::RotatingWall, false, 200 + world_seed, small()).unwrap();
             if inherit {
                 l.inherit_reward(&class_q, "class").unwrap();
                 l.inherit_transition(&class_t, "class").unwrap();
             }
-            paprl::learn::join_in_process(&world, slot, "pap", Box::new(l)).unwrap();
+            join_in_process(&world, slot, "pap", Box::new(l)).unwrap();
             let mut runner = world.runner().await;
             let mut rewards = Vec::new();
             for _ in 0..300 {

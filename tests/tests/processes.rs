@@ -12,7 +12,10 @@ use paprl_tests::*;
 const EXE: &str = env!("CARGO_BIN_EXE_paprl-under-test");
 
 async fn start_env(dir: &Path, extra: &[&str]) -> Service {
+    // A generous Decide deadline: these tests count decisions and EndEpisodes exactly, and a
+    // deadline missed under load would change the counts (a killed agent is refused at once).
     let mut args = vec!["env".to_string(), "--scene".into(), "two-rotating".into(), "--seed".into(), "5".into()];
+    args.extend(["--decide-timeout-ms".into(), GENEROUS_DECIDE_MS.into()]);
     args.extend(extra.iter().map(|s| s.to_string()));
     let env = launch::spawn(Path::new(EXE), dir, "env", &args).await.expect("env starts");
     launch::wait_healthy(&env.addr, "paprl.v1.Environment", TIMEOUT).await.expect("env healthy");
@@ -137,8 +140,7 @@ async fn join_and_leave_between_episodes() {
 #[tokio::test(flavor = "multi_thread", worker_threads = 2)]
 async fn an_agent_killed_mid_run_does_not_stop_the_world() {
     let dir = tempfile::tempdir().unwrap();
-    let World { mut env, mut a1, mut a2, mut c, ids } =
-        two_agent_world(dir.path(), &["--max-failures", "2", "--decide-timeout-ms", "500"]).await;
+    let World { mut env, mut a1, mut a2, mut c, ids } = two_agent_world(dir.path(), &["--max-failures", "2"]).await;
     let mut s = c.run_episodes(RunEpisodesRequest { episodes: 150 }).await.unwrap().into_inner();
     let mut results = Vec::new();
     while let Some(r) = tokio::time::timeout(TIMEOUT, s.next()).await.expect("the world stalled") {
@@ -151,6 +153,8 @@ async fn an_agent_killed_mid_run_does_not_stop_the_world() {
     let removed_at =
         results.iter().position(|r| r.removed.contains(&ids[1])).expect("the killed object was never removed");
     assert!(removed_at >= 30);
+    // Every failed call is reported — a failed Decide, or an EndEpisode that found the agent
+    // gone after it decided — and removal comes after exactly --max-failures of them in a row.
     let failures =
         results[30..=removed_at].iter().filter(|r| r.objects.iter().any(|o| o.object_id == ids[1] && o.failed)).count();
     assert_eq!(failures, 2, "removed after --max-failures consecutive failures");

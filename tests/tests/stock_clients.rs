@@ -3,7 +3,8 @@
 //! grpcio-health-checking sees them SERVING (`tests/python/stock_clients.py`).
 //!
 //! `.ci/run` installs the Python packages and sets `PAPRL_REQUIRE_PYTHON_CLIENTS=1`, so there the
-//! test fails when they are missing; elsewhere it says that it skipped.
+//! test fails when they are missing; elsewhere it prints that it skipped, and why, past the
+//! test harness's output capture.
 
 use std::process::Command;
 
@@ -12,6 +13,7 @@ use paprl_tests::*;
 fn python_clients_available() -> bool {
     Command::new("python3")
         .args(["-c", "import grpc, grpc_reflection, grpc_health"])
+        .stderr(std::process::Stdio::null())
         .status()
         .map(|s| s.success())
         .unwrap_or(false)
@@ -24,7 +26,14 @@ async fn python_reflection_and_health_clients_work_unchanged() {
             std::env::var_os("PAPRL_REQUIRE_PYTHON_CLIENTS").is_none(),
             "python3 with grpcio, grpcio-reflection and grpcio-health-checking is required here"
         );
-        eprintln!("skipped: pip install grpcio grpcio-reflection grpcio-health-checking to run this test");
+        // Straight to stderr, not through the test harness's capture: a skip must be seen.
+        use std::io::Write;
+        let _ = writeln!(
+            std::io::stderr(),
+            "python_reflection_and_health_clients_work_unchanged: SKIPPED: python3 with grpcio, \
+             grpcio-reflection and grpcio-health-checking not found (pip install them to run it; \
+             .ci/run does and sets PAPRL_REQUIRE_PYTHON_CLIENTS=1)"
+        );
         return;
     }
     let env = InProcessEnv::start(&["--scene", "single-rotating"]).await;

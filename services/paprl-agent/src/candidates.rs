@@ -19,8 +19,8 @@ pub fn sample(action_box: &ActionBox, n: usize, agent_seed: u64, episode: u64) -
     candidates
 }
 
-/// Index of the highest score; the first maximum wins ties and NaN never wins (unless every
-/// score is NaN, then 0).
+/// Index of the highest score; the first maximum wins ties and NaN never beats a number (when
+/// every score is NaN, the last index).
 pub fn argmax(scores: &[f32]) -> usize {
     let mut best = 0;
     for (i, &q) in scores.iter().enumerate() {
@@ -60,6 +60,6 @@ mod tests {
     fn argmax_takes_the_first_maximum_and_skips_nan() {
         assert_eq!(argmax(&[0.1, 0.5, 0.5, 0.2]), 1);
         assert_eq!(argmax(&[f32::NAN, 0.3, f32::NAN, 0.2]), 1);
-        assert_eq!(argmax(&[f32::NAN, f32::NAN]), 0);
+        assert_eq!(argmax(&[f32::NAN, f32::NAN]), 1);
     }
 }

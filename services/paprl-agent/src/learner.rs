@@ -464,15 +464,15 @@ mod tests {
 
     #[test]
     fn checkpoint_state_restores_exactly_and_a_bad_one_changes_nothing() {
-        let mut a = Learner::new(ClassName::ArcWall, false, 3, cfg()).unwrap();
+        let mut a = Learner::new(ClassName::RotatingWall, false, 3, cfg()).unwrap();
         drive(&mut a, 30);
         let state = a.checkpoint_state().unwrap().unwrap();
-        let mut b = Learner::new(ClassName::ArcWall, false, 4, cfg()).unwrap();
+        let mut b = Learner::new(ClassName::RotatingWall, false, 4, cfg()).unwrap();
         b.restore_state(&state).unwrap();
         assert_eq!((b.tensors().unwrap(), b.meta().learned), (a.tensors().unwrap(), 30));
         let mut bad = state.clone();
         bad.tensors.retain(|t| t.name != "replay.post");
-        let mut c = Learner::new(ClassName::ArcWall, false, 4, cfg()).unwrap();
+        let mut c = Learner::new(ClassName::RotatingWall, false, 4, cfg()).unwrap();
         let before = c.tensors().unwrap();
         assert!(c.restore_state(&bad).unwrap_err().to_string().contains("replay.post"));
         assert_eq!(c.tensors().unwrap(), before);

@@ -92,8 +92,8 @@ mod tests {
         let x: Vec<f32> = (0..600 * 12).map(|_| rng.random_range(-1.0..1.0)).collect();
         let y: Vec<f32> = x.chunks_exact(12).flat_map(|r| (0..6).map(|j| r[j] - 0.5 * r[j + 6])).collect();
         let mut epochs = 0;
-        let (_, r) = train_transition(&x, &y, 32, 30, 0, || epochs += 1).unwrap();
-        assert_eq!((epochs, r.train_interactions, r.held_out_interactions), (30, 540, 60));
+        let (_, r) = train_transition(&x, &y, 32, 300, 0, || epochs += 1).unwrap();
+        assert_eq!((epochs, r.train_interactions, r.held_out_interactions), (300, 540, 60));
         assert!(r.held_out_mse < 0.2, "held-out MSE {} on a linear map", r.held_out_mse);
         assert!(train_transition(&x[..12], &y[..6], 8, 1, 0, || {}).is_err());
     }

@@ -124,6 +124,11 @@ async fn autorun_loop(world: Arc<World>, token: CancellationToken, interval_ms: 
             }
         }
         let mut runner = world.runner().await;
+        // The last object may have left since the count above: never run an empty episode.
+        world.boundary(&mut runner);
+        if world.object_count() == 0 {
+            continue;
+        }
         let r = world.run_episode(&mut runner).await;
         drop(runner);
         tracing::info!(episode = r.episode, reward = r.reward, in_basket = r.in_basket, "episode");

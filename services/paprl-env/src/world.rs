@@ -376,6 +376,12 @@ impl World {
         self.runner.clone().try_lock_owned().ok()
     }
 
+    /// Applies pending joins and leaves now; the runner proves no episode is running.
+    pub fn boundary(&self, _runner: &mut Runner) {
+        let notices = Self::apply_boundary(&mut self.state());
+        notify_removed(notices);
+    }
+
     pub async fn runner(&self) -> tokio::sync::OwnedMutexGuard<Runner> {
         self.runner.clone().lock_owned().await
     }
