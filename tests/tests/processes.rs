@@ -203,11 +203,12 @@ async fn join_and_leave_while_run_episodes_is_streaming() {
             joined = Some((id, pid));
         }
         // Once the newcomer takes part, the first object leaves.
-        if let Some((id, _)) = joined {
-            if left_at.is_none() && ids.contains(&id) {
-                c.leave(LeaveRequest { object_id: first }).await.unwrap();
-                left_at = Some(results.len());
-            }
+        if let Some((id, _)) = joined
+            && left_at.is_none()
+            && ids.contains(&id)
+        {
+            c.leave(LeaveRequest { object_id: first }).await.unwrap();
+            left_at = Some(results.len());
         }
         if left_at.is_some_and(|at| results.len() >= at + 50) {
             break; // cancels the run after the current episode

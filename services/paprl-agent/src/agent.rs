@@ -227,19 +227,17 @@ impl Agent {
         self.episodes_ended += 1;
         self.model_in_use = self.policy.model_in_use();
         self.trust_factor = self.policy.trust_factor_now();
-        if let Some(p) = &self.publisher {
-            if self.episodes_ended % p.every == 0 {
-                if let Some(publication) = self.policy.publication(p.after) {
-                    let _ = p.queue.send(publication);
-                }
-            }
+        if let Some(p) = &self.publisher
+            && self.episodes_ended.is_multiple_of(p.every)
+            && let Some(publication) = self.policy.publication(p.after)
+        {
+            let _ = p.queue.send(publication);
         }
-        if let Some((_, every)) = &self.checkpoints {
-            if self.episodes_ended % every == 0 {
-                if let Err(e) = self.checkpoint() {
-                    tracing::error!(error = %e, "checkpoint failed");
-                }
-            }
+        if let Some((_, every)) = &self.checkpoints
+            && self.episodes_ended.is_multiple_of(*every)
+            && let Err(e) = self.checkpoint()
+        {
+            tracing::error!(error = %e, "checkpoint failed");
         }
         Ok(())
     }

@@ -374,6 +374,8 @@ pub struct FastMlp {
 }
 
 /// `dst[r×n] = src[r×k] · wᵀ + b`, ReLU unless `last`; `w` is `[n, k]` row-major.
+// The GEMM's dimensions travel as plain arguments on purpose: this is the innermost call.
+#[allow(clippy::too_many_arguments)]
 fn dense(src: &[f32], dst: &mut [f32], w: &[f32], b: &[f32], r: usize, k: usize, n: usize, last: bool) {
     assert!(src.len() >= r * k && dst.len() >= r * n && w.len() == n * k && b.len() == n);
     // SAFETY: the asserts above bound every element these strides reach.

@@ -268,11 +268,11 @@ async fn serve_membership(
                         return Ok(());
                     }
                     let notice = removed.borrow_and_update().clone();
-                    if let Some((rid, reason)) = notice {
-                        if rid == id {
-                            tracing::info!(object_id = id, %reason, "the environment removed this object");
-                            break;
-                        }
+                    if let Some((rid, reason)) = notice
+                        && rid == id
+                    {
+                        tracing::info!(object_id = id, %reason, "the environment removed this object");
+                        break;
                     }
                 }
             }

@@ -378,14 +378,9 @@ pub fn run_episode(
     mut policy: impl FnMut(usize, &[f64; STATE_DIM]) -> Option<Vec<f64>>,
 ) -> Outcome {
     let mut ep = Episode::new(template, draw);
-    loop {
-        match ep.advance(pipeline) {
-            Advance::Decide { index, pre_state } => {
-                let a = policy(index, &pre_state);
-                ep.apply(a.as_deref());
-            }
-            Advance::Done => break,
-        }
+    while let Advance::Decide { index, pre_state } = ep.advance(pipeline) {
+        let a = policy(index, &pre_state);
+        ep.apply(a.as_deref());
     }
     // advance() returned Done, so the termination is set.
     ep.outcome().expect("episode finished")

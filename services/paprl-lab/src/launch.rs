@@ -68,10 +68,10 @@ pub async fn spawn(exe: &Path, dir: &Path, name: &str, args: &[String]) -> Resul
         cmd.spawn().map_err(LabError::io(format!("starting {} serve {}", exe.display(), args.join(" "))))?;
     let started = Instant::now();
     loop {
-        if let Ok(addr) = std::fs::read_to_string(&port_file) {
-            if !addr.is_empty() {
-                return Ok(Service { name: name.into(), addr, child, log });
-            }
+        if let Ok(addr) = std::fs::read_to_string(&port_file)
+            && !addr.is_empty()
+        {
+            return Ok(Service { name: name.into(), addr, child, log });
         }
         if let Some(status) = child.try_wait().map_err(LabError::io(format!("waiting for {name}")))? {
             return Err(LabError::Process(format!(

@@ -44,10 +44,10 @@ pub fn validate(class: &str, kind: &str, metadata_json: &str, weights: &[u8]) ->
         if let Some(x) = values.clone().find(|x| !x.is_finite()) {
             return Err(invalid(format!("weights: tensor {name} holds a non-finite value ({x})")));
         }
-        if name.ends_with("_std") {
-            if let Some(x) = values.find(|&x| x <= 0.0) {
-                return Err(invalid(format!("weights: tensor {name} holds a standard deviation of {x}; must be > 0")));
-            }
+        if name.ends_with("_std")
+            && let Some(x) = values.find(|&x| x <= 0.0)
+        {
+            return Err(invalid(format!("weights: tensor {name} holds a standard deviation of {x}; must be > 0")));
         }
         seen += 1;
     }

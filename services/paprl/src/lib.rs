@@ -62,7 +62,7 @@ pub enum Cmd {
 #[derive(Subcommand, Debug)]
 pub enum ServeCmd {
     Env(paprl_env::EnvArgs),
-    Agent(paprl_agent::AgentArgs),
+    Agent(Box<paprl_agent::AgentArgs>),
     Registry(paprl_registry::RegistryArgs),
 }
 
@@ -80,7 +80,7 @@ pub fn main_entry() -> ExitCode {
     let r = rt.block_on(async move {
         match cli.cmd {
             Cmd::Serve { what: ServeCmd::Env(a) } => paprl_env::main_with(a).await,
-            Cmd::Serve { what: ServeCmd::Agent(a) } => paprl_agent::main_with(a).await,
+            Cmd::Serve { what: ServeCmd::Agent(a) } => paprl_agent::main_with(*a).await,
             Cmd::Serve { what: ServeCmd::Registry(a) } => paprl_registry::main_with(a).await,
             Cmd::Demo(a) => demo::run(a).await,
             Cmd::Oracle(a) => commands::oracle(a).await,
