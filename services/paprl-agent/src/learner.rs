@@ -237,11 +237,6 @@ impl Learner {
         Ok(())
     }
 
-    /// Trust factors `(own, class)` over the current windows.
-    pub fn trust_factors(&self) -> (f64, f64) {
-        self.trust.trust_factors()
-    }
-
     /// A new model of `arch` holding `tensors` under `prefix` (its initial weights are
     /// overwritten, so their seed does not matter); the learner itself is untouched.
     fn imported(

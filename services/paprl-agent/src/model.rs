@@ -143,10 +143,6 @@ impl Arch {
         [self.input, self.hidden, self.hidden, self.output]
     }
 
-    /// Multiply-adds of one forward pass of one row.
-    pub fn macs(&self) -> usize {
-        self.input * self.hidden + self.hidden * self.hidden + self.hidden * self.output
-    }
 }
 
 /// An MLP with its optimiser and normalisers.

@@ -347,10 +347,6 @@ impl Episode {
         self.interactions[k].action = Some(action.to_vec());
     }
 
-    pub fn is_done(&self) -> bool {
-        self.termination.is_some() && self.awaiting.is_none()
-    }
-
     /// The outcome; `None` until [`Advance::Done`].
     pub fn outcome(&self) -> Option<Outcome> {
         let termination = self.termination?;

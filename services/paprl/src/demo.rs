@@ -195,11 +195,27 @@ async fn drive(
     services.push(s);
     let expected = if n >= 2 { n } else { 1 };
     wait_objects(&mut client, expected).await?;
+    // The env lists the newcomer as soon as it answers Join; the agent stores its id a moment
+    // later, when the answer reaches it.
     let late_describe = {
         let mut c =
             paprl_proto::v1::object_agent_client::ObjectAgentClient::connect(paprl_core::server::to_uri(&late_addr))
                 .await?;
-        c.describe(paprl_proto::v1::DescribeRequest {}).await?.into_inner()
+        let deadline = Instant::now() + launch::START_TIMEOUT;
+        loop {
+            let d = c
+                .describe(paprl_proto::v1::DescribeRequest {})
+                .await
+                .map_err(|s| crate::commands::explain("describing the newcomer", s))?
+                .into_inner();
+            if d.object_id != 0 {
+                break d;
+            }
+            if Instant::now() > deadline {
+                bail!("the newcomer did not learn its object id within {:?}", launch::START_TIMEOUT);
+            }
+            tokio::time::sleep(Duration::from_millis(20)).await;
+        }
     };
     let rest = crate::commands::stream_episodes(&mut client, a.episodes - first_half, None).await?;
     summary.results.extend(rest.results);
