@@ -78,8 +78,7 @@ pub async fn publish_model(
 
 pub struct Registry {
     pub addr: String,
-    // Not `Debug`: the token must never reach a log line.
-    pub token: Option<String>,
+    pub token: Option<paprl_core::server::Secret>,
     pub object_id: std::sync::atomic::AtomicU64,
 }
 
@@ -124,7 +123,7 @@ impl Registry {
                 trust_factor: p.trust_factor,
                 loss,
             };
-            versions.push(publish_model(&mut c, self.token.as_deref(), &record, tensors).await?);
+            versions.push(publish_model(&mut c, self.token.as_ref().map(|t| t.expose()), &record, tensors).await?);
         }
         Ok(versions)
     }

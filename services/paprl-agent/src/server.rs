@@ -89,7 +89,7 @@ pub struct AgentArgs {
     pub registry: Option<String>,
     /// Bearer token for publishing to a registry started with --token.
     #[arg(long, env = "PAPRL_TOKEN", hide_env_values = true)]
-    pub token: Option<String>,
+    pub token: Option<paprl_core::server::Secret>,
     /// Publish only after learning from this many episodes.
     #[arg(long, env = "PAPRL_PUBLISH_AFTER", default_value_t = 200)]
     pub publish_after: u64,
@@ -291,4 +291,19 @@ pub async fn main_with(args: AgentArgs) -> anyhow::Result<()> {
         args.server.bind().await.with_context(|| format!("listening on {}", args.server.listen()))?;
     tracing::info!(listen = %local, config = ?args, "paprl-agent serving");
     run(listener, args, paprl_core::server::shutdown_signal()).await
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn the_resolved_configuration_never_shows_the_token() {
+        let args = AgentArgs::try_parse_from(["paprl-agent", "--class", "arc-wall", "--token", "s3cr3t-t0ken"]).unwrap();
+        let logged = format!("{args:?}");
+        assert!(!logged.contains("s3cr3t-t0ken"), "{logged}");
+        assert!(logged.contains("<redacted>"));
+        assert_eq!(args.token.unwrap().expose(), "s3cr3t-t0ken");
+        assert_eq!(args.server.listen(), DEFAULT_LISTEN, "the agent's own default listen address");
+    }
 }

@@ -43,6 +43,36 @@ impl ServerFlags {
     }
 }
 
+/// A secret flag value (a bearer token): its `Debug` and `Display` never show it, so logging a
+/// resolved configuration cannot leak it. [`Secret::expose`] is the one way to read it.
+#[derive(Clone, PartialEq, Eq)]
+pub struct Secret(String);
+
+impl Secret {
+    pub fn expose(&self) -> &str {
+        &self.0
+    }
+}
+
+impl std::fmt::Debug for Secret {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        f.write_str("<redacted>")
+    }
+}
+
+impl std::fmt::Display for Secret {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        f.write_str("<redacted>")
+    }
+}
+
+impl std::str::FromStr for Secret {
+    type Err = std::convert::Infallible;
+    fn from_str(s: &str) -> Result<Self, Self::Err> {
+        Ok(Secret(s.to_string()))
+    }
+}
+
 /// Binds `addr` and, if `port_file` is given, writes the bound `host:port` there atomically
 /// (write to a temp file, then rename) so that a reader never sees a partial address.
 pub async fn bind(addr: &str, port_file: Option<&Path>) -> std::io::Result<(TcpListener, SocketAddr)> {

@@ -28,7 +28,7 @@ pub struct RegistryArgs {
     pub store: String,
     /// When set, PutModel needs `authorization: Bearer <token>`; reads stay open.
     #[arg(long, env = "PAPRL_TOKEN", hide_env_values = true)]
-    pub token: Option<String>,
+    pub token: Option<paprl_core::server::Secret>,
     /// Largest model upload, bytes.
     #[arg(long, env = "PAPRL_MAX_UPLOAD_BYTES", default_value_t = 16 << 20)]
     pub max_upload_bytes: usize,
@@ -43,7 +43,8 @@ pub async fn run(
     shutdown: impl Future<Output = ()> + Send + 'static,
 ) -> anyhow::Result<()> {
     let store = ModelStore::open(&args.store)?;
-    let svc = RegistryService::open(store, args.token.clone(), args.max_upload_bytes).await?;
+    let token = args.token.as_ref().map(|t| t.expose().to_string());
+    let svc = RegistryService::open(store, token, args.max_upload_bytes).await?;
     const SERVICE: &str = "paprl.v1.ClassRegistry";
     let (router, health) = paprl_core::server::router_with_standard_services(SERVICE).await;
     // Let oversized uploads reach our own check (a precise RESOURCE_EXHAUSTED naming the flag).

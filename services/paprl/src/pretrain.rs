@@ -32,7 +32,7 @@ pub struct PretrainArgs {
     pub registry: Option<String>,
     /// Bearer token of a registry started with --token.
     #[arg(long, env = "PAPRL_TOKEN", hide_env_values = true)]
-    pub token: Option<String>,
+    pub token: Option<paprl_core::server::Secret>,
     /// Also write the model (safetensors) here.
     #[arg(long)]
     pub out: Option<std::path::PathBuf>,
@@ -75,7 +75,7 @@ pub async fn run(a: PretrainArgs) -> anyhow::Result<()> {
         println!("wrote {}", p.display());
     }
     if let Some(addr) = &a.registry {
-        let v = m.publish(addr, a.token.as_deref()).await?;
+        let v = m.publish(addr, a.token.as_ref().map(|t| t.expose())).await?;
         println!("published {} transition model v{v} to {addr}", a.class);
     }
     if a.out.is_none() && a.registry.is_none() {
