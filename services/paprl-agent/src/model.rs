@@ -142,7 +142,6 @@ impl Arch {
     fn dims(&self) -> [usize; 4] {
         [self.input, self.hidden, self.hidden, self.output]
     }
-
 }
 
 /// An MLP with its optimiser and normalisers.

@@ -45,14 +45,14 @@ fn parse_xy(s: &str) -> Result<(f64, f64), String> {
     }
 }
 
-/// Flags of `paprl-agent` (and `paprl serve agent`); each also reads a `PAPRL_…` variable.
+/// PaPRL object agent: serves ObjectAgent for one active object.
+///
+/// Every flag is also read from a `PAPRL_…` variable.
 #[derive(Parser, Debug, Clone)]
-#[command(
-    name = "paprl-agent",
-    about = "PaPRL object agent: serves ObjectAgent for one active object",
-    mut_arg("listen", |a| a.default_value(DEFAULT_LISTEN))
-)]
+#[command(name = "paprl-agent", mut_arg("listen", |a| a.default_value(DEFAULT_LISTEN)))]
 pub struct AgentArgs {
+    /// `--listen` (loopback, a free port, by default), `--port-file`, and `--seed` (the agent's
+    /// one seed: initial weights, exploration, candidates).
     #[command(flatten)]
     pub server: ServerFlags,
     /// The environment server to join.
@@ -299,7 +299,8 @@ mod tests {
 
     #[test]
     fn the_resolved_configuration_never_shows_the_token() {
-        let args = AgentArgs::try_parse_from(["paprl-agent", "--class", "arc-wall", "--token", "s3cr3t-t0ken"]).unwrap();
+        let args =
+            AgentArgs::try_parse_from(["paprl-agent", "--class", "arc-wall", "--token", "s3cr3t-t0ken"]).unwrap();
         let logged = format!("{args:?}");
         assert!(!logged.contains("s3cr3t-t0ken"), "{logged}");
         assert!(logged.contains("<redacted>"));

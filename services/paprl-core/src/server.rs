@@ -86,6 +86,9 @@ pub async fn bind(addr: &str, port_file: Option<&Path>) -> std::io::Result<(TcpL
     Ok((listener, local))
 }
 
+/// The response stream of a server-streaming RPC.
+pub type BoxStream<T> = std::pin::Pin<Box<dyn tokio_stream::Stream<Item = Result<T, tonic::Status>> + Send + 'static>>;
+
 /// The incoming stream tonic serves from.
 pub fn incoming(listener: TcpListener) -> TcpListenerStream {
     TcpListenerStream::new(listener)

@@ -17,13 +17,11 @@ use crate::scene::SceneSpec;
 use crate::service::EnvService;
 use crate::world::{World, WorldConfig};
 
-/// Flags of `paprl-env` (and `paprl serve env`); each also reads a `PAPRL_…` variable.
+/// PaPRL environment server: the rapier2d scene and the episode loop.
+///
+/// Every flag is also read from a `PAPRL_…` variable.
 #[derive(Parser, Debug, Clone)]
-#[command(
-    name = "paprl-env",
-    about = "PaPRL environment server: the rapier2d scene and the episode loop",
-    mut_arg("listen", |a| a.default_value(DEFAULT_LISTEN))
-)]
+#[command(name = "paprl-env", mut_arg("listen", |a| a.default_value(DEFAULT_LISTEN)))]
 pub struct EnvArgs {
     /// `--listen`, `--port-file`, and `--seed` (the world seed: every episode's randomness
     /// derives from (seed, episode index)).

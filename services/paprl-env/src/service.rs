@@ -2,12 +2,11 @@
 //! allowed values, and leaves the world unchanged) and the mapping of the world's errors to
 //! status codes. The logic itself is in `world.rs`.
 
-use std::pin::Pin;
 use std::sync::Arc;
 
-use futures::Stream;
 use paprl_core::ClassName;
 use paprl_core::features;
+use paprl_core::server::BoxStream;
 use paprl_proto::v1::environment_server::Environment;
 use paprl_proto::v1::*;
 use tokio_util::sync::CancellationToken;
@@ -89,8 +88,6 @@ fn validate_join(req: &JoinRequest, world: &World) -> Result<JoinSpec, Status> {
     let link = GrpcLink::new(&req.endpoint, cfg.decide_timeout, cfg.end_episode_timeout)?;
     Ok(JoinSpec { class, position, method: req.method.clone(), link: Arc::new(link) })
 }
-
-type BoxStream<T> = Pin<Box<dyn Stream<Item = Result<T, Status>> + Send + 'static>>;
 
 #[tonic::async_trait]
 impl Environment for EnvService {

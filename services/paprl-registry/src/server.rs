@@ -11,13 +11,11 @@ use tokio::net::TcpListener;
 use crate::service::RegistryService;
 use crate::store::ModelStore;
 
-/// Flags of `paprl-registry` (and `paprl serve registry`); each also reads a `PAPRL_…` variable.
+/// PaPRL class registry: versioned class models.
+///
+/// Every flag is also read from a `PAPRL_…` variable.
 #[derive(Parser, Debug, Clone)]
-#[command(
-    name = "paprl-registry",
-    about = "PaPRL class registry: versioned class models",
-    mut_arg("listen", |a| a.default_value(DEFAULT_LISTEN))
-)]
+#[command(name = "paprl-registry", mut_arg("listen", |a| a.default_value(DEFAULT_LISTEN)))]
 pub struct RegistryArgs {
     /// `--listen`, `--port-file` and `--seed` (the registry draws nothing at random; accepted
     /// like every server's).

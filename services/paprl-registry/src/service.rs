@@ -3,9 +3,8 @@
 //! registry unchanged.
 
 use std::collections::{BTreeMap, HashMap};
-use std::pin::Pin;
 
-use futures::Stream;
+use paprl_core::server::BoxStream;
 use paprl_proto::v1::class_registry_server::ClassRegistry;
 use paprl_proto::v1::*;
 use tokio::sync::{Mutex, broadcast};
@@ -67,8 +66,6 @@ impl RegistryService {
         }
     }
 }
-
-type BoxStream<T> = Pin<Box<dyn Stream<Item = Result<T, Status>> + Send + 'static>>;
 
 #[tonic::async_trait]
 impl ClassRegistry for RegistryService {
@@ -169,7 +166,7 @@ impl ClassRegistry for RegistryService {
         &self,
         request: Request<WatchModelsRequest>,
     ) -> Result<Response<Self::WatchModelsStream>, Status> {
-        let class = request.into_inner().class_name;
+        let WatchModelsRequest { class_name: class } = request.into_inner();
         if !class.is_empty() {
             class
                 .parse::<paprl_core::ClassName>()
