@@ -10,6 +10,7 @@ use crate::error::AgentError;
 
 /// Hyperparameters of the learning methods; every one is an agent flag.
 #[derive(Args, Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(default, deny_unknown_fields)]
 pub struct LearnConfig {
     /// Hidden width of every MLP (two hidden layers).
     #[arg(long, env = "PAPRL_HIDDEN", default_value_t = 64)]

@@ -131,18 +131,29 @@ impl Registry {
 
 /// Applies fetched class models to the agent; logs what it could and could not inherit.
 pub fn apply(handle: &AgentHandle, addr: &str, models: Vec<(ModelKind, Fetched)>) {
-    let mut agent = handle.lock();
+    inherit_fetched(&mut handle.lock(), &format!("registry {addr}"), models);
+}
+
+/// Hands each fetched class model to the agent's policy, naming it `{origin} {class} {kind}
+/// v{version}`; a model the policy cannot take is logged and skipped. Returns how many it took.
+/// The registry client and in-process class stores share this, so both inherit alike.
+pub fn inherit_fetched(agent: &mut crate::agent::Agent, origin: &str, models: Vec<(ModelKind, Fetched)>) -> usize {
     let class = agent.class();
+    let mut taken = 0;
     for (kind, fetched) in models {
         let Some((v, tensors)) = fetched else {
             tracing::info!(%kind, "the class has no {kind} model yet");
             continue;
         };
-        match agent.policy_mut().inherit(kind, &tensors, &format!("registry {addr} {class} {kind} v{v}")) {
-            Ok(()) => tracing::info!(version = v, %kind, "inherited the class model"),
+        match agent.policy_mut().inherit(kind, &tensors, &format!("{origin} {class} {kind} v{v}")) {
+            Ok(()) => {
+                tracing::info!(version = v, %kind, "inherited the class model");
+                taken += 1;
+            }
             Err(e) => tracing::warn!(error = %e, %kind, "not inheriting the class model"),
         }
     }
+    taken
 }
 
 /// Fetches now; when the registry is unreachable, starts from fresh models and keeps retrying

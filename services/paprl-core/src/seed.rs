@@ -48,6 +48,8 @@ pub mod stream {
     pub const INIT_CLASS_Q: u64 = 25;
     /// Offline training of a class transition model (init and minibatches).
     pub const PRETRAIN_TRAIN: u64 = 30;
+    /// Bootstrap resampling of experiment statistics.
+    pub const BOOTSTRAP: u64 = 40;
     /// Weights that are overwritten at once (a model built only to import tensors into).
     pub const PLACEHOLDER: u64 = 99;
 }
@@ -85,6 +87,7 @@ mod tests {
             INIT_OWN_Q,
             INIT_CLASS_Q,
             PRETRAIN_TRAIN,
+            BOOTSTRAP,
             PLACEHOLDER,
         ];
         let n = all.len();

@@ -12,6 +12,9 @@ pub enum LabError {
     /// says which and where its log is.
     #[error("{0}")]
     Process(String),
+    /// An experiment preset that cannot be used; the message names the file and field.
+    #[error("{0}")]
+    Preset(String),
 }
 
 impl LabError {

@@ -1,12 +1,18 @@
 //! Harnesses built from the services' libraries, for the command line and the tests alike:
-//! a whole world in one process with its agents called directly (`harness`), PaP-offline
+//! a whole world in one process with its agents called directly (`harness`), the paper's
+//! experiments as presets (`preset`), their runner and outputs (`experiment`) and statistics
+//! (`stats`), PaP-offline
 //! pre-training of a class transition model (`pretrain`: the env's reward-free simulator feeding
 //! the agent's offline trainer), and starting PaPRL services as child processes and stopping
 //! them (`launch`). The services never depend on this crate.
 
 pub mod error;
+pub mod experiment;
 pub mod harness;
 pub mod launch;
+pub mod plot;
+pub mod preset;
 pub mod pretrain;
+pub mod stats;
 
 pub use error::LabError;

@@ -8,6 +8,7 @@
 pub mod bench;
 pub mod commands;
 pub mod demo;
+pub mod experiment;
 pub mod learn;
 pub mod pretrain;
 pub mod progress;
@@ -30,6 +31,8 @@ pub enum Cmd {
     Demo(demo::DemoArgs),
     /// Best reachable reward per episode with the true simulator, next to random actions.
     Oracle(commands::OracleArgs),
+    /// The paper's experiments (Figures 3 and 4) as presets: runs, statistics, CSV and plots.
+    Experiment(experiment::ExperimentArgs),
     /// Learning curves in one process: agents of a method on a scene, several seeds, next to
     /// random actions and the oracle.
     Learn(learn::LearnArgs),
@@ -85,6 +88,7 @@ pub fn main_entry() -> ExitCode {
             Cmd::Demo(a) => demo::run(a).await,
             Cmd::Oracle(a) => commands::oracle(a).await,
             Cmd::Learn(a) => learn::run(a).await,
+            Cmd::Experiment(a) => experiment::run(a).await,
             Cmd::Pretrain(a) => pretrain::run(a).await,
             Cmd::Bench { what } => bench::run(what).await,
             Cmd::Objects(a) => commands::objects(a).await,

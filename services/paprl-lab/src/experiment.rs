@@ -1,0 +1,574 @@
+//! The experiment runner: every (method, seed) run of a preset as a whole world in one process
+//! — the env's episode loop with every agent called directly, objects joining and leaving at the
+//! preset's episodes, newcomers inheriting their class's latest models from an in-memory class
+//! store that follows the registry's rules (latest version wins; objects publish on the
+//! `publish_every` cadence and when they leave) — and its outputs: one CSV row per episode and
+//! object, the oracle and random references on the same episodes (cached on disk), and the
+//! summary statistics (`stats.rs`) as JSON.
+
+use std::collections::{BTreeMap, HashMap};
+use std::path::{Path, PathBuf};
+use std::sync::Arc;
+
+use paprl_agent::agent::{Agent, AgentHandle, LocalLink};
+use paprl_agent::build_policy;
+use paprl_agent::model::NamedTensor;
+use paprl_agent::policy::Publication;
+use paprl_agent::registry_client::{Fetched, inherit_fetched};
+use paprl_core::{ClassName, ModelKind};
+use paprl_env::scene::SceneSpec;
+use paprl_env::template::Template;
+use paprl_env::world::{JoinSpec, World, WorldConfig};
+use paprl_proto::v1::EpisodeResult;
+use serde::{Deserialize, Serialize};
+
+use crate::error::LabError;
+use crate::harness::agent_seed;
+use crate::preset::{ExpMethod, Preset};
+use crate::stats::{self, Estimate};
+
+/// The CSV header of a run's file: one row per episode and object (one row with an empty
+/// object for an episode without objects).
+pub const CSV_HEADER: &str = "preset,method,seed,episode,reward,in_basket,objects,object_id,model_in_use,trust_factor";
+
+/// The latest class models, as the registry would hand them out.
+#[derive(Default)]
+pub struct ClassStore {
+    latest: BTreeMap<(ClassName, ModelKind), (u64, HashMap<String, NamedTensor>)>,
+}
+
+fn to_map(tensors: &[NamedTensor]) -> HashMap<String, NamedTensor> {
+    tensors.iter().map(|t| (t.name.clone(), t.clone())).collect()
+}
+
+impl ClassStore {
+    pub fn put(&mut self, class: ClassName, kind: ModelKind, tensors: &[NamedTensor]) -> u64 {
+        let version = self.latest.get(&(class, kind)).map_or(1, |(v, _)| v + 1);
+        self.latest.insert((class, kind), (version, to_map(tensors)));
+        version
+    }
+
+    pub fn publish(&mut self, class: ClassName, p: &Publication) {
+        self.put(class, ModelKind::Reward, &p.reward);
+        self.put(class, ModelKind::Transition, &p.transition);
+    }
+
+    /// The latest model of every kind, in the registry client's shape.
+    pub fn fetch(&self, class: ClassName) -> Vec<(ModelKind, Fetched)> {
+        ModelKind::ALL.iter().map(|&k| (k, self.latest.get(&(class, k)).cloned())).collect()
+    }
+}
+
+/// One object of a run.
+struct Member {
+    object_id: u64,
+    class: ClassName,
+    handle: Arc<AgentHandle>,
+    publications: tokio::sync::mpsc::UnboundedReceiver<Publication>,
+}
+
+/// What one run needs besides its preset.
+pub struct RunInputs<'a> {
+    pub preset: &'a Preset,
+    pub scene: &'a SceneSpec,
+    pub method: ExpMethod,
+    pub seed: u64,
+    /// Pre-trained class transition models (`pap-offline`).
+    pub pretrained: &'a BTreeMap<ClassName, Vec<NamedTensor>>,
+}
+
+/// Runs one (method, seed) of a preset in one process; `on_episode` sees every result.
+pub async fn run_in_process(
+    inputs: &RunInputs<'_>,
+    mut on_episode: impl FnMut(&EpisodeResult),
+) -> Result<Vec<EpisodeResult>, LabError> {
+    let RunInputs { preset, scene, method, seed, pretrained } = *inputs;
+    preset.check_against(scene.slots.len())?;
+    let world = World::new(scene.clone(), WorldConfig { seed, ..WorldConfig::in_process() });
+    let mut store = ClassStore::default();
+    if method == ExpMethod::PapOffline {
+        for (&class, tensors) in pretrained {
+            store.put(class, ModelKind::Transition, tensors);
+        }
+    }
+    let mut members: BTreeMap<usize, Member> = BTreeMap::new();
+    let mut joins = 0usize;
+    let mut join = |slot: usize, store: &ClassStore, newcomer: bool| -> Result<Member, LabError> {
+        let s = &scene.slots[slot];
+        // Initial objects take their slot's seed; each newcomer a seed of its own.
+        let agent_seed = if newcomer { agent_seed(seed, 1000 + joins) } else { agent_seed(seed, slot) };
+        joins += usize::from(newcomer);
+        let policy = build_policy(method.agent_method(), s.class, agent_seed, &preset.learn, None)?;
+        let mut agent = Agent::new(s.class, policy);
+        // As `paprl-agent --registry`: fetch the class's latest at start (pap-fresh newcomers
+        // start from nothing, on purpose).
+        if method.inherits() || (method == ExpMethod::PapFresh && !newcomer) {
+            inherit_fetched(&mut agent, "class store", store.fetch(s.class));
+        }
+        let (tx, rx) = tokio::sync::mpsc::unbounded_channel();
+        agent.publish_to(tx, preset.publish_every, preset.publish_every);
+        let handle = AgentHandle::new(agent);
+        let j = world.join(JoinSpec {
+            class: s.class,
+            position: Some((s.x, s.y)),
+            method: method.agent_method().as_str().into(),
+            link: Arc::new(LocalLink { handle: handle.clone() }),
+        })?;
+        handle.lock().set_object_id(j.object_id);
+        Ok(Member { object_id: j.object_id, class: s.class, handle, publications: rx })
+    };
+    for slot in preset.initial_slots(scene.slots.len()) {
+        let m = join(slot, &store, false)?;
+        members.insert(slot, m);
+    }
+    let mut runner = world.runner().await;
+    let mut results = Vec::with_capacity(preset.episodes as usize);
+    for episode in 0..preset.episodes {
+        for change in preset.schedule.iter().filter(|c| c.after == episode) {
+            for slot in &change.leave {
+                if let Some(m) = members.remove(slot) {
+                    world.leave(m.object_id)?;
+                    // Leaving, an agent offers what it learned (the same rule as its cadence).
+                    if let Some(p) = m.handle.lock().final_publication() {
+                        store.publish(m.class, &p);
+                    }
+                }
+            }
+            for &slot in &change.join {
+                let m = join(slot, &store, true)?;
+                members.insert(slot, m);
+            }
+        }
+        let r = world.run_episode(&mut runner).await;
+        // Publications arrive in object-id order, as a registry would number them.
+        let mut by_id: Vec<&mut Member> = members.values_mut().collect();
+        by_id.sort_by_key(|m| m.object_id);
+        for m in by_id {
+            while let Ok(p) = m.publications.try_recv() {
+                store.publish(m.class, &p);
+            }
+        }
+        on_episode(&r);
+        results.push(r);
+    }
+    Ok(results)
+}
+
+/// The CSV rows of one run.
+pub fn csv_rows(preset: &str, method: ExpMethod, seed: u64, results: &[EpisodeResult]) -> String {
+    let mut out = String::with_capacity(results.len() * 80);
+    for r in results {
+        let n = r.objects.len();
+        let head = format!("{preset},{method},{seed},{},{},{},{n}", r.episode, r.reward, r.in_basket);
+        if r.objects.is_empty() {
+            out.push_str(&format!("{head},,,\n"));
+        }
+        for o in &r.objects {
+            out.push_str(&format!("{head},{},{},{}\n", o.object_id, o.model_in_use, o.trust_factor));
+        }
+    }
+    out
+}
+
+/// Per-episode rewards read back from a run's CSV (one value per episode).
+pub fn read_rewards(path: &Path) -> Result<Vec<f64>, LabError> {
+    let text = std::fs::read_to_string(path).map_err(LabError::io(format!("reading {}", path.display())))?;
+    let mut rewards: Vec<f64> = Vec::new();
+    let mut last_episode = None;
+    for (i, line) in text.lines().enumerate().skip(1) {
+        let f: Vec<&str> = line.split(',').collect();
+        let bad = || LabError::Preset(format!("{}:{}: not a run CSV row", path.display(), i + 1));
+        if f.len() != 10 {
+            return Err(bad());
+        }
+        let episode: u64 = f[3].parse().map_err(|_| bad())?;
+        if last_episode != Some(episode) {
+            rewards.push(f[4].parse().map_err(|_| bad())?);
+            last_episode = Some(episode);
+        }
+    }
+    Ok(rewards)
+}
+
+/// Writes `text` to `path` atomically (a crash never leaves a half-written run that a later
+/// invocation would take as finished).
+pub fn write_atomic(path: &Path, text: &str) -> Result<(), LabError> {
+    let tmp = path.with_extension("tmp");
+    std::fs::write(&tmp, text).map_err(LabError::io(format!("writing {}", tmp.display())))?;
+    std::fs::rename(&tmp, path).map_err(LabError::io(format!("renaming {}", tmp.display())))
+}
+
+/// The oracle and random-action references on a run's final window (same world seed, same
+/// episodes as the methods).
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+pub struct Reference {
+    pub scene: String,
+    pub seed: u64,
+    pub first: u64,
+    pub end: u64,
+    pub budget: usize,
+    pub slots: Vec<usize>,
+    pub oracle_mean: f64,
+    pub oracle_basket: f64,
+    pub random_mean: f64,
+    pub random_basket: f64,
+    pub seconds: f64,
+}
+
+/// The slots filled after the last scheduled change (the final window's membership).
+pub fn final_slots(preset: &Preset, slots: usize) -> Vec<usize> {
+    let mut filled: Vec<usize> = preset.initial_slots(slots);
+    for c in &preset.schedule {
+        filled.retain(|s| !c.leave.contains(s));
+        filled.extend(&c.join);
+    }
+    filled.sort_unstable();
+    filled
+}
+
+/// The reference of one world seed, from `cache_dir` when computed before (keyed by scene,
+/// seed, episodes, budget and membership), else computed on `threads` threads and cached.
+pub fn reference(
+    preset: &Preset,
+    scene: &SceneSpec,
+    seed: u64,
+    cache_dir: &Path,
+    threads: usize,
+) -> Result<Reference, LabError> {
+    let slots = final_slots(preset, scene.slots.len());
+    let (first, end) = (preset.episodes.saturating_sub(preset.last), preset.episodes);
+    let key = format!(
+        "oracle-{}-seed{seed}-{first}-{end}-b{}-s{}.json",
+        scene.name,
+        preset.oracle_budget,
+        slots.iter().map(|s| s.to_string()).collect::<Vec<_>>().join("_")
+    );
+    let path = cache_dir.join(key);
+    if let Ok(text) = std::fs::read_to_string(&path)
+        && let Ok(r) = serde_json::from_str::<Reference>(&text)
+    {
+        return Ok(r);
+    }
+    let t0 = std::time::Instant::now();
+    let template = Template::new(scene, &slots);
+    let r = paprl_env::oracle::evaluate_range(&template, seed, first..end, preset.oracle_budget, threads, &|| {});
+    let reference = Reference {
+        scene: scene.name.clone(),
+        seed,
+        first,
+        end,
+        budget: preset.oracle_budget,
+        slots,
+        oracle_mean: r.oracle_mean(),
+        oracle_basket: r.oracle_rate(),
+        random_mean: r.random_mean(),
+        random_basket: r.random_rate(),
+        seconds: t0.elapsed().as_secs_f64(),
+    };
+    std::fs::create_dir_all(cache_dir).map_err(LabError::io(format!("creating {}", cache_dir.display())))?;
+    let json = serde_json::to_string_pretty(&reference).map_err(|e| LabError::Preset(e.to_string()))?;
+    write_atomic(&path, &json)?;
+    Ok(reference)
+}
+
+/// One method's statistics over seeds.
+#[derive(Clone, Debug, Serialize)]
+pub struct MethodSummary {
+    pub method: ExpMethod,
+    pub seeds: Vec<u64>,
+    /// Mean reward over the final window, per seed.
+    pub final_mean_per_seed: Vec<f64>,
+    pub final_mean: Estimate,
+    pub final_iqm: Estimate,
+    pub normalised: Option<Estimate>,
+    /// Episodes until the 100-episode moving average reaches 80 % of the oracle's mean reward;
+    /// seeds that never reach it count as the whole run.
+    pub episodes_to_80pct_oracle: Option<Estimate>,
+    pub seeds_reaching_80pct: usize,
+}
+
+/// The moving-average window of curves and of the time-to-target statistic.
+pub const SMOOTHING: usize = 100;
+
+/// Statistics of one method from its per-seed curves and the per-seed references.
+pub fn summarise(
+    method: ExpMethod,
+    curves: &[(u64, Vec<f64>)],
+    last: usize,
+    refs: &BTreeMap<u64, Reference>,
+) -> MethodSummary {
+    let seeds: Vec<u64> = curves.iter().map(|(s, _)| *s).collect();
+    let finals: Vec<f64> = curves.iter().map(|(_, c)| stats::mean(&c[c.len().saturating_sub(last)..])).collect();
+    let rng = stats_seed(method);
+    let (mut norm, mut times, mut reached) = (Vec::new(), Vec::new(), 0);
+    for ((s, c), f) in curves.iter().zip(&finals) {
+        if let Some(r) = refs.get(s) {
+            norm.push(stats::normalised(*f, r.random_mean, r.oracle_mean));
+            match stats::episodes_to_reach(c, SMOOTHING, 0.8 * r.oracle_mean) {
+                Some(t) => {
+                    reached += 1;
+                    times.push(t as f64);
+                }
+                None => times.push(c.len() as f64),
+            }
+        }
+    }
+    let complete = !curves.is_empty() && norm.len() == curves.len();
+    MethodSummary {
+        method,
+        seeds,
+        final_mean: stats::bootstrap(&finals, stats::mean, rng),
+        final_iqm: stats::bootstrap(&finals, stats::iqm, rng),
+        normalised: complete.then(|| stats::bootstrap(&norm, stats::mean, rng)),
+        episodes_to_80pct_oracle: complete.then(|| stats::bootstrap(&times, stats::mean, rng)),
+        seeds_reaching_80pct: reached,
+        final_mean_per_seed: finals,
+    }
+}
+
+/// A fixed bootstrap seed per method, so a summary is reproducible.
+fn stats_seed(method: ExpMethod) -> u64 {
+    method as u64 + 1
+}
+
+/// `P(a > b)` over the final-window means of two methods, with its interval.
+#[derive(Clone, Debug, Serialize)]
+pub struct Ordering {
+    pub better: ExpMethod,
+    pub worse: ExpMethod,
+    pub probability_of_improvement: Estimate,
+}
+
+/// The paper's claimed orderings among the methods present.
+pub fn orderings(summaries: &[MethodSummary]) -> Vec<Ordering> {
+    let order = [ExpMethod::PapOffline, ExpMethod::PapOnline, ExpMethod::Dqn, ExpMethod::Random];
+    let mut out = Vec::new();
+    for (i, &a) in order.iter().enumerate() {
+        for &b in &order[i + 1..] {
+            let (Some(x), Some(y)) =
+                (summaries.iter().find(|s| s.method == a), summaries.iter().find(|s| s.method == b))
+            else {
+                continue;
+            };
+            out.push(Ordering {
+                better: a,
+                worse: b,
+                probability_of_improvement: stats::probability_of_improvement_ci(
+                    &x.final_mean_per_seed,
+                    &y.final_mean_per_seed,
+                    7,
+                ),
+            });
+        }
+    }
+    out
+}
+
+/// Where a run's CSV goes: `{dir}/{preset}__{method}__{seed}.csv` (cleanrl's naming).
+pub fn run_path(dir: &Path, preset: &str, method: ExpMethod, seed: u64) -> PathBuf {
+    dir.join(format!("{preset}__{method}__{seed}.csv"))
+}
+
+/// How to run a preset.
+#[derive(Clone, Debug)]
+pub struct Options {
+    pub out: PathBuf,
+    /// Shared caches (oracle references, pre-trained models).
+    pub cache: PathBuf,
+    /// Runs (and oracle threads) in parallel.
+    pub jobs: usize,
+    /// Redo finished runs instead of skipping them.
+    pub force: bool,
+}
+
+/// What a preset run produced.
+#[derive(Clone, Debug, Serialize)]
+pub struct PresetReport {
+    pub preset: Preset,
+    pub commit: String,
+    pub jobs: usize,
+    /// Seconds spent pre-training class transition models (PaP-offline), not counted as episodes.
+    pub pretrain_seconds: f64,
+    /// Seconds spent on the oracle and random references (0 when all were cached).
+    pub reference_seconds: f64,
+    /// Seconds spent running episodes, and the episodes run (skipped runs excluded).
+    pub run_seconds: f64,
+    pub episodes_run: u64,
+    pub references: BTreeMap<u64, Reference>,
+    pub methods: Vec<MethodSummary>,
+    pub orderings: Vec<Ordering>,
+}
+
+impl PresetReport {
+    /// Episodes per second over the runs that ran.
+    pub fn episodes_per_second(&self) -> f64 {
+        self.episodes_run as f64 / self.run_seconds.max(1e-9)
+    }
+}
+
+/// The commit the code runs from, when run from a git checkout.
+pub fn commit() -> String {
+    std::process::Command::new("git")
+        .args(["rev-parse", "--short=12", "HEAD"])
+        .output()
+        .ok()
+        .filter(|o| o.status.success())
+        .map(|o| String::from_utf8_lossy(&o.stdout).trim().to_string())
+        .unwrap_or_else(|| "unknown (not a git checkout)".into())
+}
+
+/// The pre-trained transition model of every class in `scene`, from the cache or trained now
+/// (PaP-offline's one-time cost, in the reward-free simulator, seed 0, default size per class).
+pub fn pretrained_models(
+    scene: &SceneSpec,
+    hidden: usize,
+    opts: &Options,
+) -> Result<(BTreeMap<ClassName, Vec<NamedTensor>>, f64), LabError> {
+    let mut out = BTreeMap::new();
+    let mut seconds = 0.0;
+    let classes: std::collections::BTreeSet<ClassName> = scene.slots.iter().map(|s| s.class).collect();
+    for class in classes {
+        let spec = crate::pretrain::PretrainSpec {
+            class,
+            size: None,
+            episodes: 20_000,
+            epochs: 40,
+            hidden,
+            seed: 0,
+            threads: opts.jobs.max(1),
+        };
+        let path =
+            opts.cache.join(format!("pretrain-{class}-e{}-h{hidden}-seed{}.safetensors", spec.episodes, spec.seed));
+        if let Ok(f) = paprl_agent::checkpoint::read(&path) {
+            let mut t: Vec<NamedTensor> = f.tensors.into_values().collect();
+            t.sort_by(|a, b| a.name.cmp(&b.name));
+            out.insert(class, t);
+            continue;
+        }
+        let t0 = std::time::Instant::now();
+        let m = crate::pretrain::pretrain(&spec, || {})?;
+        seconds += t0.elapsed().as_secs_f64();
+        std::fs::create_dir_all(&opts.cache).map_err(LabError::io(format!("creating {}", opts.cache.display())))?;
+        m.write(&path)?;
+        let mut t = m.tensors;
+        t.sort_by(|a, b| a.name.cmp(&b.name));
+        out.insert(class, t);
+    }
+    Ok((out, seconds))
+}
+
+/// Runs (or skips, when their CSV exists) every method × seed of `preset` on `opts.jobs`
+/// threads, computes the references and statistics, writes `summary.json` and the plots.
+/// `progress(label, episodes_done_in_that_run)` is called as runs advance.
+pub fn run_preset(
+    preset: &Preset,
+    opts: &Options,
+    progress: &(dyn Fn(&str, u64) + Sync),
+) -> Result<PresetReport, LabError> {
+    let scene = SceneSpec::load(&preset.scene)?;
+    preset.check_against(scene.slots.len())?;
+    std::fs::create_dir_all(&opts.out).map_err(LabError::io(format!("creating {}", opts.out.display())))?;
+    let (pretrained, pretrain_seconds) = if preset.methods.contains(&ExpMethod::PapOffline) {
+        pretrained_models(&scene, preset.learn.hidden, opts)?
+    } else {
+        (BTreeMap::new(), 0.0)
+    };
+    let seeds: Vec<u64> = (0..preset.seeds).collect();
+    // The runs still to do, in a queue the workers take from.
+    let todo: Vec<(ExpMethod, u64)> = preset
+        .methods
+        .iter()
+        .flat_map(|&m| seeds.iter().map(move |&s| (m, s)))
+        .filter(|&(m, s)| opts.force || !run_path(&opts.out, &preset.name, m, s).exists())
+        .collect();
+    let queue = std::sync::Mutex::new(std::collections::VecDeque::from(todo.clone()));
+    let t0 = std::time::Instant::now();
+    let failures: Vec<LabError> = std::thread::scope(|s| {
+        let workers: Vec<_> = (0..opts.jobs.max(1).min(todo.len().max(1)))
+            .map(|_| {
+                s.spawn(|| -> Result<(), LabError> {
+                    let rt = tokio::runtime::Builder::new_current_thread()
+                        .enable_all()
+                        .build()
+                        .map_err(LabError::io("starting a runtime"))?;
+                    loop {
+                        let next = queue.lock().unwrap_or_else(|p| p.into_inner()).pop_front();
+                        let Some((method, seed)) = next else { return Ok(()) };
+                        let label = format!("{}__{method}__{seed}", preset.name);
+                        let inputs = RunInputs { preset, scene: &scene, method, seed, pretrained: &pretrained };
+                        let results = rt.block_on(run_in_process(&inputs, |r| progress(&label, r.episode + 1)))?;
+                        let csv = format!("{CSV_HEADER}\n{}", csv_rows(&preset.name, method, seed, &results));
+                        write_atomic(&run_path(&opts.out, &preset.name, method, seed), &csv)?;
+                    }
+                })
+            })
+            .collect();
+        workers.into_iter().filter_map(|w| w.join().unwrap_or_else(|p| std::panic::resume_unwind(p)).err()).collect()
+    });
+    if let Some(e) = failures.into_iter().next() {
+        return Err(e);
+    }
+    let run_seconds = t0.elapsed().as_secs_f64();
+    let t1 = std::time::Instant::now();
+    let mut references = BTreeMap::new();
+    if preset.oracle_budget > 0 {
+        for &seed in &seeds {
+            references.insert(seed, reference(preset, &scene, seed, &opts.cache, opts.jobs)?);
+        }
+    }
+    // Cached references cost nothing now; what this invocation spent is what is reported.
+    let reference_seconds = t1.elapsed().as_secs_f64();
+    let mut methods = Vec::new();
+    let mut figure_series = Vec::new();
+    for &m in &preset.methods {
+        let curves: Vec<(u64, Vec<f64>)> = seeds
+            .iter()
+            .map(|&s| Ok((s, read_rewards(&run_path(&opts.out, &preset.name, m, s))?)))
+            .collect::<Result<_, LabError>>()?;
+        methods.push(summarise(m, &curves, preset.last as usize, &references));
+        figure_series.push(crate::plot::Series {
+            label: m.to_string(),
+            per_seed: curves.iter().map(|(_, c)| stats::moving_average(c, SMOOTHING)).collect(),
+        });
+    }
+    let orderings = orderings(&methods);
+    let mean_ref = |f: fn(&Reference) -> f64| references.values().map(f).sum::<f64>() / references.len().max(1) as f64;
+    let mut fig = crate::plot::Figure {
+        title: format!("{} — {}", preset.name, scene.name),
+        series: figure_series,
+        references: Vec::new(),
+        markers: preset
+            .schedule
+            .iter()
+            .map(|c| {
+                let what = match (c.join.len(), c.leave.len()) {
+                    (j, 0) => format!("+{j}"),
+                    (0, l) => format!("−{l}"),
+                    (j, l) => format!("+{j} −{l}"),
+                };
+                (c.after, what)
+            })
+            .collect(),
+    };
+    if !references.is_empty() {
+        fig.references.push(("oracle".into(), mean_ref(|r| r.oracle_mean)));
+        fig.references.push(("random".into(), mean_ref(|r| r.random_mean)));
+    }
+    crate::plot::write(&fig, &opts.out.join(&preset.name))?;
+    let episodes_run = todo.len() as u64 * preset.episodes;
+    let report = PresetReport {
+        preset: preset.clone(),
+        commit: commit(),
+        jobs: opts.jobs,
+        pretrain_seconds,
+        reference_seconds,
+        run_seconds: if todo.is_empty() { 0.0 } else { run_seconds },
+        episodes_run,
+        references,
+        methods,
+        orderings,
+    };
+    let json = serde_json::to_string_pretty(&report).map_err(|e| LabError::Preset(e.to_string()))?;
+    write_atomic(&opts.out.join("summary.json"), &json)?;
+    Ok(report)
+}

@@ -1,0 +1,154 @@
+//! `paprl experiment NAME`: the paper's experiments as presets (`presets/*.toml`, or
+//! `--preset-file`), run by `paprl_lab::experiment` — flags in, a progress bar while it runs,
+//! the statistics table, CSV, `summary.json` and PNG/SVG plots out.
+
+use std::path::PathBuf;
+
+use clap::Args;
+use paprl_lab::experiment::{Options, PresetReport, run_preset};
+use paprl_lab::preset::{BUILTIN, ExpMethod, Preset};
+
+#[derive(Args, Debug)]
+pub struct ExperimentArgs {
+    /// A preset (fig3-single-rotating, fig3-single-arc, fig3-two-rotating, fig3-two-arc,
+    /// fig4-add-remove, transfer) or `all`; ignored with --preset-file.
+    #[arg(default_value = "all")]
+    pub name: String,
+    /// Run the preset in this TOML file instead.
+    #[arg(long)]
+    pub preset_file: Option<PathBuf>,
+    /// Episodes per run (default: the preset's).
+    #[arg(long, value_parser = clap::value_parser!(u64).range(1..))]
+    pub episodes: Option<u64>,
+    /// World seeds 0..N per method (default: the preset's, 5).
+    #[arg(long, value_parser = clap::value_parser!(u64).range(1..))]
+    pub seeds: Option<u64>,
+    /// Methods to run, comma-separated (default: the preset's): pap-offline, pap-online,
+    /// pap-fresh, dqn, random.
+    #[arg(long, value_delimiter = ',')]
+    pub methods: Option<Vec<ExpMethod>>,
+    /// The final window the statistics use (default: the preset's, 500; at most --episodes).
+    #[arg(long, value_parser = clap::value_parser!(u64).range(1..))]
+    pub last: Option<u64>,
+    /// Oracle search budget per episode (0: no oracle reference; default: the preset's).
+    #[arg(long)]
+    pub oracle_budget: Option<usize>,
+    /// Candidate actions per decision (default: the preset's, 10,000).
+    #[arg(long)]
+    pub candidates: Option<usize>,
+    /// Output folder (default: runs/<preset>/).
+    #[arg(long)]
+    pub out: Option<PathBuf>,
+    /// Runs in parallel (default: the cores).
+    #[arg(long, default_value_t = std::thread::available_parallelism().map_or(1, |n| n.get()))]
+    pub jobs: usize,
+    /// Redo runs whose CSV exists (by default they are skipped and only summarised again).
+    #[arg(long)]
+    pub force: bool,
+}
+
+fn presets(a: &ExperimentArgs) -> anyhow::Result<Vec<Preset>> {
+    let mut list = if let Some(f) = &a.preset_file {
+        vec![Preset::load_file(f)?]
+    } else if a.name == "all" {
+        BUILTIN.iter().map(|(n, _)| Preset::builtin(n)).collect::<Result<_, _>>()?
+    } else {
+        vec![Preset::builtin(&a.name)?]
+    };
+    for p in &mut list {
+        if let Some(e) = a.episodes {
+            p.episodes = e;
+            p.schedule.retain(|c| c.after < e);
+        }
+        if let Some(s) = a.seeds {
+            p.seeds = s;
+        }
+        if let Some(m) = &a.methods {
+            p.methods = m.clone();
+        }
+        if let Some(l) = a.last {
+            p.last = l;
+        }
+        p.last = p.last.min(p.episodes);
+        if let Some(b) = a.oracle_budget {
+            p.oracle_budget = b;
+        }
+        if let Some(c) = a.candidates {
+            p.learn.candidates = c;
+        }
+        p.learn.validate()?;
+    }
+    Ok(list)
+}
+
+fn ci(e: &paprl_lab::stats::Estimate) -> String {
+    format!("{:.3} [{:.3}, {:.3}]", e.value, e.lo, e.hi)
+}
+
+/// The table printed after a preset.
+pub fn table(r: &PresetReport) -> String {
+    use std::fmt::Write as _;
+    let mut s = String::new();
+    let p = &r.preset;
+    let _ = writeln!(
+        s,
+        "\n{} — {} episodes × {} seeds; final window {} episodes; commit {}",
+        p.name, p.episodes, p.seeds, p.last, r.commit
+    );
+    if !r.references.is_empty() {
+        let n = r.references.len() as f64;
+        let o = r.references.values().map(|x| x.oracle_mean).sum::<f64>() / n;
+        let rnd = r.references.values().map(|x| x.random_mean).sum::<f64>() / n;
+        let _ = writeln!(s, "references on the same episodes: oracle {o:.3}, random actions {rnd:.3}");
+    }
+    let _ = writeln!(
+        s,
+        "{:<12} {:>24} {:>24} {:>24} {:>26}",
+        "method", "mean reward [95% CI]", "IQM [95% CI]", "normalised [95% CI]", "episodes to 80% oracle"
+    );
+    for m in &r.methods {
+        let norm = m.normalised.as_ref().map_or("—".into(), ci);
+        let t = m.episodes_to_80pct_oracle.as_ref().map_or("—".into(), |e| {
+            format!("{:.0} [{:.0}, {:.0}] ({}/{})", e.value, e.lo, e.hi, m.seeds_reaching_80pct, m.seeds.len())
+        });
+        let _ =
+            writeln!(s, "{:<12} {:>24} {:>24} {:>24} {:>26}", m.method, ci(&m.final_mean), ci(&m.final_iqm), norm, t);
+    }
+    for o in &r.orderings {
+        let _ = writeln!(s, "P({} > {}) = {}", o.better, o.worse, ci(&o.probability_of_improvement));
+    }
+    let _ = writeln!(
+        s,
+        "time: runs {:.0} s ({} episodes, {:.0} episodes/s on {} jobs); references {:.0} s; pre-training {:.0} s",
+        r.run_seconds,
+        r.episodes_run,
+        r.episodes_per_second(),
+        r.jobs,
+        r.reference_seconds,
+        r.pretrain_seconds
+    );
+    s
+}
+
+pub async fn run(a: ExperimentArgs) -> anyhow::Result<()> {
+    let list = presets(&a)?;
+    for preset in list {
+        let out = a.out.clone().unwrap_or_else(|| PathBuf::from("runs").join(&preset.name));
+        let opts = Options {
+            out: out.clone(),
+            cache: PathBuf::from("runs").join("cache"),
+            jobs: a.jobs.max(1),
+            force: a.force,
+        };
+        let total = preset.episodes * preset.seeds * preset.methods.len() as u64;
+        let bar = crate::progress::bar(total, "episodes");
+        bar.set_message(preset.name.clone());
+        let b = bar.clone();
+        let p = preset.clone();
+        let report = tokio::task::spawn_blocking(move || run_preset(&p, &opts, &|_, _| b.inc(1))).await??;
+        bar.finish_and_clear();
+        print!("{}", table(&report));
+        println!("wrote {}/ (CSV per run, summary.json, {}.png, {}.svg)", out.display(), preset.name, preset.name);
+    }
+    Ok(())
+}
