@@ -4,6 +4,7 @@
 
 use std::sync::Arc;
 
+use futures::StreamExt;
 use paprl_core::ClassName;
 use paprl_core::features;
 use paprl_core::server::BoxStream;
@@ -201,6 +202,15 @@ impl Environment for EnvService {
                 }
             }
         });
-        Ok(Response::new(Box::pin(stream)))
+        // Results that arrive close together leave in one HTTP/2 DATA frame: one small frame per
+        // result would make a watcher's own HTTP/2 library (h2's small-frame flood guard) close
+        // the connection of a watcher that falls a few hundred results behind.
+        let batched = tokio_stream::StreamExt::chunks_timeout(stream, WATCH_BATCH, WATCH_BATCH_WAIT)
+            .flat_map(futures::stream::iter);
+        Ok(Response::new(Box::pin(batched)))
     }
 }
+
+/// Most results sent together to a watcher, and how long the first of them may wait.
+pub const WATCH_BATCH: usize = 64;
+pub const WATCH_BATCH_WAIT: std::time::Duration = std::time::Duration::from_millis(20);

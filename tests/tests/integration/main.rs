@@ -1,0 +1,12 @@
+//! The integration tests, as one test binary (one link of the whole dependency graph instead of
+//! one per file): real servers on 127.0.0.1 port 0 and real processes, waiting on health checks,
+//! every loop bounded.
+
+mod agent_rpc;
+mod determinism;
+mod env_rpc;
+mod inheritance;
+mod learning;
+mod processes;
+mod registry;
+mod stock_clients;
