@@ -42,6 +42,7 @@ pub struct Agent {
     decisions: u64,
     episodes_ended: u64,
     rejected_end_episodes: u64,
+    publications_pending: u64,
 }
 
 impl Agent {
@@ -59,7 +60,13 @@ impl Agent {
             decisions: 0,
             episodes_ended: 0,
             rejected_end_episodes: 0,
+            publications_pending: 0,
         }
+    }
+
+    /// The registry client answered one publication (delivered or failed).
+    pub fn publication_answered(&mut self) {
+        self.publications_pending = self.publications_pending.saturating_sub(1);
     }
 
     pub fn class(&self) -> ClassName {
@@ -230,8 +237,9 @@ impl Agent {
         if let Some(p) = &self.publisher
             && self.episodes_ended.is_multiple_of(p.every)
             && let Some(publication) = self.policy.publication(p.after)
+            && p.queue.send(publication).is_ok()
         {
-            let _ = p.queue.send(publication);
+            self.publications_pending += 1;
         }
         if let Some((_, every)) = &self.checkpoints
             && self.episodes_ended.is_multiple_of(*every)
@@ -284,6 +292,7 @@ impl Agent {
             schema: Some(paprl_core::features::schema()),
             endpoint: String::new(),
             class_model: self.policy.class_model(),
+            publications_pending: self.publications_pending,
         }
     }
 }

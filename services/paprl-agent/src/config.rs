@@ -7,6 +7,7 @@ use clap::Args;
 use serde::{Deserialize, Serialize};
 
 use crate::error::AgentError;
+use crate::trust::TrustRule;
 
 /// Hyperparameters of the learning methods; every one is an agent flag.
 #[derive(Args, Debug, Clone, PartialEq, Serialize, Deserialize)]
@@ -45,9 +46,13 @@ pub struct LearnConfig {
     /// Trust window K: episodes summed in TF = 1 / (1 + Σ |r − Q(p(s, a), a)|).
     #[arg(long, env = "PAPRL_TRUST_WINDOW", default_value_t = 20)]
     pub trust_window: usize,
-    /// Trust threshold h: when TF ≤ h the object switches to the other model (own ↔ class).
+    /// Trust threshold h: when TF ≤ h the object may switch to the other model (own ↔ class).
     #[arg(long, env = "PAPRL_TRUST_THRESHOLD", default_value_t = 0.1)]
     pub trust_threshold: f64,
+    /// When to switch: `paper` (whenever TF ≤ h) or `guarded` (only to an inherited class
+    /// model, or back to the own one, whose trust factor over the window is higher).
+    #[arg(long, env = "PAPRL_TRUST_RULE", value_enum, default_value_t = TrustRule::Guarded)]
+    pub trust_rule: TrustRule,
     /// The class reward model c.Q to inherit: another agent's checkpoint
     /// (`STATE_DIR/agent.safetensors`), whose own o.Q becomes this object's c.Q. Without it c.Q
     /// is a freshly initialised, frozen network (until the registry supplies one).
@@ -70,6 +75,7 @@ impl Default for LearnConfig {
             epsilon_decay_episodes: 500,
             trust_window: 20,
             trust_threshold: 0.1,
+            trust_rule: TrustRule::Guarded,
             class_model: None,
         }
     }
@@ -108,6 +114,38 @@ impl LearnConfig {
         Ok(())
     }
 
+    /// The flags that give an agent process exactly this configuration (`--class-model`
+    /// included when set), for launching agents from a harness.
+    pub fn to_args(&self) -> Vec<String> {
+        let rule = match self.trust_rule {
+            TrustRule::Paper => "paper",
+            TrustRule::Guarded => "guarded",
+        };
+        // `{}` prints the shortest representation that parses back to the same f64.
+        let mut v: Vec<String> = [
+            ("--hidden", self.hidden.to_string()),
+            ("--lr", self.lr.to_string()),
+            ("--batch", self.batch.to_string()),
+            ("--updates-per-episode", self.updates_per_episode.to_string()),
+            ("--learning-starts", self.learning_starts.to_string()),
+            ("--replay", self.replay.to_string()),
+            ("--candidates", self.candidates.to_string()),
+            ("--epsilon-start", self.epsilon_start.to_string()),
+            ("--epsilon-end", self.epsilon_end.to_string()),
+            ("--epsilon-decay-episodes", self.epsilon_decay_episodes.to_string()),
+            ("--trust-window", self.trust_window.to_string()),
+            ("--trust-threshold", self.trust_threshold.to_string()),
+            ("--trust-rule", rule.to_string()),
+        ]
+        .into_iter()
+        .flat_map(|(k, v)| [k.to_string(), v])
+        .collect();
+        if let Some(p) = &self.class_model {
+            v.extend(["--class-model".into(), p.display().to_string()]);
+        }
+        v
+    }
+
     /// ε after `learned` episodes: linear from `epsilon_start` to `epsilon_end`.
     pub fn epsilon(&self, learned: u64) -> f64 {
         if self.epsilon_decay_episodes == 0 || learned >= self.epsilon_decay_episodes {
@@ -130,6 +168,24 @@ mod tests {
         assert!((c.epsilon(50) - 0.55).abs() < 1e-12);
         assert_eq!(c.epsilon(100), 0.1);
         assert_eq!(c.epsilon(10_000), 0.1);
+    }
+
+    #[test]
+    fn to_args_round_trips_through_the_flags() {
+        let c = LearnConfig {
+            lr: 3.3e-4,
+            candidates: 777,
+            epsilon_end: 0.1 + 0.2,
+            trust_rule: TrustRule::Paper,
+            ..LearnConfig::default()
+        };
+        let mut argv = vec!["t".to_string()];
+        argv.extend(c.to_args());
+        let parsed = <LearnConfig as clap::FromArgMatches>::from_arg_matches(
+            &<LearnConfig as clap::Args>::augment_args(clap::Command::new("t")).get_matches_from(argv),
+        )
+        .unwrap();
+        assert_eq!(parsed, c);
     }
 
     #[test]

@@ -81,7 +81,7 @@ impl Learner {
             action_box: class.action_box(),
             seed: seed_value,
             replay: Replay::new(cfg.replay),
-            trust: Trust::new(cfg.trust_window, cfg.trust_threshold, InUse::Own),
+            trust: Trust::new(cfg.trust_window, cfg.trust_threshold, cfg.trust_rule, InUse::Own),
             transition,
             own_q,
             class_q,
@@ -265,6 +265,7 @@ impl Learner {
         })?;
         self.class_q = q;
         self.class_model_source = source.to_string();
+        self.trust.class_arrived();
         if self.learned == 0 {
             self.trust.start_on(InUse::Class);
             // It starts from what its class knows: no random-exploration phase.
@@ -447,8 +448,9 @@ mod tests {
 
     #[test]
     fn a_low_trust_factor_switches_models_after_the_window() {
-        // Threshold 1: any error at all switches, but never before K episodes.
-        let c = LearnConfig { trust_window: 5, trust_threshold: 1.0, ..cfg() };
+        // Threshold 1 and the paper's rule: any error at all switches, but never before K episodes.
+        let c =
+            LearnConfig { trust_window: 5, trust_threshold: 1.0, trust_rule: crate::trust::TrustRule::Paper, ..cfg() };
         let mut l = Learner::new(ClassName::RotatingWall, false, 1, c).unwrap();
         assert_eq!(l.model_in_use(), "own");
         drive(&mut l, 4);

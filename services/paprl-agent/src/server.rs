@@ -194,6 +194,7 @@ pub async fn run(
         let (tx, mut rx) = tokio::sync::mpsc::unbounded_channel();
         handle.lock().publish_to(tx, args.publish_after, args.publish_every);
         let (r, class, t) = (r.clone(), args.class, token.clone());
+        let publisher_handle = handle.clone();
         tokio::spawn(async move {
             loop {
                 let p = tokio::select! {
@@ -206,6 +207,7 @@ pub async fn run(
                     }
                     Err(e) => tracing::warn!(error = %e, "publishing to the registry failed"),
                 }
+                publisher_handle.lock().publication_answered();
             }
         });
     }

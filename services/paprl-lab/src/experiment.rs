@@ -379,7 +379,15 @@ pub struct Options {
     pub jobs: usize,
     /// Redo finished runs instead of skipping them.
     pub force: bool,
+    /// Run each (method, seed) as processes over gRPC, re-executing this `paprl` binary, instead
+    /// of in one process. The results are the same (see `distributed.rs`).
+    pub distributed: Option<PathBuf>,
+    /// Episodes of the reward-free simulator behind each pre-trained class model.
+    pub pretrain_episodes: u64,
 }
+
+/// The reward-free simulator's default budget per class (PaP-offline).
+pub const PRETRAIN_EPISODES: u64 = 20_000;
 
 /// What a preset run produced.
 #[derive(Clone, Debug, Serialize)]
@@ -431,7 +439,7 @@ pub fn pretrained_models(
         let spec = crate::pretrain::PretrainSpec {
             class,
             size: None,
-            episodes: 20_000,
+            episodes: opts.pretrain_episodes,
             epochs: 40,
             hidden,
             seed: 0,
@@ -496,7 +504,17 @@ pub fn run_preset(
                         let Some((method, seed)) = next else { return Ok(()) };
                         let label = format!("{}__{method}__{seed}", preset.name);
                         let inputs = RunInputs { preset, scene: &scene, method, seed, pretrained: &pretrained };
-                        let results = rt.block_on(run_in_process(&inputs, |r| progress(&label, r.episode + 1)))?;
+                        let on = |r: &EpisodeResult| progress(&label, r.episode + 1);
+                        let results = match &opts.distributed {
+                            None => rt.block_on(run_in_process(&inputs, on))?,
+                            Some(exe) => {
+                                let logs = opts.out.join("logs").join(&label);
+                                let _ = std::fs::remove_dir_all(&logs);
+                                std::fs::create_dir_all(&logs)
+                                    .map_err(LabError::io(format!("creating {}", logs.display())))?;
+                                rt.block_on(crate::distributed::run_distributed(&inputs, exe, &logs, on))?
+                            }
+                        };
                         let csv = format!("{CSV_HEADER}\n{}", csv_rows(&preset.name, method, seed, &results));
                         write_atomic(&run_path(&opts.out, &preset.name, method, seed), &csv)?;
                     }

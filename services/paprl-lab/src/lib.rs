@@ -6,6 +6,7 @@
 //! the agent's offline trainer), and starting PaPRL services as child processes and stopping
 //! them (`launch`). The services never depend on this crate.
 
+pub mod distributed;
 pub mod error;
 pub mod experiment;
 pub mod harness;

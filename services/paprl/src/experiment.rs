@@ -45,6 +45,10 @@ pub struct ExperimentArgs {
     /// Redo runs whose CSV exists (by default they are skipped and only summarised again).
     #[arg(long)]
     pub force: bool,
+    /// Run every object as its own agent process, with a registry and an environment process,
+    /// driven over gRPC (the same results as in one process, slower).
+    #[arg(long)]
+    pub distributed: bool,
 }
 
 fn presets(a: &ExperimentArgs) -> anyhow::Result<Vec<Preset>> {
@@ -134,11 +138,14 @@ pub async fn run(a: ExperimentArgs) -> anyhow::Result<()> {
     let list = presets(&a)?;
     for preset in list {
         let out = a.out.clone().unwrap_or_else(|| PathBuf::from("runs").join(&preset.name));
+        let distributed = if a.distributed { Some(std::env::current_exe()?) } else { None };
         let opts = Options {
             out: out.clone(),
             cache: PathBuf::from("runs").join("cache"),
             jobs: a.jobs.max(1),
             force: a.force,
+            distributed,
+            pretrain_episodes: paprl_lab::experiment::PRETRAIN_EPISODES,
         };
         let total = preset.episodes * preset.seeds * preset.methods.len() as u64;
         let bar = crate::progress::bar(total, "episodes");

@@ -5,6 +5,7 @@
 mod agent_rpc;
 mod determinism;
 mod env_rpc;
+mod experiments;
 mod inheritance;
 mod learning;
 mod processes;

@@ -1,0 +1,233 @@
+//! The distributed transport of an experiment run: a registry, an environment and one agent
+//! process per object (each re-executing a `paprl` binary: `paprl serve …`), driven over gRPC.
+//! It plays the same schedule as the in-process runner and, for the same seed, produces the same
+//! episode results bit for bit: every process gets the same seeds and configuration, the world
+//! gets deadlines no call misses, and before a newcomer joins (or after an object leaves) the
+//! driver waits until every publication due has landed in the registry, which is where the
+//! in-process class store has them too.
+//!
+//! One ordering is not pinned: two objects publishing in the same stretch of episodes land in
+//! the registry in arrival order, while the in-process store numbers them by object id. Results
+//! are identical whenever at most one object publishes between two joins (the equality test's
+//! case, and the paper's schedules for pap with a single object per class before each join).
+
+use std::path::Path;
+use std::time::{Duration, Instant};
+
+use futures::StreamExt;
+use paprl_agent::registry_client::{ModelRecord, connect, publish_model};
+use paprl_core::{ModelKind, ModelMetadata};
+use paprl_proto::v1::environment_client::EnvironmentClient;
+use paprl_proto::v1::object_agent_client::ObjectAgentClient;
+use paprl_proto::v1::{DescribeRequest, EpisodeResult, LeaveRequest, ListObjectsRequest, RunEpisodesRequest};
+use tonic::transport::Channel;
+
+use crate::error::LabError;
+use crate::experiment::RunInputs;
+use crate::harness::agent_seed;
+use crate::launch::{self, START_TIMEOUT, Service};
+use crate::preset::ExpMethod;
+
+/// Deadlines of the world's calls: no decision or training step may be cut short, or the run
+/// would depend on the machine's load.
+const NO_DEADLINE_MS: &str = "600000";
+/// How long the driver waits for a publication to land or an agent to leave.
+const SETTLE_TIMEOUT: Duration = Duration::from_secs(60);
+
+fn status(what: &str) -> impl FnOnce(tonic::Status) -> LabError + '_ {
+    move |s| LabError::Process(format!("{what}: {}: {}", s.code(), s.message()))
+}
+
+struct Object {
+    object_id: u64,
+    service: Service,
+    client: ObjectAgentClient<Channel>,
+}
+
+async fn agent_client(addr: &str) -> Result<ObjectAgentClient<Channel>, LabError> {
+    ObjectAgentClient::connect(paprl_core::server::to_uri(addr))
+        .await
+        .map_err(|e| LabError::Process(format!("connecting to the agent at {addr}: {e}")))
+}
+
+/// Polls every `Describe` until `done` holds for it, bounded by `timeout`.
+async fn wait_agents(
+    objects: &mut [&mut Object],
+    what: &str,
+    timeout: Duration,
+    done: impl Fn(&paprl_proto::v1::DescribeResponse) -> bool,
+) -> Result<(), LabError> {
+    let deadline = Instant::now() + timeout;
+    for o in objects.iter_mut() {
+        loop {
+            let d = o.client.describe(DescribeRequest {}).await.map_err(status("Describe"))?.into_inner();
+            if done(&d) {
+                break;
+            }
+            if Instant::now() > deadline {
+                return Err(LabError::Process(format!("{what}: not within {timeout:?} (object {})", o.object_id)));
+            }
+            tokio::time::sleep(Duration::from_millis(10)).await;
+        }
+    }
+    Ok(())
+}
+
+/// Runs one (method, seed) over processes on loopback, re-executing `exe`; logs and the
+/// registry's store go to `dir`. `on_episode` sees every result.
+pub async fn run_distributed(
+    inputs: &RunInputs<'_>,
+    exe: &Path,
+    dir: &Path,
+    mut on_episode: impl FnMut(&EpisodeResult),
+) -> Result<Vec<EpisodeResult>, LabError> {
+    let RunInputs { preset, scene, method, seed, pretrained } = *inputs;
+    preset.check_against(scene.slots.len())?;
+    let mut services: Vec<Service> = Vec::new();
+    let outcome = async {
+        let store = dir.join("registry-store");
+        let reg =
+            launch::spawn(exe, dir, "registry", &["registry".into(), "--store".into(), store.display().to_string()])
+                .await?;
+        launch::wait_healthy(&reg.addr, "paprl.v1.ClassRegistry", START_TIMEOUT).await?;
+        let reg_addr = reg.addr.clone();
+        services.push(reg);
+        if method == ExpMethod::PapOffline {
+            let mut c = connect(&reg_addr).await?;
+            for (&class, tensors) in pretrained {
+                let record = ModelRecord {
+                    class,
+                    kind: ModelKind::Transition,
+                    metadata: ModelMetadata { pretrained: true, ..ModelMetadata::new(preset.learn.hidden) },
+                    producer_object_id: 0,
+                    trust_factor: 0.0,
+                    loss: 0.0,
+                };
+                publish_model(&mut c, None, &record, tensors).await?;
+            }
+        }
+        let env_args: Vec<String> = [
+            "env",
+            "--scene",
+            &preset.scene,
+            "--seed",
+            &seed.to_string(),
+            "--decide-timeout-ms",
+            NO_DEADLINE_MS,
+            "--end-episode-timeout-ms",
+            NO_DEADLINE_MS,
+            "--max-episodes-per-call",
+            &preset.episodes.to_string(),
+        ]
+        .iter()
+        .map(|s| s.to_string())
+        .collect();
+        let env = launch::spawn(exe, dir, "env", &env_args).await?;
+        launch::wait_healthy(&env.addr, "paprl.v1.Environment", START_TIMEOUT).await?;
+        let env_addr = env.addr.clone();
+        services.push(env);
+        let mut envc = EnvironmentClient::connect(paprl_core::server::to_uri(&env_addr))
+            .await
+            .map_err(|e| LabError::Process(format!("connecting to the environment: {e}")))?;
+
+        let mut objects: std::collections::BTreeMap<usize, Object> = Default::default();
+        let mut joins = 0usize;
+        let mut next_id = 1u64;
+        let mut start =
+            async |slot: usize, newcomer: bool, envc: &mut EnvironmentClient<Channel>| -> Result<Object, LabError> {
+                let s = &scene.slots[slot];
+                let agent_seed = if newcomer { agent_seed(seed, 1000 + joins) } else { agent_seed(seed, slot) };
+                joins += usize::from(newcomer);
+                let mut args: Vec<String> =
+                    ["agent", "--env", &env_addr, "--class", s.class.as_str()].iter().map(|x| x.to_string()).collect();
+                args.extend([
+                    "--at".into(),
+                    format!("{},{}", s.x, s.y),
+                    "--method".into(),
+                    method.agent_method().to_string(),
+                ]);
+                args.extend(["--seed".into(), agent_seed.to_string(), "--join-timeout-s".into(), "30".into()]);
+                args.extend(["--publish-after".into(), preset.publish_every.to_string()]);
+                args.extend(["--publish-every".into(), preset.publish_every.to_string()]);
+                if method.inherits() || (method == ExpMethod::PapFresh && !newcomer) {
+                    args.extend(["--registry".into(), reg_addr.clone()]);
+                }
+                args.extend(preset.learn.to_args());
+                let name = format!("agent-{slot}-{}", next_id);
+                let service = launch::spawn(exe, dir, &name, &args).await?;
+                launch::wait_healthy(&service.addr, "paprl.v1.ObjectAgent", START_TIMEOUT).await?;
+                let mut client = agent_client(&service.addr).await?;
+                // Listed by the env, and its own id known to the agent, before the next step.
+                let deadline = Instant::now() + START_TIMEOUT;
+                let object_id = next_id;
+                loop {
+                    let listed =
+                        envc.list_objects(ListObjectsRequest {}).await.map_err(status("ListObjects"))?.into_inner();
+                    let d = client.describe(DescribeRequest {}).await.map_err(status("Describe"))?.into_inner();
+                    if listed.objects.iter().any(|o| o.object_id == object_id) && d.object_id == object_id {
+                        break;
+                    }
+                    if Instant::now() > deadline {
+                        return Err(LabError::Process(format!(
+                            "{name} did not join as object {object_id}; see {}",
+                            service.log.display()
+                        )));
+                    }
+                    tokio::time::sleep(Duration::from_millis(10)).await;
+                }
+                next_id += 1;
+                Ok(Object { object_id, service, client })
+            };
+        for slot in preset.initial_slots(scene.slots.len()) {
+            let o = start(slot, false, &mut envc).await?;
+            objects.insert(slot, o);
+        }
+        let mut results = Vec::with_capacity(preset.episodes as usize);
+        let mut boundaries: Vec<u64> = preset.schedule.iter().map(|c| c.after).collect();
+        boundaries.push(preset.episodes);
+        let mut done = 0u64;
+        for end in boundaries {
+            if end > done {
+                let mut stream = envc
+                    .run_episodes(RunEpisodesRequest { episodes: (end - done) as u32 })
+                    .await
+                    .map_err(status("RunEpisodes"))?
+                    .into_inner();
+                while let Some(r) = stream.next().await {
+                    let r = r.map_err(status("RunEpisodes"))?;
+                    on_episode(&r);
+                    results.push(r);
+                }
+                done = end;
+            }
+            // Everything published so far lands before membership changes.
+            let mut all: Vec<&mut Object> = objects.values_mut().collect();
+            wait_agents(&mut all, "publications to land", SETTLE_TIMEOUT, |d| d.publications_pending == 0).await?;
+            for change in preset.schedule.iter().filter(|c| c.after == end) {
+                for slot in &change.leave {
+                    if let Some(mut o) = objects.remove(slot) {
+                        envc.leave(LeaveRequest { object_id: o.object_id }).await.map_err(status("Leave"))?;
+                        // The agent is told, publishes what it learned on leaving, and exits.
+                        let exited = tokio::time::timeout(SETTLE_TIMEOUT, o.service.child.wait()).await;
+                        if !matches!(exited, Ok(Ok(_))) {
+                            return Err(LabError::Process(format!(
+                                "object {} did not exit after leaving; see {}",
+                                o.object_id,
+                                o.service.log.display()
+                            )));
+                        }
+                    }
+                }
+                for &slot in &change.join {
+                    let o = start(slot, true, &mut envc).await?;
+                    objects.insert(slot, o);
+                }
+            }
+        }
+        services.extend(objects.into_values().map(|o| o.service));
+        Ok(results)
+    }
+    .await;
+    launch::stop_all(&mut services).await;
+    outcome
+}

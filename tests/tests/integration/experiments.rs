@@ -1,0 +1,115 @@
+//! The experiment runner: the same run in one process and over processes gives bit-identical
+//! per-episode CSVs; the schedule changes the object set exactly at its episodes; every preset
+//! runs end to end on a tiny budget and writes its CSVs, summary and plots.
+
+use std::collections::BTreeMap;
+
+use paprl_lab::experiment::{CSV_HEADER, Options, RunInputs, csv_rows, run_in_process, run_path, run_preset};
+use paprl_lab::preset::{BUILTIN, Change, ExpMethod, Preset};
+
+const EXE: &str = env!("CARGO_BIN_EXE_paprl-under-test");
+
+fn two_object_preset() -> Preset {
+    let mut p = Preset::builtin("transfer").unwrap();
+    p.name = "equality".into();
+    p.episodes = 90;
+    p.seeds = 1;
+    p.methods = vec![ExpMethod::PapOnline];
+    p.oracle_budget = 0;
+    p.publish_every = 20;
+    p.schedule =
+        vec![Change { after: 30, join: vec![1], leave: vec![] }, Change { after: 60, join: vec![], leave: vec![0] }];
+    p.learn.candidates = 500;
+    p.learn.epsilon_decay_episodes = 30;
+    p
+}
+
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn in_process_and_distributed_write_identical_csvs() {
+    let preset = two_object_preset();
+    let scene = paprl_env::scene::SceneSpec::load(&preset.scene).unwrap();
+    let pretrained = BTreeMap::new();
+    let inputs =
+        RunInputs { preset: &preset, scene: &scene, method: ExpMethod::PapOnline, seed: 3, pretrained: &pretrained };
+    let local = run_in_process(&inputs, |_| {}).await.unwrap();
+    let dir = tempfile::tempdir().unwrap();
+    let remote =
+        paprl_lab::distributed::run_distributed(&inputs, std::path::Path::new(EXE), dir.path(), |_| {}).await.unwrap();
+
+    // The schedule, exactly: object 1 alone, then 1 and 2 from episode 30, then 2 from 60.
+    let ids = |r: &paprl_proto::v1::EpisodeResult| r.objects.iter().map(|o| o.object_id).collect::<Vec<_>>();
+    for (e, r) in local.iter().enumerate() {
+        let want: Vec<u64> = match e {
+            0..30 => vec![1],
+            30..60 => vec![1, 2],
+            _ => vec![2],
+        };
+        assert_eq!(ids(r), want, "episode {e}");
+    }
+    // The newcomer inherited what object 1 published, and acted on it.
+    assert!(
+        local[30..40].iter().flat_map(|r| &r.objects).any(|o| o.object_id == 2 && o.acted && o.model_in_use == "class"),
+        "the newcomer never acted on its class's model"
+    );
+    let (a, b) =
+        (csv_rows("equality", ExpMethod::PapOnline, 3, &local), csv_rows("equality", ExpMethod::PapOnline, 3, &remote));
+    assert_eq!(local.len(), 90);
+    assert!(a.lines().count() >= 90);
+    for (i, (x, y)) in a.lines().zip(b.lines()).enumerate() {
+        assert_eq!(x, y, "CSV row {i} differs between the transports");
+    }
+    assert_eq!(a, b);
+}
+
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn every_preset_runs_end_to_end_on_a_tiny_budget() {
+    let root = tempfile::tempdir().unwrap();
+    for (name, _) in BUILTIN {
+        let mut p = Preset::builtin(name).unwrap();
+        p.episodes = 40;
+        p.seeds = 2;
+        p.last = 20;
+        p.oracle_budget = 4;
+        p.publish_every = 10;
+        p.learn.candidates = 200;
+        p.schedule = p.schedule.iter().map(|c| Change { after: c.after / 125, ..c.clone() }).collect();
+        let out = root.path().join(name);
+        let opts = Options {
+            out: out.clone(),
+            cache: root.path().join("cache"),
+            jobs: 2,
+            force: false,
+            distributed: None,
+            pretrain_episodes: 1500,
+        };
+        let p2 = p.clone();
+        let report = tokio::task::spawn_blocking(move || run_preset(&p2, &opts, &|_, _| {})).await.unwrap().unwrap();
+        assert_eq!(report.methods.len(), p.methods.len(), "{name}");
+        for m in &report.methods {
+            assert_eq!(m.final_mean_per_seed.len(), 2, "{name} {}", m.method);
+            assert!(m.normalised.is_some(), "{name}: no normalised score despite an oracle");
+            let csv = std::fs::read_to_string(run_path(&out, name, m.method, 0)).unwrap();
+            assert!(csv.starts_with(CSV_HEADER));
+            assert!(csv.lines().count() > 40, "{name}: {} rows", csv.lines().count());
+        }
+        let summary = std::fs::read_to_string(out.join("summary.json")).unwrap();
+        assert!(summary.contains("\"final_mean\"") && summary.contains("\"commit\""), "{name}");
+        let png = std::fs::metadata(out.join(format!("{name}.png"))).unwrap().len();
+        assert!(png > 10_000, "{name}: PNG of {png} bytes");
+        let svg = std::fs::read_to_string(out.join(format!("{name}.svg"))).unwrap();
+        let paths = svg.matches("<polyline").count() + svg.matches("<polygon").count() + svg.matches("<path").count();
+        assert!(paths >= 2 * p.methods.len(), "{name}: {paths} paths in the SVG");
+        // A second invocation skips the finished runs and summarises them again.
+        let opts = Options {
+            out: out.clone(),
+            cache: root.path().join("cache"),
+            jobs: 2,
+            force: false,
+            distributed: None,
+            pretrain_episodes: 1500,
+        };
+        let again = tokio::task::spawn_blocking(move || run_preset(&p, &opts, &|_, _| {})).await.unwrap().unwrap();
+        assert_eq!(again.episodes_run, 0, "{name}: finished runs were run again");
+        assert_eq!(again.methods[0].final_mean_per_seed, report.methods[0].final_mean_per_seed);
+    }
+}
