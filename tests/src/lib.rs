@@ -50,7 +50,7 @@ pub fn reserve_port() -> (tokio::net::TcpSocket, String) {
 pub struct InProcessEnv {
     pub addr: String,
     stop: Option<oneshot::Sender<()>>,
-    task: Option<JoinHandle<anyhow::Result<()>>>,
+    task: Option<JoinHandle<Result<(), paprl_env::EnvError>>>,
 }
 
 impl InProcessEnv {
@@ -93,7 +93,7 @@ impl InProcessEnv {
 pub struct InProcessAgent {
     pub addr: String,
     stop: Option<oneshot::Sender<()>>,
-    pub task: Option<JoinHandle<anyhow::Result<()>>>,
+    pub task: Option<JoinHandle<Result<(), paprl_agent::AgentError>>>,
 }
 
 impl InProcessAgent {
@@ -154,7 +154,7 @@ pub async fn wait_objects(env: &mut EnvironmentClient<Channel>, n: usize) -> Vec
 pub struct InProcessRegistry {
     pub addr: String,
     stop: Option<oneshot::Sender<()>>,
-    task: Option<JoinHandle<anyhow::Result<()>>>,
+    task: Option<JoinHandle<Result<(), paprl_registry::RegistryError>>>,
 }
 
 impl InProcessRegistry {

@@ -34,6 +34,11 @@ pub enum AgentError {
     /// The class registry refused or could not be reached.
     #[error("registry: {0}")]
     Registry(String),
+    /// The process could not start, join or serve (the message says which and why).
+    #[error("{0}")]
+    Process(String),
+    #[error("serving: {0}")]
+    Transport(#[from] tonic::transport::Error),
 }
 
 impl AgentError {
@@ -62,9 +67,11 @@ impl From<AgentError> for Status {
                 Status::invalid_argument(e.to_string())
             }
             e @ AgentError::TooLarge(_) => Status::resource_exhausted(e.to_string()),
-            e @ (AgentError::File { .. } | AgentError::Io(_) | AgentError::Tensor(_)) => {
-                Status::internal(e.to_string())
-            }
+            e @ (AgentError::File { .. }
+            | AgentError::Io(_)
+            | AgentError::Tensor(_)
+            | AgentError::Process(_)
+            | AgentError::Transport(_)) => Status::internal(e.to_string()),
         }
     }
 }

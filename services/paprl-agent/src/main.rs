@@ -5,5 +5,6 @@ use clap::Parser;
 fn main() -> anyhow::Result<()> {
     paprl_core::server::single_threaded_math();
     let args = paprl_agent::AgentArgs::parse();
-    tokio::runtime::Builder::new_multi_thread().enable_all().build()?.block_on(paprl_agent::main_with(args))
+    let rt = tokio::runtime::Builder::new_multi_thread().enable_all().build()?;
+    Ok(rt.block_on(paprl_agent::main_with(args))?)
 }

@@ -7,7 +7,6 @@ use std::path::PathBuf;
 use std::sync::Arc;
 use std::time::Duration;
 
-use anyhow::{Context, bail};
 use clap::Parser;
 use paprl_core::ClassName;
 use paprl_core::server::ServerFlags;
@@ -18,6 +17,7 @@ use tokio::net::TcpListener;
 use tokio_util::sync::CancellationToken;
 
 use crate::agent::{Agent, AgentHandle};
+use crate::error::AgentError;
 use crate::method::{Method, build_policy};
 use crate::policy::Policy;
 use crate::service::AgentService;
@@ -127,7 +127,8 @@ async fn join_once(args: &AgentArgs, advertise: &str) -> Result<u64, tonic::Stat
 }
 
 /// Joins with exponential backoff while the environment is unreachable; a refusal is final.
-async fn join_with_backoff(args: &AgentArgs, advertise: &str, token: &CancellationToken) -> anyhow::Result<u64> {
+async fn join_with_backoff(args: &AgentArgs, advertise: &str, token: &CancellationToken) -> Result<u64, AgentError> {
+    let fail = |m: String| Err(AgentError::Process(m));
     let started = std::time::Instant::now();
     let mut delay = Duration::from_millis(100);
     loop {
@@ -141,13 +142,13 @@ async fn join_with_backoff(args: &AgentArgs, advertise: &str, token: &Cancellati
             {
                 tracing::info!(env = %args.env, error = %s.message(), retry_in = ?delay, "environment not reachable yet");
             }
-            Err(s) => bail!("the environment refused Join: {}: {}", s.code(), s.message()),
+            Err(s) => return fail(format!("the environment refused Join: {}: {}", s.code(), s.message())),
         }
         if args.join_timeout_s > 0 && started.elapsed() > Duration::from_secs(args.join_timeout_s) {
-            bail!("could not reach the environment at {} within {} s", args.env, args.join_timeout_s);
+            return fail(format!("could not reach the environment at {} within {} s", args.env, args.join_timeout_s));
         }
         tokio::select! {
-            _ = token.cancelled() => bail!("stopped before joining"),
+            _ = token.cancelled() => return fail("stopped before joining".into()),
             _ = tokio::time::sleep(delay) => {}
         }
         delay = (delay * 2).min(Duration::from_secs(2));
@@ -170,7 +171,7 @@ pub async fn run(
     listener: TcpListener,
     args: AgentArgs,
     shutdown: impl Future<Output = ()> + Send + 'static,
-) -> anyhow::Result<()> {
+) -> Result<(), AgentError> {
     let local = listener.local_addr()?;
     let advertise = args.advertise.clone().unwrap_or_else(|| local.to_string());
     if advertise.starts_with("0.0.0.0") || advertise.starts_with("[::]") {
@@ -228,7 +229,7 @@ pub async fn run(
     let outcome = serve_membership(&args, &advertise, &handle, &token, registry.as_deref()).await;
     token.cancel();
     signal.abort();
-    server.await.context("agent server task")??;
+    server.await.map_err(|e| AgentError::Process(format!("the agent's server task failed: {e}")))??;
     if let Err(e) = handle.lock().checkpoint() {
         tracing::error!(error = %e, "final checkpoint failed");
     }
@@ -250,7 +251,7 @@ async fn serve_membership(
     handle: &Arc<AgentHandle>,
     token: &CancellationToken,
     registry: Option<&crate::registry_client::Registry>,
-) -> anyhow::Result<()> {
+) -> Result<(), AgentError> {
     let mut removed = handle.removed();
     loop {
         let id = join_with_backoff(args, advertise, token).await?;
@@ -287,10 +288,13 @@ async fn serve_membership(
 }
 
 /// The whole `paprl-agent` process.
-pub async fn main_with(args: AgentArgs) -> anyhow::Result<()> {
+pub async fn main_with(args: AgentArgs) -> Result<(), AgentError> {
     paprl_core::server::init_tracing();
-    let (listener, local) =
-        args.server.bind().await.with_context(|| format!("listening on {}", args.server.listen()))?;
+    let (listener, local) = args
+        .server
+        .bind()
+        .await
+        .map_err(|e| AgentError::Process(format!("listening on {}: {e}", args.server.listen())))?;
     tracing::info!(listen = %local, config = ?args, "paprl-agent serving");
     run(listener, args, paprl_core::server::shutdown_signal()).await
 }

@@ -96,17 +96,6 @@ pub struct ActionBox {
     pub dims: Vec<ActionDim>,
 }
 
-/// Why an action vector was refused.
-#[derive(Debug, thiserror::Error, PartialEq)]
-pub enum ActionError {
-    #[error("action has {got} values; {class} expects {expected} ({names})")]
-    WrongLength { class: ClassName, got: usize, expected: usize, names: String },
-    #[error("action[{index}] ({name}) = {value} is not finite")]
-    NotFinite { index: usize, name: &'static str, value: f64 },
-    #[error("action[{index}] ({name}) = {value} is outside [{min}, {max}] {unit}")]
-    OutOfRange { index: usize, name: &'static str, value: f64, min: f64, max: f64, unit: &'static str },
-}
-
 impl ActionBox {
     pub fn len(&self) -> usize {
         self.dims.len()
@@ -132,9 +121,9 @@ impl ActionBox {
     }
 
     /// Checks length, finiteness and range of an action of `class`.
-    pub fn validate(&self, class: ClassName, action: &[f64]) -> Result<(), ActionError> {
+    pub fn validate(&self, class: ClassName, action: &[f64]) -> Result<(), CoreError> {
         if action.len() != self.dims.len() {
-            return Err(ActionError::WrongLength {
+            return Err(CoreError::ActionLength {
                 class,
                 got: action.len(),
                 expected: self.dims.len(),
@@ -143,10 +132,10 @@ impl ActionBox {
         }
         for (index, (d, &value)) in self.dims.iter().zip(action).enumerate() {
             if !value.is_finite() {
-                return Err(ActionError::NotFinite { index, name: d.name, value });
+                return Err(CoreError::ActionNotFinite { index, name: d.name, value });
             }
             if value < d.min || value > d.max {
-                return Err(ActionError::OutOfRange {
+                return Err(CoreError::ActionOutOfRange {
                     index,
                     name: d.name,
                     value,
@@ -186,7 +175,10 @@ mod tests {
         assert!(b.validate(ClassName::ArcWall, &[0.5, 0.5, 50.0]).is_ok());
         let e = b.validate(ClassName::ArcWall, &[0.5, 0.5, 51.0]).unwrap_err();
         assert!(e.to_string().contains("omega") && e.to_string().contains("[-50, 50] deg/s"), "{e}");
-        assert!(matches!(b.validate(ClassName::ArcWall, &[f64::NAN, 0.5, 0.0]), Err(ActionError::NotFinite { .. })));
-        assert!(matches!(b.validate(ClassName::ArcWall, &[0.5]), Err(ActionError::WrongLength { .. })));
+        assert!(matches!(
+            b.validate(ClassName::ArcWall, &[f64::NAN, 0.5, 0.0]),
+            Err(CoreError::ActionNotFinite { .. })
+        ));
+        assert!(matches!(b.validate(ClassName::ArcWall, &[0.5]), Err(CoreError::ActionLength { .. })));
     }
 }

@@ -1,7 +1,7 @@
 //! The shared vocabulary's one error type. Each variant's message names the field or value and
 //! what is allowed, because these messages reach users through every service.
 
-use crate::class::ActionError;
+use crate::class::ClassName;
 
 #[derive(Debug, thiserror::Error, PartialEq)]
 pub enum CoreError {
@@ -9,8 +9,12 @@ pub enum CoreError {
     UnknownClass(String),
     #[error("kind = {0:?}; expected \"reward\" or \"transition\"")]
     UnknownKind(String),
-    #[error(transparent)]
-    Action(#[from] ActionError),
+    #[error("action has {got} values; {class} expects {expected} ({names})")]
+    ActionLength { class: ClassName, got: usize, expected: usize, names: String },
+    #[error("action[{index}] ({name}) = {value} is not finite")]
+    ActionNotFinite { index: usize, name: &'static str, value: f64 },
+    #[error("action[{index}] ({name}) = {value} is outside [{min}, {max}] {unit}")]
+    ActionOutOfRange { index: usize, name: &'static str, value: f64, min: f64, max: f64, unit: &'static str },
     #[error("{field} has {got} values; expected {expected}")]
     WrongLength { field: String, got: usize, expected: usize },
     #[error("{field}[{index}] = {value} is not finite")]

@@ -25,6 +25,11 @@ pub enum EnvError {
     SceneParse { path: String, source: Box<toml::de::Error> },
     #[error("scene {scene}: {field}: {reason}")]
     SceneInvalid { scene: String, field: String, reason: String },
+    /// The server could not start or serve (the message says which and why).
+    #[error("{0}")]
+    Process(String),
+    #[error("serving: {0}")]
+    Transport(#[from] tonic::transport::Error),
 }
 
 impl From<EnvError> for Status {
@@ -38,7 +43,9 @@ impl From<EnvError> for Status {
             | EnvError::NoSuchSceneFile(_)
             | EnvError::SceneParse { .. }
             | EnvError::SceneInvalid { .. }) => Status::invalid_argument(e.to_string()),
-            e @ EnvError::SceneIo { .. } => Status::internal(e.to_string()),
+            e @ (EnvError::SceneIo { .. } | EnvError::Process(_) | EnvError::Transport(_)) => {
+                Status::internal(e.to_string())
+            }
         }
     }
 }

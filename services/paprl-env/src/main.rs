@@ -4,5 +4,5 @@ use clap::Parser;
 
 #[tokio::main]
 async fn main() -> anyhow::Result<()> {
-    paprl_env::main_with(paprl_env::EnvArgs::parse()).await
+    Ok(paprl_env::main_with(paprl_env::EnvArgs::parse()).await?)
 }

@@ -6,13 +6,13 @@ use std::future::Future;
 use std::sync::Arc;
 use std::time::Duration;
 
-use anyhow::Context;
 use clap::Parser;
 use paprl_core::server::ServerFlags;
 use paprl_proto::v1::environment_server::EnvironmentServer;
 use tokio::net::TcpListener;
 use tokio_util::sync::CancellationToken;
 
+use crate::error::EnvError;
 use crate::scene::SceneSpec;
 use crate::service::EnvService;
 use crate::world::{World, WorldConfig};
@@ -82,7 +82,7 @@ pub async fn run(
     args: EnvArgs,
     scene: SceneSpec,
     shutdown: impl Future<Output = ()> + Send + 'static,
-) -> anyhow::Result<()> {
+) -> Result<(), EnvError> {
     let world = World::new(scene, args.world_config());
     let token = CancellationToken::new();
     const SERVICE: &str = "paprl.v1.Environment";
@@ -142,11 +142,14 @@ async fn autorun_loop(world: Arc<World>, token: CancellationToken, interval_ms: 
 }
 
 /// The whole `paprl-env` process: tracing, scene, bind, serve until SIGTERM / ctrl-c.
-pub async fn main_with(args: EnvArgs) -> anyhow::Result<()> {
+pub async fn main_with(args: EnvArgs) -> Result<(), EnvError> {
     paprl_core::server::init_tracing();
-    let scene = SceneSpec::load(&args.scene).context("--scene")?;
-    let (listener, local) =
-        args.server.bind().await.with_context(|| format!("listening on {}", args.server.listen()))?;
+    let scene = SceneSpec::load(&args.scene).map_err(|e| EnvError::Process(format!("--scene: {e}")))?;
+    let (listener, local) = args
+        .server
+        .bind()
+        .await
+        .map_err(|e| EnvError::Process(format!("listening on {}: {e}", args.server.listen())))?;
     tracing::info!(listen = %local, scene = %scene.name, seed = args.server.seed, autorun = args.autorun, config = ?args, "paprl-env serving");
     run(listener, args, scene, paprl_core::server::shutdown_signal()).await
 }

@@ -22,6 +22,8 @@ pub enum RegistryError {
     Corrupt(String, String),
     #[error("{0}")]
     Internal(String),
+    #[error("serving: {0}")]
+    Transport(#[from] tonic::transport::Error),
 }
 
 impl From<RegistryError> for Status {
@@ -35,7 +37,9 @@ impl From<RegistryError> for Status {
                 Status::not_found(format!("the store has no object {path}"))
             }
             e @ (RegistryError::Open(..) | RegistryError::Backend(_)) => Status::unavailable(e.to_string()),
-            e @ (RegistryError::Corrupt(..) | RegistryError::Internal(_)) => Status::internal(e.to_string()),
+            e @ (RegistryError::Corrupt(..) | RegistryError::Internal(_) | RegistryError::Transport(_)) => {
+                Status::internal(e.to_string())
+            }
         }
     }
 }

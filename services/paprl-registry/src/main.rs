@@ -4,5 +4,5 @@ use clap::Parser;
 
 #[tokio::main]
 async fn main() -> anyhow::Result<()> {
-    paprl_registry::main_with(paprl_registry::RegistryArgs::parse()).await
+    Ok(paprl_registry::main_with(paprl_registry::RegistryArgs::parse()).await?)
 }

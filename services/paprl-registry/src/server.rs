@@ -2,12 +2,12 @@
 
 use std::future::Future;
 
-use anyhow::Context;
 use clap::Parser;
 use paprl_core::server::ServerFlags;
 use paprl_proto::v1::class_registry_server::ClassRegistryServer;
 use tokio::net::TcpListener;
 
+use crate::error::RegistryError;
 use crate::service::RegistryService;
 use crate::store::ModelStore;
 
@@ -39,7 +39,7 @@ pub async fn run(
     listener: TcpListener,
     args: RegistryArgs,
     shutdown: impl Future<Output = ()> + Send + 'static,
-) -> anyhow::Result<()> {
+) -> Result<(), RegistryError> {
     let store = ModelStore::open(&args.store)?;
     let token = args.token.as_ref().map(|t| t.expose().to_string());
     let svc = RegistryService::open(store, token, args.max_upload_bytes).await?;
@@ -52,10 +52,13 @@ pub async fn run(
     Ok(())
 }
 
-pub async fn main_with(args: RegistryArgs) -> anyhow::Result<()> {
+pub async fn main_with(args: RegistryArgs) -> Result<(), RegistryError> {
     paprl_core::server::init_tracing();
-    let (listener, local) =
-        args.server.bind().await.with_context(|| format!("listening on {}", args.server.listen()))?;
+    let (listener, local) = args
+        .server
+        .bind()
+        .await
+        .map_err(|e| RegistryError::Open(args.server.listen().to_string(), format!("cannot listen: {e}")))?;
     tracing::info!(listen = %local, store = %args.store, token = args.token.is_some(), "paprl-registry serving");
     run(listener, args, paprl_core::server::shutdown_signal()).await
 }

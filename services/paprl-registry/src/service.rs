@@ -38,7 +38,11 @@ fn check_class_kind(class: &str, kind: &str) -> Result<(), RegistryError> {
 }
 
 impl RegistryService {
-    pub async fn open(store: ModelStore, token: Option<String>, max_upload_bytes: usize) -> anyhow::Result<Self> {
+    pub async fn open(
+        store: ModelStore,
+        token: Option<String>,
+        max_upload_bytes: usize,
+    ) -> Result<Self, RegistryError> {
         let index = store.load_index().await?;
         let versions: usize = index.values().map(Vec::len).sum();
         tracing::info!(store = store.describe(), lines = index.len(), versions, "registry index loaded");

@@ -71,7 +71,7 @@ impl ModelStore {
                 continue; // staging files of an interrupted local put
             }
             let bytes = self.store.get(&meta.location).await?.bytes().await?;
-            let info = info_of(&bytes).map_err(|e| RegistryError::Corrupt(meta.location.to_string(), e))?;
+            let info = info_of(&bytes).map_err(|e| RegistryError::Corrupt(meta.location.to_string(), e.to_string()))?;
             index.entry((info.class_name.clone(), info.kind.clone())).or_default().push(info);
         }
         for v in index.values_mut() {
@@ -94,11 +94,12 @@ impl ModelStore {
 }
 
 /// The `ModelInfo` a stored file carries in its metadata.
-pub fn info_of(bytes: &[u8]) -> Result<ModelInfo, String> {
-    let (_, header) = safetensors::SafeTensors::read_metadata(bytes).map_err(|e| e.to_string())?;
+pub fn info_of(bytes: &[u8]) -> Result<ModelInfo, RegistryError> {
+    let corrupt = |e: String| RegistryError::Internal(e);
+    let (_, header) = safetensors::SafeTensors::read_metadata(bytes).map_err(|e| corrupt(e.to_string()))?;
     let meta = header.metadata().clone().unwrap_or_default();
-    let json = meta.get(INFO_KEY).ok_or("no model info in its metadata")?;
-    let v: StoredInfo = serde_json::from_str(json).map_err(|e| e.to_string())?;
+    let json = meta.get(INFO_KEY).ok_or_else(|| corrupt("no model info in its metadata".into()))?;
+    let v: StoredInfo = serde_json::from_str(json).map_err(|e| corrupt(e.to_string()))?;
     Ok(v.into())
 }
 

@@ -82,9 +82,9 @@ pub fn main_entry() -> ExitCode {
     };
     let r = rt.block_on(async move {
         match cli.cmd {
-            Cmd::Serve { what: ServeCmd::Env(a) } => paprl_env::main_with(a).await,
-            Cmd::Serve { what: ServeCmd::Agent(a) } => paprl_agent::main_with(*a).await,
-            Cmd::Serve { what: ServeCmd::Registry(a) } => paprl_registry::main_with(a).await,
+            Cmd::Serve { what: ServeCmd::Env(a) } => Ok(paprl_env::main_with(a).await?),
+            Cmd::Serve { what: ServeCmd::Agent(a) } => Ok(paprl_agent::main_with(*a).await?),
+            Cmd::Serve { what: ServeCmd::Registry(a) } => Ok(paprl_registry::main_with(a).await?),
             Cmd::Demo(a) => demo::run(a).await,
             Cmd::Oracle(a) => commands::oracle(a).await,
             Cmd::Learn(a) => learn::run(a).await,
