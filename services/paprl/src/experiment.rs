@@ -36,7 +36,7 @@ pub struct ExperimentArgs {
     /// Candidate actions per decision (default: the preset's, 10,000).
     #[arg(long)]
     pub candidates: Option<usize>,
-    /// Output folder (default: runs/<preset>/).
+    /// Output folder (default: runs/<preset>/; with several presets, DIR/<preset>/).
     #[arg(long)]
     pub out: Option<PathBuf>,
     /// Runs in parallel (default: the cores).
@@ -136,8 +136,13 @@ pub fn table(r: &PresetReport) -> String {
 
 pub async fn run(a: ExperimentArgs) -> anyhow::Result<()> {
     let list = presets(&a)?;
+    let several = list.len() > 1;
     for preset in list {
-        let out = a.out.clone().unwrap_or_else(|| PathBuf::from("runs").join(&preset.name));
+        let out = match &a.out {
+            Some(d) if several => d.join(&preset.name),
+            Some(d) => d.clone(),
+            None => PathBuf::from("runs").join(&preset.name),
+        };
         let distributed = if a.distributed { Some(std::env::current_exe()?) } else { None };
         let opts = Options {
             out: out.clone(),
