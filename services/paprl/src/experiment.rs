@@ -134,9 +134,72 @@ pub fn table(r: &PresetReport) -> String {
     s
 }
 
+/// The Markdown tables of several presets' reports (the core of `docs/results.md`): one table
+/// per preset, with its plot.
+pub fn markdown(reports: &[(PresetReport, PathBuf)], root: &std::path::Path) -> String {
+    use std::fmt::Write as _;
+    let mut s = String::new();
+    for (r, out) in reports {
+        let p = &r.preset;
+        let rel = out.strip_prefix(root).unwrap_or(out).display().to_string();
+        let _ = writeln!(
+            s,
+            "### `{}` — {}
+",
+            p.name, p.description
+        );
+        let _ = writeln!(
+            s,
+            "![{}]({rel}/{}.png)
+",
+            p.name, p.name
+        );
+        let n = r.references.len().max(1) as f64;
+        let o = r.references.values().map(|x| x.oracle_mean).sum::<f64>() / n;
+        let rnd = r.references.values().map(|x| x.random_mean).sum::<f64>() / n;
+        let _ = writeln!(
+            s,
+            "{} episodes × {} seeds, final window {} episodes, {} candidates; oracle {o:.3}, random actions {rnd:.3} on the same episodes; commit `{}`.\n",
+            p.episodes, p.seeds, p.last, p.learn.candidates, r.commit
+        );
+        let _ = writeln!(
+            s,
+            "| method | mean reward [95 % CI] | IQM [95 % CI] | normalised [95 % CI] | episodes to 80 % of the oracle (seeds reaching it) |"
+        );
+        let _ = writeln!(s, "| --- | --- | --- | --- | --- |");
+        for m in &r.methods {
+            let norm = m.normalised.as_ref().map_or("—".into(), ci);
+            let t = m.episodes_to_80pct_oracle.as_ref().map_or("—".into(), |e| {
+                format!("{:.0} [{:.0}, {:.0}] ({}/{})", e.value, e.lo, e.hi, m.seeds_reaching_80pct, m.seeds.len())
+            });
+            let _ = writeln!(s, "| {} | {} | {} | {norm} | {t} |", m.method, ci(&m.final_mean), ci(&m.final_iqm));
+        }
+        if !r.orderings.is_empty() {
+            let list: Vec<String> = r
+                .orderings
+                .iter()
+                .map(|o| format!("P({} > {}) = {}", o.better, o.worse, ci(&o.probability_of_improvement)))
+                .collect();
+            let _ = writeln!(s, "\nProbability of improvement: {}.", list.join("; "));
+        }
+        let _ = writeln!(
+            s,
+            "\nTime: runs {:.0} s ({:.0} episodes/s on {} jobs), references {:.0} s, pre-training {:.0} s.\n",
+            r.run_seconds,
+            r.episodes_per_second(),
+            r.jobs,
+            r.reference_seconds,
+            r.pretrain_seconds
+        );
+    }
+    s
+}
+
 pub async fn run(a: ExperimentArgs) -> anyhow::Result<()> {
     let list = presets(&a)?;
     let several = list.len() > 1;
+    let root = a.out.clone().unwrap_or_else(|| PathBuf::from("runs"));
+    let mut reports = Vec::new();
     for preset in list {
         let out = match &a.out {
             Some(d) if several => d.join(&preset.name),
@@ -161,6 +224,13 @@ pub async fn run(a: ExperimentArgs) -> anyhow::Result<()> {
         bar.finish_and_clear();
         print!("{}", table(&report));
         println!("wrote {}/ (CSV per run, summary.json, {}.png, {}.svg)", out.display(), preset.name, preset.name);
+        reports.push((report, out));
+    }
+    if several {
+        let path = root.join("results.md");
+        std::fs::write(&path, markdown(&reports, &root))
+            .map_err(|e| anyhow::anyhow!("writing {}: {e}", path.display()))?;
+        println!("wrote {} (a table and the plot of every preset)", path.display());
     }
     Ok(())
 }
