@@ -289,12 +289,7 @@ async fn serve_membership(
 
 /// The whole `paprl-agent` process.
 pub async fn main_with(args: AgentArgs) -> Result<(), AgentError> {
-    paprl_core::server::init_tracing();
-    let (listener, local) = args
-        .server
-        .bind()
-        .await
-        .map_err(|e| AgentError::Process(format!("listening on {}: {e}", args.server.listen())))?;
+    let (listener, local) = args.server.start().await?;
     tracing::info!(listen = %local, config = ?args, "paprl-agent serving");
     run(listener, args, paprl_core::server::shutdown_signal()).await
 }

@@ -37,9 +37,17 @@ impl ServerFlags {
         self.listen.as_deref().unwrap_or("127.0.0.1:0")
     }
 
-    /// Binds the listen address and writes the port file.
+    /// Binds the listen address and writes the port file; the error names the address.
     pub async fn bind(&self) -> std::io::Result<(TcpListener, SocketAddr)> {
-        bind(self.listen(), self.port_file.as_deref()).await
+        bind(self.listen(), self.port_file.as_deref())
+            .await
+            .map_err(|e| std::io::Error::new(e.kind(), format!("listening on {}: {e}", self.listen())))
+    }
+
+    /// What every server process does first: tracing, then [`bind`](Self::bind).
+    pub async fn start(&self) -> std::io::Result<(TcpListener, SocketAddr)> {
+        init_tracing();
+        self.bind().await
     }
 }
 

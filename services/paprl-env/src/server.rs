@@ -144,12 +144,9 @@ async fn autorun_loop(world: Arc<World>, token: CancellationToken, interval_ms: 
 /// The whole `paprl-env` process: tracing, scene, bind, serve until SIGTERM / ctrl-c.
 pub async fn main_with(args: EnvArgs) -> Result<(), EnvError> {
     paprl_core::server::init_tracing();
+    // The scene first: a bad --scene fails before any port is taken or port file written.
     let scene = SceneSpec::load(&args.scene).map_err(|e| EnvError::Process(format!("--scene: {e}")))?;
-    let (listener, local) = args
-        .server
-        .bind()
-        .await
-        .map_err(|e| EnvError::Process(format!("listening on {}: {e}", args.server.listen())))?;
+    let (listener, local) = args.server.bind().await.map_err(|e| EnvError::Process(e.to_string()))?;
     tracing::info!(listen = %local, scene = %scene.name, seed = args.server.seed, autorun = args.autorun, config = ?args, "paprl-env serving");
     run(listener, args, scene, paprl_core::server::shutdown_signal()).await
 }

@@ -2,7 +2,7 @@
 //! there is NOT_FOUND (also when the store says so), an unreachable or failing store is
 //! UNAVAILABLE, a refused upload INVALID_ARGUMENT or RESOURCE_EXHAUSTED.
 
-use tonic::Status;
+use tonic::{Code, Status};
 
 #[derive(Debug, thiserror::Error)]
 pub enum RegistryError {
@@ -26,21 +26,23 @@ pub enum RegistryError {
     Transport(#[from] tonic::transport::Error),
 }
 
+impl RegistryError {
+    /// The gRPC code of this error.
+    pub fn code(&self) -> Code {
+        match self {
+            RegistryError::InvalidArgument(_) => Code::InvalidArgument,
+            RegistryError::NotFound(_) | RegistryError::Backend(object_store::Error::NotFound { .. }) => Code::NotFound,
+            RegistryError::Unauthenticated(_) => Code::Unauthenticated,
+            RegistryError::ResourceExhausted(_) => Code::ResourceExhausted,
+            RegistryError::Open(..) | RegistryError::Backend(_) => Code::Unavailable,
+            RegistryError::Corrupt(..) | RegistryError::Internal(_) | RegistryError::Transport(_) => Code::Internal,
+        }
+    }
+}
+
 impl From<RegistryError> for Status {
     fn from(e: RegistryError) -> Status {
-        match e {
-            RegistryError::InvalidArgument(m) => Status::invalid_argument(m),
-            RegistryError::NotFound(m) => Status::not_found(m),
-            RegistryError::Unauthenticated(m) => Status::unauthenticated(m),
-            RegistryError::ResourceExhausted(m) => Status::resource_exhausted(m),
-            RegistryError::Backend(object_store::Error::NotFound { path, .. }) => {
-                Status::not_found(format!("the store has no object {path}"))
-            }
-            e @ (RegistryError::Open(..) | RegistryError::Backend(_)) => Status::unavailable(e.to_string()),
-            e @ (RegistryError::Corrupt(..) | RegistryError::Internal(_) | RegistryError::Transport(_)) => {
-                Status::internal(e.to_string())
-            }
-        }
+        Status::new(e.code(), e.to_string())
     }
 }
 

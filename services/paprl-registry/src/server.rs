@@ -53,12 +53,7 @@ pub async fn run(
 }
 
 pub async fn main_with(args: RegistryArgs) -> Result<(), RegistryError> {
-    paprl_core::server::init_tracing();
-    let (listener, local) = args
-        .server
-        .bind()
-        .await
-        .map_err(|e| RegistryError::Open(args.server.listen().to_string(), format!("cannot listen: {e}")))?;
+    let (listener, local) = args.server.start().await.map_err(|e| RegistryError::Internal(e.to_string()))?;
     tracing::info!(listen = %local, store = %args.store, token = args.token.is_some(), "paprl-registry serving");
     run(listener, args, paprl_core::server::shutdown_signal()).await
 }
