@@ -1,5 +1,7 @@
-//! `paprl bench physics`: headless episodes and physics steps per second on one core, per
-//! built-in scene, with uniform-random actions. A benchmark, not a test.
+//! Benchmarks, not tests: `paprl bench physics` (headless episodes and physics steps per second
+//! on one core, per built-in scene, uniform-random actions), `paprl bench agent` (Decide latency
+//! in-process and over gRPC, training updates/s), `paprl bench experiment` (one experiment run's
+//! episodes/s in one process and over processes, and their ratio).
 
 use std::time::Instant;
 
@@ -18,6 +20,23 @@ pub enum BenchCmd {
     Physics(PhysicsBench),
     /// Decide latency (in-process and over loopback gRPC) and training updates/s of a PaP agent.
     Agent(AgentBench),
+    /// Episodes/s of one experiment run in one process and over processes (the two transports).
+    Experiment(ExperimentBench),
+}
+
+#[derive(Args, Debug)]
+pub struct ExperimentBench {
+    /// The preset whose scene, schedule and configuration are run.
+    #[arg(long, default_value = "fig3-two-rotating")]
+    pub preset: String,
+    /// Method of every object.
+    #[arg(long, default_value = "pap-online")]
+    pub method: paprl_lab::preset::ExpMethod,
+    /// Episodes per transport (the preset's schedule is cut to them).
+    #[arg(long, default_value_t = 1000)]
+    pub episodes: u64,
+    #[arg(long, default_value_t = 0)]
+    pub seed: u64,
 }
 
 #[derive(Args, Debug)]
@@ -50,7 +69,42 @@ pub async fn run(cmd: BenchCmd) -> anyhow::Result<()> {
     match cmd {
         BenchCmd::Physics(b) => tokio::task::spawn_blocking(move || physics(b)).await?,
         BenchCmd::Agent(b) => agent(b).await,
+        BenchCmd::Experiment(b) => experiment(b).await,
     }
+}
+
+async fn experiment(b: ExperimentBench) -> anyhow::Result<()> {
+    use paprl_lab::experiment::{RunInputs, run_in_process};
+    let mut preset = paprl_lab::preset::Preset::builtin(&b.preset)?;
+    preset.episodes = b.episodes;
+    preset.schedule.retain(|c| c.after < b.episodes);
+    let scene = SceneSpec::load(&preset.scene)?;
+    let pretrained = std::collections::BTreeMap::new();
+    let inputs = RunInputs { preset: &preset, scene: &scene, method: b.method, seed: b.seed, pretrained: &pretrained };
+    let t0 = Instant::now();
+    let local = run_in_process(&inputs, |_| {}).await?;
+    let local_s = t0.elapsed().as_secs_f64();
+    let dir = tempfile::tempdir()?;
+    let exe = std::env::current_exe()?;
+    let t1 = Instant::now();
+    let remote = paprl_lab::distributed::run_distributed(&inputs, &exe, dir.path(), |_| {}).await?;
+    let remote_s = t1.elapsed().as_secs_f64();
+    let same = local == remote;
+    let cores = std::thread::available_parallelism().map_or(1, |n| n.get());
+    let (l, r) = (local.len() as f64 / local_s, remote.len() as f64 / remote_s);
+    println!(
+        "{} ({} objects at most), {}, {} episodes, seed {}, {cores} cores",
+        preset.name,
+        scene.slots.len(),
+        b.method,
+        b.episodes,
+        b.seed
+    );
+    println!("{:<14} {:>10} {:>12}", "transport", "seconds", "episodes/s");
+    println!("{:<14} {:>10.1} {:>12.0}", "in-process", local_s, l);
+    println!("{:<14} {:>10.1} {:>12.0}", "distributed", remote_s, r);
+    println!("distributed / in-process: {:.2}  (results identical: {same})", r / l);
+    Ok(())
 }
 
 fn physics(b: PhysicsBench) -> anyhow::Result<()> {
