@@ -255,20 +255,33 @@ fn slot(class: ClassName, x: f64, y: f64, size: f64) -> SlotSpec {
     SlotSpec { class, x, y, size, default: None }
 }
 
-fn scene(name: &str, spawn_x: [f64; 2], basket_x: [f64; 2], slots: Vec<SlotSpec>) -> SceneSpec {
-    SceneSpec {
-        name: name.into(),
-        width: WORLD_SIZE_M,
-        height: WORLD_SIZE_M,
-        gravity: GRAVITY_M_S2,
-        ball_radius: BALL_RADIUS_M,
-        wall_thickness: WALL_THICKNESS_M,
-        arc_segments: ARC_SEGMENTS,
-        basket: Basket { x0: basket_x[0], x1: basket_x[1], y0: 0.0, y1: BASKET_HEIGHT_M },
-        spawn: Spawn { x: spawn_x, y: spawn_y(), vx: spawn_v(), vy: spawn_v(), omega: spawn_omega() },
-        statics: Vec::new(),
-        slots,
+impl SceneSpec {
+    /// A scene in the standard world (size, gravity, ball, walls, arcs as the defaults above),
+    /// with no fixed segments.
+    pub fn standard(name: &str, basket: Basket, spawn: Spawn, slots: Vec<SlotSpec>) -> SceneSpec {
+        SceneSpec {
+            name: name.into(),
+            width: WORLD_SIZE_M,
+            height: WORLD_SIZE_M,
+            gravity: GRAVITY_M_S2,
+            ball_radius: BALL_RADIUS_M,
+            wall_thickness: WALL_THICKNESS_M,
+            arc_segments: ARC_SEGMENTS,
+            basket,
+            spawn,
+            statics: Vec::new(),
+            slots,
+        }
     }
+}
+
+fn scene(name: &str, spawn_x: [f64; 2], basket_x: [f64; 2], slots: Vec<SlotSpec>) -> SceneSpec {
+    SceneSpec::standard(
+        name,
+        Basket { x0: basket_x[0], x1: basket_x[1], y0: 0.0, y1: BASKET_HEIGHT_M },
+        Spawn { x: spawn_x, y: spawn_y(), vx: spawn_v(), vy: spawn_v(), omega: spawn_omega() },
+        slots,
+    )
 }
 
 /// The built-in scenes (the layout measured solvable in a pymunk prototype, checked in rapier by `paprl oracle`).

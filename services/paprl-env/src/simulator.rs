@@ -9,9 +9,7 @@ use rapier2d::prelude::PhysicsPipeline;
 
 use crate::ball::BallDraw;
 use crate::episode::run_episode;
-use crate::scene::{
-    ARC_SEGMENTS, BALL_RADIUS_M, Basket, GRAVITY_M_S2, SceneSpec, SlotSpec, Spawn, WALL_THICKNESS_M, WORLD_SIZE_M,
-};
+use crate::scene::{Basket, SceneSpec, SlotSpec, Spawn};
 use crate::template::Template;
 
 /// Where the object stands in the simulator's empty world, metres.
@@ -29,25 +27,18 @@ pub fn default_size(class: ClassName) -> f64 {
 /// nobody aims for (the simulator has no reward).
 pub fn solo_scene(class: ClassName, size: f64) -> SceneSpec {
     let (cx, cy) = CENTRE_M;
-    SceneSpec {
-        name: format!("pretrain-{class}"),
-        basket: Basket { x0: 0.0, x1: 0.5, y0: 0.0, y1: 0.5 },
-        spawn: Spawn {
+    SceneSpec::standard(
+        &format!("pretrain-{class}"),
+        Basket { x0: 0.0, x1: 0.5, y0: 0.0, y1: 0.5 },
+        Spawn {
             x: [cx - size, cx + size],
             y: [cy + 2.5, cy + 6.0],
             vx: [-3.0, 3.0],
             vy: [-3.0, 1.0],
             omega: [-3.0, 3.0],
         },
-        slots: vec![SlotSpec { class, x: cx, y: cy, size, default: None }],
-        statics: Vec::new(),
-        width: WORLD_SIZE_M,
-        height: WORLD_SIZE_M,
-        gravity: GRAVITY_M_S2,
-        ball_radius: BALL_RADIUS_M,
-        wall_thickness: WALL_THICKNESS_M,
-        arc_segments: ARC_SEGMENTS,
-    }
+        vec![SlotSpec { class, x: cx, y: cy, size, default: None }],
+    )
 }
 
 /// Interactions collected by [`simulate`]: rows of `x = pre-state ⊕ action` (12) and

@@ -74,7 +74,7 @@ async fn every_preset_runs_end_to_end_on_a_tiny_budget() {
         p.learn.candidates = 200;
         p.schedule = p.schedule.iter().map(|c| Change { after: c.after / 125, ..c.clone() }).collect();
         let out = root.path().join(name);
-        let opts = Options {
+        let options = || Options {
             out: out.clone(),
             cache: root.path().join("cache"),
             jobs: 2,
@@ -82,6 +82,7 @@ async fn every_preset_runs_end_to_end_on_a_tiny_budget() {
             distributed: None,
             pretrain_episodes: 1500,
         };
+        let opts = options();
         let p2 = p.clone();
         let report = tokio::task::spawn_blocking(move || run_preset(&p2, &opts, &|_, _| {})).await.unwrap().unwrap();
         assert_eq!(report.methods.len(), p.methods.len(), "{name}");
@@ -100,14 +101,7 @@ async fn every_preset_runs_end_to_end_on_a_tiny_budget() {
         let paths = svg.matches("<polyline").count() + svg.matches("<polygon").count() + svg.matches("<path").count();
         assert!(paths >= 2 * p.methods.len(), "{name}: {paths} paths in the SVG");
         // A second invocation skips the finished runs and summarises them again.
-        let opts = Options {
-            out: out.clone(),
-            cache: root.path().join("cache"),
-            jobs: 2,
-            force: false,
-            distributed: None,
-            pretrain_episodes: 1500,
-        };
+        let opts = options();
         let again = tokio::task::spawn_blocking(move || run_preset(&p, &opts, &|_, _| {})).await.unwrap().unwrap();
         assert_eq!(again.episodes_run, 0, "{name}: finished runs were run again");
         assert_eq!(again.methods[0].final_mean_per_seed, report.methods[0].final_mean_per_seed);
