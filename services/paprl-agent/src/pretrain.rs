@@ -3,7 +3,6 @@
 //! out, scored as mean squared error in output-standard-deviation units (1.0 = predicting the
 //! mean).
 
-use paprl_core::features::POST_STATE_DIM;
 use paprl_core::{ModelKind, seed};
 use rand::Rng;
 
@@ -22,21 +21,32 @@ pub struct TrainReport {
     pub held_out_interactions: usize,
     pub train_mse: f64,
     pub held_out_mse: f64,
+    /// The held-out error of each output, same units.
+    pub held_out_per_output: Vec<f64>,
 }
 
-/// Mean squared error of `m` on raw rows `x` → `y`, in `m`'s output-std units.
-pub fn normalised_mse(m: &Mlp, x: &[f32], y: &[f32]) -> f64 {
+/// Mean squared error of `m` on raw rows `x` → `y`, per output, in `m`'s output-std units
+/// (1.0 = as far off as predicting the training mean).
+pub fn per_output_mse(m: &Mlp, x: &[f32], y: &[f32]) -> Vec<f64> {
+    let dout = m.arch.output;
     let mut rows = x.to_vec();
     let mut out = Vec::new();
     m.predict(&mut rows, &mut out, &mut Scratch::default());
-    let mut sum = 0.0;
-    for (p, t) in out.chunks_exact(POST_STATE_DIM).zip(y.chunks_exact(POST_STATE_DIM)) {
-        for j in 0..POST_STATE_DIM {
+    let mut sum = vec![0.0; dout];
+    for (p, t) in out.chunks_exact(dout).zip(y.chunks_exact(dout)) {
+        for j in 0..dout {
             let d = f64::from((p[j] - t[j]) / m.output_norm.std[j]);
-            sum += d * d;
+            sum[j] += d * d;
         }
     }
-    sum / (out.len().max(1)) as f64
+    let n = (out.len() / dout.max(1)).max(1) as f64;
+    sum.into_iter().map(|s| s / n).collect()
+}
+
+/// [`per_output_mse`] averaged over the outputs.
+pub fn normalised_mse(m: &Mlp, x: &[f32], y: &[f32]) -> f64 {
+    let per = per_output_mse(m, x, y);
+    per.iter().sum::<f64>() / per.len().max(1) as f64
 }
 
 /// Trains a transition model of width `hidden` for `epochs` passes over `x` (`[n, 12]`, pre-state
@@ -47,10 +57,24 @@ pub fn train_transition(
     hidden: usize,
     epochs: usize,
     seed_value: u64,
-    mut on_epoch: impl FnMut(),
+    on_epoch: impl FnMut(),
 ) -> Result<(Mlp, TrainReport), AgentError> {
     let kind = ModelKind::Transition;
-    let (din, dout) = (kind.input_dim(), kind.output_dim());
+    let arch = Arch { input: kind.input_dim(), hidden, output: kind.output_dim() };
+    train_offline(x, y, arch, epochs, seed_value, on_epoch)
+}
+
+/// Fits an MLP of `arch` to raw rows `x` → `y` offline: the first 90 % train (normalisers fitted
+/// on them), the last 10 % are held out; minibatches of [`BATCH`], Adam at [`LR`].
+pub fn train_offline(
+    x: &[f32],
+    y: &[f32],
+    arch: Arch,
+    epochs: usize,
+    seed_value: u64,
+    mut on_epoch: impl FnMut(),
+) -> Result<(Mlp, TrainReport), AgentError> {
+    let (din, dout) = (arch.input, arch.output);
     let n = y.len() / dout;
     if n < 10 || x.len() != n * din {
         return Err(AgentError::Config(format!(
@@ -61,7 +85,7 @@ pub fn train_transition(
     let (x_train, x_test) = x.split_at(n_train * din);
     let (y_train, y_test) = y.split_at(n_train * dout);
     let mut rng = seed::rng(seed_value, seed::stream::PRETRAIN_TRAIN, 0);
-    let mut model = Mlp::new(Arch { input: din, hidden, output: dout }, LR, &mut rng)?;
+    let mut model = Mlp::new(arch, LR, &mut rng)?;
     model.input_norm = Normalizer::fit(x_train, din);
     model.output_norm = Normalizer::fit(y_train, dout);
     for _ in 0..epochs {
@@ -78,6 +102,7 @@ pub fn train_transition(
         held_out_interactions: n - n_train,
         train_mse: normalised_mse(&model, x_train, y_train),
         held_out_mse: normalised_mse(&model, x_test, y_test),
+        held_out_per_output: per_output_mse(&model, x_test, y_test),
     };
     Ok((model, report))
 }

@@ -34,6 +34,9 @@ pub mod stream {
     pub const PRETRAIN_ACTION: u64 = 5;
     /// Benchmarks' random actions and synthetic states.
     pub const BENCH: u64 = 6;
+    /// Probes of a scene (`paprl probe`): perturbations of the oracle's actions and of the
+    /// ball's start, and the random actions behind the probe's data sets, `index` = the episode.
+    pub const PROBE: u64 = 7;
     /// A learner's ε-greedy coin and random action of episode `index`.
     pub const EXPLORE: u64 = 20;
     /// A learner's candidate actions of episode `index`.
@@ -80,6 +83,7 @@ mod tests {
             ORACLE,
             PRETRAIN_ACTION,
             BENCH,
+            PROBE,
             EXPLORE,
             CANDIDATES,
             MINIBATCH,

@@ -212,8 +212,21 @@ pub struct Reference {
     pub oracle_basket: f64,
     pub random_mean: f64,
     pub random_basket: f64,
+    /// The oracle's actions replayed under ±[`ROBUST_NOISE`] uniform action noise
+    /// ([`ROBUST_TRIALS`] replays per episode): what a policy can keep when it cannot place an
+    /// action more finely than that.
+    pub robust_oracle_mean: f64,
+    /// The oracle's actions replayed with the ball's start moved by ±[`START_SHIFT`] (m, m/s).
+    pub start_shifted_mean: f64,
     pub seconds: f64,
 }
+
+/// Action noise of the robust oracle, as a fraction of each attribute's range.
+pub const ROBUST_NOISE: f64 = 0.02;
+/// Shift of the ball's start for the start-sensitivity figure, metres and metres per second.
+pub const START_SHIFT: f64 = 1e-3;
+/// Noisy replays per episode behind the robust oracle.
+pub const ROBUST_TRIALS: usize = 4;
 
 /// The slots filled after the last scheduled change (the final window's membership).
 pub fn final_slots(preset: &Preset, slots: usize) -> Vec<usize> {
@@ -226,8 +239,8 @@ pub fn final_slots(preset: &Preset, slots: usize) -> Vec<usize> {
     filled
 }
 
-/// The reference of one world seed, from `cache_dir` when computed before (keyed by scene,
-/// seed, episodes, budget and membership), else computed on `threads` threads and cached.
+/// The reference of one world seed on the preset's final window, from `cache_dir` when
+/// computed before, else computed on `threads` threads and cached.
 pub fn reference(
     preset: &Preset,
     scene: &SceneSpec,
@@ -237,10 +250,24 @@ pub fn reference(
 ) -> Result<Reference, LabError> {
     let slots = final_slots(preset, scene.slots.len());
     let (first, end) = (preset.episodes.saturating_sub(preset.last), preset.episodes);
+    window_reference(scene, &slots, seed, first..end, preset.oracle_budget, cache_dir, threads)
+}
+
+/// The oracle and random references of `slots` on episodes `range` of `seed`, cached in
+/// `cache_dir` keyed by scene, seed, episodes, budget and membership.
+pub fn window_reference(
+    scene: &SceneSpec,
+    slots: &[usize],
+    seed: u64,
+    range: std::ops::Range<u64>,
+    budget: usize,
+    cache_dir: &Path,
+    threads: usize,
+) -> Result<Reference, LabError> {
+    let (first, end) = (range.start, range.end);
     let key = format!(
-        "oracle-{}-seed{seed}-{first}-{end}-b{}-s{}.json",
+        "oracle-{}-seed{seed}-{first}-{end}-b{budget}-s{}.json",
         scene.name,
-        preset.oracle_budget,
         slots.iter().map(|s| s.to_string()).collect::<Vec<_>>().join("_")
     );
     let path = cache_dir.join(key);
@@ -250,25 +277,223 @@ pub fn reference(
         return Ok(r);
     }
     let t0 = std::time::Instant::now();
-    let template = Template::new(scene, &slots);
-    let r = paprl_env::oracle::evaluate_range(&template, seed, first..end, preset.oracle_budget, threads, &|| {});
+    let template = Template::new(scene, slots);
+    let r = paprl_env::oracle::evaluate_range(&template, seed, first..end, budget, threads, &|| {});
+    let robust = crate::probe::sensitivity(
+        &template,
+        seed,
+        first..end,
+        budget,
+        ROBUST_NOISE,
+        START_SHIFT,
+        ROBUST_TRIALS,
+        threads,
+    );
     let reference = Reference {
         scene: scene.name.clone(),
         seed,
         first,
         end,
-        budget: preset.oracle_budget,
-        slots,
+        budget,
+        slots: slots.to_vec(),
         oracle_mean: r.oracle_mean(),
         oracle_basket: r.oracle_rate(),
         random_mean: r.random_mean(),
         random_basket: r.random_rate(),
+        robust_oracle_mean: robust.robust_oracle_mean,
+        start_shifted_mean: robust.start_shifted_mean,
         seconds: t0.elapsed().as_secs_f64(),
     };
     std::fs::create_dir_all(cache_dir).map_err(LabError::io(format!("creating {}", cache_dir.display())))?;
     let json = serde_json::to_string_pretty(&reference).map_err(|e| LabError::Preset(e.to_string()))?;
     write_atomic(&path, &json)?;
     Ok(reference)
+}
+
+/// A stretch of a run with a fixed membership: between two scheduled changes.
+#[derive(Clone, Debug, PartialEq, Serialize)]
+pub struct Phase {
+    pub start: u64,
+    pub end: u64,
+    pub slots: Vec<usize>,
+}
+
+/// The phases of a preset (one when nothing joins or leaves).
+pub fn phases(preset: &Preset, slots: usize) -> Vec<Phase> {
+    let mut filled = preset.initial_slots(slots);
+    filled.sort_unstable();
+    let mut out = Vec::new();
+    let mut start = 0;
+    for c in &preset.schedule {
+        if c.after > start {
+            out.push(Phase { start, end: c.after, slots: filled.clone() });
+            start = c.after;
+        }
+        filled.retain(|s| !c.leave.contains(s));
+        filled.extend(&c.join);
+        filled.sort_unstable();
+    }
+    out.push(Phase { start, end: preset.episodes, slots: filled });
+    out
+}
+
+/// One method within one phase.
+#[derive(Clone, Debug, Serialize)]
+pub struct PhaseMethod {
+    pub method: ExpMethod,
+    pub mean_per_seed: Vec<f64>,
+    pub mean: Estimate,
+    pub normalised: Option<Estimate>,
+}
+
+/// Statistics over the last episodes of one phase, with the oracle and random references of
+/// that phase's membership on the same episodes.
+#[derive(Clone, Debug, Serialize)]
+pub struct PhaseSummary {
+    pub phase: Phase,
+    /// The episodes averaged: the last `min(preset.last, phase length / 2)` of the phase.
+    pub window: (u64, u64),
+    pub oracle_mean: Option<f64>,
+    pub random_mean: Option<f64>,
+    pub methods: Vec<PhaseMethod>,
+    pub orderings: Vec<Ordering>,
+}
+
+/// Per-phase statistics of a preset with a schedule; `curves` per method (per seed, in seed
+/// order) and the references computed per phase and seed (cached like the final window's).
+pub fn phase_summaries(
+    preset: &Preset,
+    scene: &SceneSpec,
+    curves: &[(ExpMethod, Vec<(u64, Vec<f64>)>)],
+    cache_dir: &Path,
+    threads: usize,
+) -> Result<Vec<PhaseSummary>, LabError> {
+    let mut out = Vec::new();
+    for phase in phases(preset, scene.slots.len()) {
+        let len = phase.end - phase.start;
+        let window = (phase.end - preset.last.min(len / 2).max(1), phase.end);
+        let mut refs = BTreeMap::new();
+        if preset.oracle_budget > 0 {
+            for s in preset.seed_list() {
+                let r = window_reference(
+                    scene,
+                    &phase.slots,
+                    s,
+                    window.0..window.1,
+                    preset.oracle_budget,
+                    cache_dir,
+                    threads,
+                )?;
+                refs.insert(s, r);
+            }
+        }
+        let mut methods = Vec::new();
+        for (m, per_seed) in curves {
+            let means: Vec<f64> = per_seed
+                .iter()
+                .map(|(_, c)| stats::mean(&c[(window.0 as usize).min(c.len())..(window.1 as usize).min(c.len())]))
+                .collect();
+            let norm: Vec<f64> = per_seed
+                .iter()
+                .zip(&means)
+                .filter_map(|((s, _), &v)| refs.get(s).map(|r| stats::normalised(v, r.random_mean, r.oracle_mean)))
+                .collect();
+            let rng = stats_seed(*m);
+            methods.push(PhaseMethod {
+                method: *m,
+                mean: stats::bootstrap(&means, stats::mean, rng),
+                normalised: (!norm.is_empty() && norm.len() == means.len())
+                    .then(|| stats::bootstrap(&norm, stats::mean, rng)),
+                mean_per_seed: means,
+            });
+        }
+        let mean_ref = |f: fn(&Reference) -> f64| {
+            (!refs.is_empty()).then(|| refs.values().map(f).sum::<f64>() / refs.len() as f64)
+        };
+        let as_summaries: Vec<MethodSummary> = methods
+            .iter()
+            .map(|p| MethodSummary {
+                method: p.method,
+                seeds: Vec::new(),
+                final_mean_per_seed: p.mean_per_seed.clone(),
+                final_mean: p.mean,
+                final_iqm: p.mean,
+                normalised: None,
+                normalised_robust: None,
+                episodes_to_80pct_oracle: None,
+                seeds_reaching_80pct: 0,
+            })
+            .collect();
+        out.push(PhaseSummary {
+            oracle_mean: mean_ref(|r| r.oracle_mean),
+            random_mean: mean_ref(|r| r.random_mean),
+            orderings: orderings(&as_summaries),
+            phase,
+            window,
+            methods,
+        });
+    }
+    Ok(out)
+}
+
+/// World seeds the best constant action is searched on: never the reported ones (`0..seeds`).
+pub const TUNING_SEEDS: [u64; 2] = [100, 101];
+/// Episodes per tuning seed the constant search scores each grid point on.
+pub const TUNING_EPISODES: u64 = 200;
+/// Grid points per friction / restitution axis of the constant search (the pose or spin gets
+/// `2 × grid + 1`): 144 action sets per object.
+pub const CONSTANT_GRID: usize = 4;
+
+/// The best constant action (found on [`TUNING_SEEDS`]) scored on each reported seed's final
+/// window: a policy that beats it has learned something of the ball's state.
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+pub struct ConstantReference {
+    pub constant: crate::probe::Constant,
+    /// Per reported seed: mean reward and basket rate over the final window.
+    pub per_seed: BTreeMap<u64, (f64, f64)>,
+    pub seconds: f64,
+}
+
+impl ConstantReference {
+    pub fn mean(&self) -> f64 {
+        self.per_seed.values().map(|v| v.0).sum::<f64>() / self.per_seed.len().max(1) as f64
+    }
+}
+
+/// The constant reference of a preset, from `cache_dir` when computed before (keyed by scene,
+/// final membership, tuning set-up, reported seeds and window).
+pub fn constant_reference(preset: &Preset, scene: &SceneSpec, opts: &Options) -> Result<ConstantReference, LabError> {
+    let (cache_dir, threads, grid, tuning_episodes) =
+        (&opts.cache, opts.jobs, opts.constant_grid, opts.tuning_episodes);
+    let slots = final_slots(preset, scene.slots.len());
+    let (first, end) = (preset.episodes.saturating_sub(preset.last), preset.episodes);
+    let key = format!(
+        "constant-{}-s{}-t{}x{tuning_episodes}-g{grid}-seeds{}_{}-{first}-{end}.json",
+        scene.name,
+        slots.iter().map(|s| s.to_string()).collect::<Vec<_>>().join("_"),
+        TUNING_SEEDS.iter().map(|s| s.to_string()).collect::<Vec<_>>().join("_"),
+        preset.first_seed,
+        preset.first_seed + preset.seeds,
+    );
+    let path = cache_dir.join(key);
+    if let Ok(text) = std::fs::read_to_string(&path)
+        && let Ok(r) = serde_json::from_str::<ConstantReference>(&text)
+    {
+        return Ok(r);
+    }
+    let t0 = std::time::Instant::now();
+    let template = Template::new(scene, &slots);
+    let constant = crate::probe::best_constant(&template, &TUNING_SEEDS, tuning_episodes, grid, threads, |_, _| {});
+    let per_seed = preset
+        .seed_list()
+        .into_iter()
+        .map(|s| (s, crate::probe::score_constant(&template, &constant.actions, &[s], first..end, threads)))
+        .collect();
+    let r = ConstantReference { constant, per_seed, seconds: t0.elapsed().as_secs_f64() };
+    std::fs::create_dir_all(cache_dir).map_err(LabError::io(format!("creating {}", cache_dir.display())))?;
+    let json = serde_json::to_string_pretty(&r).map_err(|e| LabError::Preset(e.to_string()))?;
+    write_atomic(&path, &json)?;
+    Ok(r)
 }
 
 /// One method's statistics over seeds.
@@ -281,6 +506,9 @@ pub struct MethodSummary {
     pub final_mean: Estimate,
     pub final_iqm: Estimate,
     pub normalised: Option<Estimate>,
+    /// `(method − random) / (robust oracle − random)`: the share of what a policy that cannot
+    /// place actions finer than ±2 % could get.
+    pub normalised_robust: Option<Estimate>,
     /// Episodes until the 100-episode moving average reaches 80 % of the oracle's mean reward;
     /// seeds that never reach it count as the whole run.
     pub episodes_to_80pct_oracle: Option<Estimate>,
@@ -300,10 +528,11 @@ pub fn summarise(
     let seeds: Vec<u64> = curves.iter().map(|(s, _)| *s).collect();
     let finals: Vec<f64> = curves.iter().map(|(_, c)| stats::mean(&c[c.len().saturating_sub(last)..])).collect();
     let rng = stats_seed(method);
-    let (mut norm, mut times, mut reached) = (Vec::new(), Vec::new(), 0);
+    let (mut norm, mut robust, mut times, mut reached) = (Vec::new(), Vec::new(), Vec::new(), 0);
     for ((s, c), f) in curves.iter().zip(&finals) {
         if let Some(r) = refs.get(s) {
             norm.push(stats::normalised(*f, r.random_mean, r.oracle_mean));
+            robust.push(stats::normalised(*f, r.random_mean, r.robust_oracle_mean));
             match stats::episodes_to_reach(c, SMOOTHING, 0.8 * r.oracle_mean) {
                 Some(t) => {
                     reached += 1;
@@ -320,6 +549,7 @@ pub fn summarise(
         final_mean: stats::bootstrap(&finals, stats::mean, rng),
         final_iqm: stats::bootstrap(&finals, stats::iqm, rng),
         normalised: complete.then(|| stats::bootstrap(&norm, stats::mean, rng)),
+        normalised_robust: complete.then(|| stats::bootstrap(&robust, stats::mean, rng)),
         episodes_to_80pct_oracle: complete.then(|| stats::bootstrap(&times, stats::mean, rng)),
         seeds_reaching_80pct: reached,
         final_mean_per_seed: finals,
@@ -384,6 +614,26 @@ pub struct Options {
     pub distributed: Option<PathBuf>,
     /// Episodes of the reward-free simulator behind each pre-trained class model.
     pub pretrain_episodes: u64,
+    /// The best-constant search: episodes per tuning seed ([`TUNING_EPISODES`]) and grid points
+    /// per coefficient axis ([`CONSTANT_GRID`]).
+    pub tuning_episodes: u64,
+    pub constant_grid: usize,
+}
+
+impl Options {
+    /// The defaults for runs written to `out`: caches in `runs/cache`, one job per core.
+    pub fn new(out: PathBuf) -> Options {
+        Options {
+            out,
+            cache: PathBuf::from("runs").join("cache"),
+            jobs: std::thread::available_parallelism().map_or(1, |n| n.get()),
+            force: false,
+            distributed: None,
+            pretrain_episodes: PRETRAIN_EPISODES,
+            tuning_episodes: TUNING_EPISODES,
+            constant_grid: CONSTANT_GRID,
+        }
+    }
 }
 
 /// The reward-free simulator's default budget per class (PaP-offline).
@@ -399,10 +649,18 @@ pub struct PresetReport {
     pub pretrain_seconds: f64,
     /// Seconds spent on the oracle and random references (0 when all were cached).
     pub reference_seconds: f64,
-    /// Seconds spent running episodes, and the episodes run (skipped runs excluded).
+    /// Runs this invocation ran (the others had finished before and were only summarised).
+    pub runs_this_pass: usize,
+    /// Seconds spent running episodes, and the episodes run then: this pass's, or, when it ran
+    /// nothing, those of the pass that ran them (read back from the earlier `summary.json`).
     pub run_seconds: f64,
     pub episodes_run: u64,
     pub references: BTreeMap<u64, Reference>,
+    /// The best constant action on the same episodes (absent without an oracle reference).
+    pub constant: Option<ConstantReference>,
+    /// With a schedule: statistics per phase of fixed membership (the final window's alone
+    /// describes only the world after the last change).
+    pub phases: Vec<PhaseSummary>,
     pub methods: Vec<MethodSummary>,
     pub orderings: Vec<Ordering>,
 }
@@ -412,6 +670,14 @@ impl PresetReport {
     pub fn episodes_per_second(&self) -> f64 {
         self.episodes_run as f64 / self.run_seconds.max(1e-9)
     }
+}
+
+/// `(run_seconds, episodes_run)` of an earlier summary, when it ran episodes.
+fn previous_timing(path: &Path) -> Option<(f64, u64)> {
+    let v: serde_json::Value = serde_json::from_str(&std::fs::read_to_string(path).ok()?).ok()?;
+    let secs = v.get("run_seconds")?.as_f64()?;
+    let eps = v.get("episodes_run")?.as_u64()?;
+    (secs > 0.0 && eps > 0).then_some((secs, eps))
 }
 
 /// The commit the code runs from, when run from a git checkout.
@@ -481,7 +747,7 @@ pub fn run_preset(
     } else {
         (BTreeMap::new(), 0.0)
     };
-    let seeds: Vec<u64> = (0..preset.seeds).collect();
+    let seeds = preset.seed_list();
     // The runs still to do, in a queue the workers take from.
     let todo: Vec<(ExpMethod, u64)> = preset
         .methods
@@ -529,15 +795,17 @@ pub fn run_preset(
     let run_seconds = t0.elapsed().as_secs_f64();
     let t1 = std::time::Instant::now();
     let mut references = BTreeMap::new();
+    let mut constant = None;
     if preset.oracle_budget > 0 {
         for &seed in &seeds {
             references.insert(seed, reference(preset, &scene, seed, &opts.cache, opts.jobs)?);
         }
+        constant = Some(constant_reference(preset, &scene, opts)?);
     }
     // Cached references cost nothing now; what this invocation spent is what is reported.
-    let reference_seconds = t1.elapsed().as_secs_f64();
     let mut methods = Vec::new();
     let mut figure_series = Vec::new();
+    let mut all_curves = Vec::new();
     for &m in &preset.methods {
         let curves: Vec<(u64, Vec<f64>)> = seeds
             .iter()
@@ -548,7 +816,14 @@ pub fn run_preset(
             label: m.to_string(),
             per_seed: curves.iter().map(|(_, c)| stats::moving_average(c, SMOOTHING)).collect(),
         });
+        all_curves.push((m, curves));
     }
+    let phases = if preset.schedule.is_empty() {
+        Vec::new()
+    } else {
+        phase_summaries(preset, &scene, &all_curves, &opts.cache, opts.jobs)?
+    };
+    let reference_seconds = t1.elapsed().as_secs_f64();
     let orderings = orderings(&methods);
     let mean_ref = |f: fn(&Reference) -> f64| references.values().map(f).sum::<f64>() / references.len().max(1) as f64;
     let mut fig = crate::plot::Figure {
@@ -571,22 +846,56 @@ pub fn run_preset(
     if !references.is_empty() {
         fig.references.push(("oracle".into(), mean_ref(|r| r.oracle_mean)));
         fig.references.push(("random".into(), mean_ref(|r| r.random_mean)));
+        fig.references.push(("robust oracle (±2 % action noise)".into(), mean_ref(|r| r.robust_oracle_mean)));
+    }
+    if let Some(c) = &constant {
+        fig.references.push(("best constant".into(), c.mean()));
     }
     crate::plot::write(&fig, &opts.out.join(&preset.name))?;
-    let episodes_run = todo.len() as u64 * preset.episodes;
+    let mut episodes_run = todo.len() as u64 * preset.episodes;
+    let mut run_seconds = if todo.is_empty() { 0.0 } else { run_seconds };
+    // A pass that only re-summarises keeps the timing of the pass that ran the episodes.
+    if todo.is_empty()
+        && let Some((secs, eps)) = previous_timing(&opts.out.join("summary.json"))
+    {
+        (run_seconds, episodes_run) = (secs, eps);
+    }
     let report = PresetReport {
         preset: preset.clone(),
         commit: commit(),
         jobs: opts.jobs,
         pretrain_seconds,
         reference_seconds,
-        run_seconds: if todo.is_empty() { 0.0 } else { run_seconds },
+        runs_this_pass: todo.len(),
+        run_seconds,
         episodes_run,
         references,
+        constant,
+        phases,
         methods,
         orderings,
     };
     let json = serde_json::to_string_pretty(&report).map_err(|e| LabError::Preset(e.to_string()))?;
     write_atomic(&opts.out.join("summary.json"), &json)?;
     Ok(report)
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    /// Fig. 4's schedule splits the run where the membership changes, and only there.
+    #[test]
+    fn phases_follow_the_schedule() {
+        let p = Preset::builtin("fig4-add-remove").unwrap();
+        let ph = phases(&p, 3);
+        let got: Vec<(u64, u64, Vec<usize>)> = ph.into_iter().map(|x| (x.start, x.end, x.slots)).collect();
+        assert_eq!(
+            got,
+            vec![(0, 1000, vec![0]), (1000, 2000, vec![0, 1]), (2000, 4000, vec![0, 1, 2]), (4000, 5000, vec![0])]
+        );
+        assert_eq!(final_slots(&p, 3), vec![0]);
+        let single = Preset::builtin("fig3-single-arc").unwrap();
+        assert_eq!(phases(&single, 1), vec![Phase { start: 0, end: 5000, slots: vec![0] }]);
+    }
 }

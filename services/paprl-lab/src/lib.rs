@@ -3,7 +3,7 @@
 //! experiments as presets (`preset`), their runner and outputs (`experiment`) and statistics
 //! (`stats`), PaP-offline
 //! pre-training of a class transition model (`pretrain`: the env's reward-free simulator feeding
-//! the agent's offline trainer), and starting PaPRL services as child processes and stopping
+//! the agent's offline trainer), probes of why a scene is or is not learnable (`probe`), and starting PaPRL services as child processes and stopping
 //! them (`launch`). The services never depend on this crate.
 
 pub mod distributed;
@@ -14,6 +14,7 @@ pub mod launch;
 pub mod plot;
 pub mod preset;
 pub mod pretrain;
+pub mod probe;
 pub mod stats;
 
 pub use error::LabError;

@@ -1,8 +1,8 @@
 //! Learning-curve plots, PNG and SVG from the same drawing code (`plotters`): the moving-average
 //! reward against episodes, one line per method (the mean over seeds) with a band (the 95 %
-//! bootstrap interval over seeds), the oracle and random references as dashed lines, and
-//! vertical markers where objects join or leave. Text uses DejaVu Sans compiled into the binary
-//! (no system fonts needed).
+//! bootstrap interval over seeds), the oracle, robust-oracle, random and best-constant
+//! references as dashed lines, and vertical markers where objects join or leave. Text uses
+//! DejaVu Sans compiled into the binary (no system fonts needed).
 
 use std::path::Path;
 use std::sync::Once;
@@ -107,7 +107,9 @@ where
             .legend(move |(x, y)| PathElement::new(vec![(x, y), (x + 18, y)], c.stroke_width(2)));
     }
     for (i, (label, v)) in fig.references.iter().enumerate() {
-        let c = if i == 0 { BLACK } else { RGBColor(120, 120, 120) };
+        // Oracle black, random grey, robust oracle blue, best constant rust; labels staggered so
+        // close lines stay readable.
+        let c = [BLACK, RGBColor(120, 120, 120), RGBColor(40, 60, 170), RGBColor(170, 70, 10)][i.min(3)];
         let dashes: Vec<(f64, f64)> = (0..40)
             .filter(|k| k % 2 == 0)
             .flat_map(|k| [(x_max * k as f64 / 40.0, *v), (x_max * (k + 1) as f64 / 40.0, *v)])
@@ -118,7 +120,7 @@ where
         chart
             .draw_series(std::iter::once(Text::new(
                 format!("{label} {v:.3}"),
-                (x_max * 0.01, v + 0.02),
+                (x_max * (0.01 + 0.24 * i as f64), v + 0.02),
                 ("sans-serif", 13),
             )))
             .map_err(plot_err)?;

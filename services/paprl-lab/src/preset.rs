@@ -107,9 +107,12 @@ pub struct Preset {
     /// A built-in scene or a TOML file.
     pub scene: String,
     pub episodes: u64,
-    /// World seeds `0..seeds` (the reported seeds; tuning uses others, see docs/results.md).
+    /// How many world seeds: `first_seed..first_seed + seeds` (the reported seeds start at 0;
+    /// tuning runs use seeds from 100 on, see docs/results.md).
     #[serde(default = "default_seeds")]
     pub seeds: u64,
+    #[serde(default)]
+    pub first_seed: u64,
     pub methods: Vec<ExpMethod>,
     /// The final window the statistics average over.
     #[serde(default = "default_last")]
@@ -131,11 +134,12 @@ pub struct Preset {
 }
 
 /// The presets that ship with PaPRL (`presets/*.toml`).
-pub const BUILTIN: [(&str, &str); 6] = [
+pub const BUILTIN: [(&str, &str); 7] = [
     ("fig3-single-rotating", include_str!("../../../presets/fig3-single-rotating.toml")),
     ("fig3-single-arc", include_str!("../../../presets/fig3-single-arc.toml")),
     ("fig3-two-rotating", include_str!("../../../presets/fig3-two-rotating.toml")),
     ("fig3-two-arc", include_str!("../../../presets/fig3-two-arc.toml")),
+    ("mixed", include_str!("../../../presets/mixed.toml")),
     ("fig4-add-remove", include_str!("../../../presets/fig4-add-remove.toml")),
     ("transfer", include_str!("../../../presets/transfer.toml")),
 ];
@@ -186,6 +190,11 @@ impl Preset {
             last = c.after;
         }
         Ok(())
+    }
+
+    /// The world seeds of the runs.
+    pub fn seed_list(&self) -> Vec<u64> {
+        (self.first_seed..self.first_seed + self.seeds).collect()
     }
 
     /// The slots filled at episode 0 for a scene of `slots` slots.

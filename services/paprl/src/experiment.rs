@@ -11,7 +11,7 @@ use paprl_lab::preset::{BUILTIN, ExpMethod, Preset};
 #[derive(Args, Debug)]
 pub struct ExperimentArgs {
     /// A preset (fig3-single-rotating, fig3-single-arc, fig3-two-rotating, fig3-two-arc,
-    /// fig4-add-remove, transfer) or `all`; ignored with --preset-file.
+    /// mixed, fig4-add-remove, transfer) or `all`; ignored with --preset-file.
     #[arg(default_value = "all")]
     pub name: String,
     /// Run the preset in this TOML file instead.
@@ -23,6 +23,9 @@ pub struct ExperimentArgs {
     /// World seeds 0..N per method (default: the preset's, 5).
     #[arg(long, value_parser = clap::value_parser!(u64).range(1..))]
     pub seeds: Option<u64>,
+    /// The first world seed (default 0, the reported seeds; tuning runs use 100 and up).
+    #[arg(long)]
+    pub first_seed: Option<u64>,
     /// Methods to run, comma-separated (default: the preset's): pap-offline, pap-online,
     /// pap-fresh, dqn, random.
     #[arg(long, value_delimiter = ',')]
@@ -36,6 +39,13 @@ pub struct ExperimentArgs {
     /// Candidate actions per decision (default: the preset's, 10,000).
     #[arg(long)]
     pub candidates: Option<usize>,
+    /// Hidden width of every model (default: the preset's, 64).
+    #[arg(long, value_parser = clap::value_parser!(u64).range(1..=1024))]
+    pub hidden: Option<u64>,
+    /// Trust rule of every PaP agent (default: the preset's, guarded): `paper` switches whenever
+    /// TF ≤ h, `guarded` only to a real class model whose trust factor is higher.
+    #[arg(long, value_enum)]
+    pub trust_rule: Option<paprl_agent::trust::TrustRule>,
     /// Output folder (default: runs/<preset>/; with several presets, DIR/<preset>/).
     #[arg(long)]
     pub out: Option<PathBuf>,
@@ -66,6 +76,15 @@ fn presets(a: &ExperimentArgs) -> anyhow::Result<Vec<Preset>> {
         }
         if let Some(s) = a.seeds {
             p.seeds = s;
+        }
+        if let Some(s) = a.first_seed {
+            p.first_seed = s;
+        }
+        if let Some(h) = a.hidden {
+            p.learn.hidden = h as usize;
+        }
+        if let Some(r) = a.trust_rule {
+            p.learn.trust_rule = r;
         }
         if let Some(m) = &a.methods {
             p.methods = m.clone();
@@ -103,7 +122,8 @@ pub fn table(r: &PresetReport) -> String {
         let n = r.references.len() as f64;
         let o = r.references.values().map(|x| x.oracle_mean).sum::<f64>() / n;
         let rnd = r.references.values().map(|x| x.random_mean).sum::<f64>() / n;
-        let _ = writeln!(s, "references on the same episodes: oracle {o:.3}, random actions {rnd:.3}");
+        let c = r.constant.as_ref().map_or(String::new(), |c| format!(", best constant action {:.3}", c.mean()));
+        let _ = writeln!(s, "references on the same episodes: oracle {o:.3}, random actions {rnd:.3}{c}");
     }
     let _ = writeln!(
         s,
@@ -121,6 +141,7 @@ pub fn table(r: &PresetReport) -> String {
     for o in &r.orderings {
         let _ = writeln!(s, "P({} > {}) = {}", o.better, o.worse, ci(&o.probability_of_improvement));
     }
+    s.push_str(&phase_table(r));
     let _ = writeln!(
         s,
         "time: runs {:.0} s ({} episodes, {:.0} episodes/s on {} jobs); references {:.0} s; pre-training {:.0} s",
@@ -131,6 +152,63 @@ pub fn table(r: &PresetReport) -> String {
         r.reference_seconds,
         r.pretrain_seconds
     );
+    s
+}
+
+/// Per-phase statistics of a preset with a schedule, as a Markdown table (empty without one).
+pub fn phase_table(r: &PresetReport) -> String {
+    use std::fmt::Write as _;
+    let mut s = String::new();
+    let Some(first) = r.phases.first() else { return s };
+    let names: Vec<String> = first.methods.iter().map(|m| m.method.to_string()).collect();
+    let _ = writeln!(
+        s,
+        "\n| phase (episodes) | slots | window | oracle | random | {} |",
+        names.iter().map(|n| format!("{n}: mean [95 % CI] (normalised)")).collect::<Vec<_>>().join(" | ")
+    );
+    let _ = writeln!(s, "|{}", " --- |".repeat(5 + names.len()));
+    for p in &r.phases {
+        let opt = |v: Option<f64>| v.map_or("—".into(), |v| format!("{v:.3}"));
+        let cells: Vec<String> = p
+            .methods
+            .iter()
+            .map(|m| {
+                let n = m.normalised.as_ref().map_or(String::new(), |n| format!(" ({:.2})", n.value));
+                format!("{}{n}", ci(&m.mean))
+            })
+            .collect();
+        let _ = writeln!(
+            s,
+            "| {}–{} | {:?} | {}–{} | {} | {} | {} |",
+            p.phase.start,
+            p.phase.end,
+            p.phase.slots,
+            p.window.0,
+            p.window.1,
+            opt(p.oracle_mean),
+            opt(p.random_mean),
+            cells.join(" | ")
+        );
+    }
+    let pis: Vec<String> = r
+        .phases
+        .iter()
+        .flat_map(|p| {
+            p.orderings.iter().map(move |o| {
+                format!(
+                    "{}–{}: P({} > {}) = {}",
+                    p.phase.start,
+                    p.phase.end,
+                    o.better,
+                    o.worse,
+                    ci(&o.probability_of_improvement)
+                )
+            })
+        })
+        .collect();
+    if !pis.is_empty() {
+        let _ = writeln!(s, "\nPer phase, probability of improvement: {}.", pis.join("; "));
+    }
     s
 }
 
@@ -157,22 +235,58 @@ pub fn markdown(reports: &[(PresetReport, PathBuf)], root: &std::path::Path) -> 
         let n = r.references.len().max(1) as f64;
         let o = r.references.values().map(|x| x.oracle_mean).sum::<f64>() / n;
         let rnd = r.references.values().map(|x| x.random_mean).sum::<f64>() / n;
+        let c = r.constant.as_ref().map_or(String::new(), |c| {
+            let a: Vec<String> = c
+                .constant
+                .actions
+                .iter()
+                .map(|a| format!("[{}]", a.iter().map(|v| format!("{v:.3}")).collect::<Vec<_>>().join(", ")))
+                .collect();
+            format!(", best constant action {:.3} ({})", c.mean(), a.join(" "))
+        });
+        let robust = r.references.values().map(|x| x.robust_oracle_mean).sum::<f64>() / n;
         let _ = writeln!(
             s,
-            "{} episodes × {} seeds, final window {} episodes, {} candidates; oracle {o:.3}, random actions {rnd:.3} on the same episodes; commit `{}`.\n",
+            "{} episodes × {} seeds, final window {} episodes, {} candidates; oracle {o:.3}, robust oracle (±2 % action noise) {robust:.3}, random actions {rnd:.3}{c} on the same episodes; commit `{}`.\n",
             p.episodes, p.seeds, p.last, p.learn.candidates, r.commit
         );
         let _ = writeln!(
             s,
-            "| method | mean reward [95 % CI] | IQM [95 % CI] | normalised [95 % CI] | episodes to 80 % of the oracle (seeds reaching it) |"
+            "| method | mean reward [95 % CI] | IQM [95 % CI] | normalised [95 % CI] | to the robust oracle | episodes to 80 % of the oracle (seeds reaching it) |"
         );
-        let _ = writeln!(s, "| --- | --- | --- | --- | --- |");
+        let _ = writeln!(s, "| --- | --- | --- | --- | --- | --- |");
         for m in &r.methods {
             let norm = m.normalised.as_ref().map_or("—".into(), ci);
+            let robust = m.normalised_robust.as_ref().map_or("—".into(), |e| format!("{:.2}", e.value));
             let t = m.episodes_to_80pct_oracle.as_ref().map_or("—".into(), |e| {
                 format!("{:.0} [{:.0}, {:.0}] ({}/{})", e.value, e.lo, e.hi, m.seeds_reaching_80pct, m.seeds.len())
             });
-            let _ = writeln!(s, "| {} | {} | {} | {norm} | {t} |", m.method, ci(&m.final_mean), ci(&m.final_iqm));
+            let _ = writeln!(
+                s,
+                "| {} | {} | {} | {norm} | {robust} | {t} |",
+                m.method,
+                ci(&m.final_mean),
+                ci(&m.final_iqm)
+            );
+        }
+        if let Some(c) = &r.constant {
+            let norm = |top: fn(&paprl_lab::experiment::Reference) -> f64| {
+                let v: Vec<f64> = c
+                    .per_seed
+                    .iter()
+                    .filter_map(|(seed, v)| {
+                        r.references.get(seed).map(|x| paprl_lab::stats::normalised(v.0, x.random_mean, top(x)))
+                    })
+                    .collect();
+                paprl_lab::stats::mean(&v)
+            };
+            let _ = writeln!(
+                s,
+                "| *best constant action* (reference) | {:.3} | — | {:.3} | {:.2} | — |",
+                c.mean(),
+                norm(|x| x.oracle_mean),
+                norm(|x| x.robust_oracle_mean)
+            );
         }
         if !r.orderings.is_empty() {
             let list: Vec<String> = r
@@ -182,6 +296,7 @@ pub fn markdown(reports: &[(PresetReport, PathBuf)], root: &std::path::Path) -> 
                 .collect();
             let _ = writeln!(s, "\nProbability of improvement: {}.", list.join("; "));
         }
+        s.push_str(&phase_table(r));
         let _ = writeln!(
             s,
             "\nTime: runs {:.0} s ({:.0} episodes/s on {} jobs), references {:.0} s, pre-training {:.0} s.\n",
@@ -207,14 +322,7 @@ pub async fn run(a: ExperimentArgs) -> anyhow::Result<()> {
             None => PathBuf::from("runs").join(&preset.name),
         };
         let distributed = if a.distributed { Some(std::env::current_exe()?) } else { None };
-        let opts = Options {
-            out: out.clone(),
-            cache: PathBuf::from("runs").join("cache"),
-            jobs: a.jobs.max(1),
-            force: a.force,
-            distributed,
-            pretrain_episodes: paprl_lab::experiment::PRETRAIN_EPISODES,
-        };
+        let opts = Options { jobs: a.jobs.max(1), force: a.force, distributed, ..Options::new(out.clone()) };
         let total = preset.episodes * preset.seeds * preset.methods.len() as u64;
         let bar = crate::progress::bar(total, "episodes");
         bar.set_message(preset.name.clone());

@@ -1,6 +1,7 @@
 //! The `paprl` command line: it parses flags, calls the libraries, and prints. `demo` (the whole
 //! system as local processes), `oracle`, `bench`, `learn` (learning curves in one process),
-//! `pretrain` (PaP-offline), `serve env|agent|registry` (the same `run()` the thin `paprl-env` /
+//! `pretrain` (PaP-offline), `experiment` (the paper's figures), `probe` (why a scene is or is
+//! not learnable), `serve env|agent|registry` (the same `run()` the thin `paprl-env` /
 //! `paprl-agent` / `paprl-registry` binaries call, so `paprl` can start every process of a world
 //! from itself), and small clients of a running world (`objects`, `watch`, `run`, `join`,
 //! `leave`, `describe`). The work itself lives in the service crates and `paprl-lab`.
@@ -11,6 +12,7 @@ pub mod demo;
 pub mod experiment;
 pub mod learn;
 pub mod pretrain;
+pub mod probe;
 pub mod progress;
 pub mod report;
 
@@ -36,6 +38,9 @@ pub enum Cmd {
     /// Learning curves in one process: agents of a method on a scene, several seeds, next to
     /// random actions and the oracle.
     Learn(learn::LearnArgs),
+    /// How learnable a preset's world is: the oracle under action noise and a shifted ball
+    /// start, and how well each object's models fit held-out interactions.
+    Probe(probe::ProbeArgs),
     /// PaP-offline: train a class's transition model in the reward-free simulator and publish it.
     Pretrain(pretrain::PretrainArgs),
     /// Benchmarks (not tests).
@@ -90,6 +95,7 @@ pub fn main_entry() -> ExitCode {
             Cmd::Learn(a) => learn::run(a).await,
             Cmd::Experiment(a) => experiment::run(a).await,
             Cmd::Pretrain(a) => pretrain::run(a).await,
+            Cmd::Probe(a) => probe::run(a).await,
             Cmd::Bench { what } => bench::run(what).await,
             Cmd::Objects(a) => commands::objects(a).await,
             Cmd::Watch(a) => commands::watch(a).await,

@@ -4,7 +4,9 @@
 
 use std::collections::BTreeMap;
 
-use paprl_lab::experiment::{CSV_HEADER, Options, RunInputs, csv_rows, run_in_process, run_path, run_preset};
+use paprl_lab::experiment::{
+    CSV_HEADER, Options, RunInputs, csv_rows, final_slots, run_in_process, run_path, run_preset,
+};
 use paprl_lab::preset::{BUILTIN, Change, ExpMethod, Preset};
 
 const EXE: &str = env!("CARGO_BIN_EXE_paprl-under-test");
@@ -74,6 +76,7 @@ async fn every_preset_runs_end_to_end_on_a_tiny_budget() {
         p.learn.candidates = 200;
         p.schedule = p.schedule.iter().map(|c| Change { after: c.after / 125, ..c.clone() }).collect();
         let out = root.path().join(name);
+        let slots = paprl_env::scene::SceneSpec::load(&p.scene).unwrap().slots.len();
         let options = || Options {
             out: out.clone(),
             cache: root.path().join("cache"),
@@ -81,6 +84,8 @@ async fn every_preset_runs_end_to_end_on_a_tiny_budget() {
             force: false,
             distributed: None,
             pretrain_episodes: 1500,
+            tuning_episodes: 3,
+            constant_grid: 1,
         };
         let opts = options();
         let p2 = p.clone();
@@ -103,7 +108,12 @@ async fn every_preset_runs_end_to_end_on_a_tiny_budget() {
         // A second invocation skips the finished runs and summarises them again.
         let opts = options();
         let again = tokio::task::spawn_blocking(move || run_preset(&p, &opts, &|_, _| {})).await.unwrap().unwrap();
-        assert_eq!(again.episodes_run, 0, "{name}: finished runs were run again");
+        assert_eq!(again.runs_this_pass, 0, "{name}: finished runs were run again");
+        assert_eq!((again.run_seconds, again.episodes_run), (report.run_seconds, report.episodes_run), "{name}");
+        let c = report.constant.as_ref().expect("a constant reference next to the oracle");
+        assert_eq!(c.per_seed.len(), 2, "{name}");
+        assert_eq!(c.constant.actions.len(), final_slots(&report.preset, slots).len(), "{name}");
+        assert_eq!(report.phases.len(), report.preset.schedule.len() + usize::from(!report.preset.schedule.is_empty()));
         assert_eq!(again.methods[0].final_mean_per_seed, report.methods[0].final_mean_per_seed);
     }
 }

@@ -1,0 +1,586 @@
+//! Probes of a scene that say how much of the oracle a policy of the observed state can hope to
+//! recover, and why the learned models miss where they do:
+//! - **sensitivity**: the oracle's best actions replayed under small uniform action noise (the
+//!   "robust oracle") and with the ball's start moved by a millimetre and a millimetre per
+//!   second — a scene whose successes vanish under either has no learnable policy;
+//! - **the best constant action**: one action per object, the same every episode, found by a
+//!   grid over the action box (coordinate ascent over objects) on tuning seeds and scored on the
+//!   reported episodes — the bar a policy must clear to have learned anything of the state;
+//! - **model fits**: transition `p(s, a) → s'`, reward `Q(s', a) → r`, their composition
+//!   `Q(p(s, a), a)` and DQN's `Q(s, a)`, fitted offline to random-action episodes of the scene
+//!   and scored per output on held-out interactions, and the reward-free simulator's pre-trained
+//!   transition model scored on the same in-scene interactions.
+//!
+//! Every draw comes from `seed::stream::PROBE`, keyed by episode, so a probe is reproducible and
+//! independent of the thread count.
+
+use std::ops::Range;
+
+use paprl_agent::model::{Arch, Mlp, Scratch};
+use paprl_agent::pretrain::train_offline;
+use paprl_core::features::{ACTION_DIM, POST_STATE_DIM, POST_STATE_NAMES, STATE_DIM};
+use paprl_core::{ClassName, seed};
+use paprl_env::ball::BallDraw;
+use paprl_env::episode::run_episode;
+use paprl_env::oracle;
+use paprl_env::template::Template;
+use rand::Rng;
+use rapier2d::prelude::PhysicsPipeline;
+use serde::{Deserialize, Serialize};
+
+use crate::error::LabError;
+
+/// Runs `f(episode index)` for every index of `range` on `threads` threads, each with its own
+/// physics pipeline; results come back in index order (so they do not depend on the threads).
+fn par_map<T: Send>(range: Range<u64>, threads: usize, f: &(dyn Fn(u64, &mut PhysicsPipeline) -> T + Sync)) -> Vec<T> {
+    let threads = threads.max(1) as u64;
+    let mut parts: Vec<Vec<(u64, T)>> = std::thread::scope(|s| {
+        let handles: Vec<_> = (0..threads)
+            .map(|t| {
+                let range = range.clone();
+                s.spawn(move || {
+                    let mut pipeline = PhysicsPipeline::new();
+                    (range.start + t..range.end).step_by(threads as usize).map(|e| (e, f(e, &mut pipeline))).collect()
+                })
+            })
+            .collect();
+        handles.into_iter().map(|h| h.join().unwrap_or_else(|p| std::panic::resume_unwind(p))).collect()
+    });
+    let mut all: Vec<(u64, T)> = parts.iter_mut().flat_map(std::mem::take).collect();
+    all.sort_by_key(|(e, _)| *e);
+    all.into_iter().map(|(_, v)| v).collect()
+}
+
+/// How the oracle's successes survive small perturbations.
+#[derive(Clone, Debug, Default, PartialEq, Serialize, Deserialize)]
+pub struct Sensitivity {
+    pub episodes: usize,
+    pub oracle_basket: f64,
+    pub oracle_mean: f64,
+    /// Uniform noise on each action attribute, as a fraction of its range (± this).
+    pub action_noise: f64,
+    pub trials: usize,
+    /// Of the oracle's basket episodes, the fraction of noisy replays that stay in the basket
+    /// (`None` when the oracle found none).
+    pub kept_under_action_noise: Option<f64>,
+    /// Mean reward and basket rate of the oracle's actions under the noise, over every episode.
+    pub robust_oracle_mean: f64,
+    pub robust_oracle_basket: f64,
+    /// The ball's start moved by ± this many metres (x, y) and metres per second (vx, vy).
+    pub start_shift: f64,
+    pub kept_under_start_shift: Option<f64>,
+    pub start_shifted_mean: f64,
+}
+
+/// The oracle on episodes `range` of `seed_value`, then its actions replayed `trials` times with
+/// action noise and `trials` times with the ball's start shifted.
+pub fn sensitivity(
+    template: &Template,
+    seed_value: u64,
+    range: Range<u64>,
+    budget: usize,
+    action_noise: f64,
+    start_shift: f64,
+    trials: usize,
+    threads: usize,
+) -> Sensitivity {
+    struct One {
+        basket: bool,
+        reward: f64,
+        noisy_basket: usize,
+        noisy_reward: f64,
+        shifted_basket: usize,
+        shifted_reward: f64,
+    }
+    let per = par_map(range, threads, &|e, _| {
+        let draw = BallDraw::for_episode(&template.scene, seed_value, e);
+        let mut rng = seed::rng(seed_value, seed::stream::ORACLE, e);
+        let found = oracle::search(template, &draw, budget, &mut rng);
+        let mut probe = seed::rng(seed_value, seed::stream::PROBE, e);
+        let mut one = One {
+            basket: found.in_basket,
+            reward: found.reward,
+            noisy_basket: 0,
+            noisy_reward: 0.0,
+            shifted_basket: 0,
+            shifted_reward: 0.0,
+        };
+        for _ in 0..trials {
+            let noisy: Vec<Option<Vec<f64>>> = found
+                .actions
+                .iter()
+                .enumerate()
+                .map(|(k, a)| {
+                    a.as_ref().map(|a| {
+                        let dims = template.objects[k].class.action_box().dims;
+                        a.iter()
+                            .zip(&dims)
+                            .map(|(&v, d)| {
+                                let w = action_noise * (d.max - d.min);
+                                (v + probe.random_range(-w..=w)).clamp(d.min, d.max)
+                            })
+                            .collect()
+                    })
+                })
+                .collect();
+            let o = oracle::replay(template, &draw, &noisy);
+            one.noisy_basket += usize::from(o.in_basket());
+            one.noisy_reward += o.reward;
+            let mut sign = || if probe.random::<bool>() { start_shift } else { -start_shift };
+            let shifted =
+                BallDraw { x: draw.x + sign(), y: draw.y + sign(), vx: draw.vx + sign(), vy: draw.vy + sign(), ..draw };
+            let o = oracle::replay(template, &shifted, &found.actions);
+            one.shifted_basket += usize::from(o.in_basket());
+            one.shifted_reward += o.reward;
+        }
+        one
+    });
+    let n = per.len().max(1) as f64;
+    let t = (trials.max(1) * per.len().max(1)) as f64;
+    let successes: Vec<&One> = per.iter().filter(|o| o.basket).collect();
+    let kept = |f: fn(&One) -> usize| {
+        let s = successes.iter().map(|o| f(o)).sum::<usize>() as f64;
+        (!successes.is_empty()).then(|| s / (successes.len() * trials.max(1)) as f64)
+    };
+    Sensitivity {
+        episodes: per.len(),
+        oracle_basket: successes.len() as f64 / n,
+        oracle_mean: per.iter().map(|o| o.reward).sum::<f64>() / n,
+        action_noise,
+        trials,
+        kept_under_action_noise: kept(|o| o.noisy_basket),
+        robust_oracle_mean: per.iter().map(|o| o.noisy_reward).sum::<f64>() / t,
+        robust_oracle_basket: per.iter().map(|o| o.noisy_basket).sum::<usize>() as f64 / t,
+        start_shift,
+        kept_under_start_shift: kept(|o| o.shifted_basket),
+        start_shifted_mean: per.iter().map(|o| o.shifted_reward).sum::<f64>() / t,
+    }
+}
+
+/// Mean reward and basket rate of fixed actions (one per object of `template`) on `episodes`
+/// episodes of each seed.
+pub fn score_constant(
+    template: &Template,
+    actions: &[Vec<f64>],
+    seeds: &[u64],
+    episodes: Range<u64>,
+    threads: usize,
+) -> (f64, f64) {
+    let (mut reward, mut basket, mut n) = (0.0, 0usize, 0usize);
+    for &s in seeds {
+        let outcomes = par_map(episodes.clone(), threads, &|e, pipeline| {
+            let draw = BallDraw::for_episode(&template.scene, s, e);
+            let o = run_episode(template, &draw, pipeline, |k, _| Some(actions[k].clone()));
+            (o.reward, o.in_basket())
+        });
+        n += outcomes.len();
+        for (r, b) in outcomes {
+            reward += r;
+            basket += usize::from(b);
+        }
+    }
+    (reward / n.max(1) as f64, basket as f64 / n.max(1) as f64)
+}
+
+/// The best constant action, and how it scores.
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+pub struct Constant {
+    /// Per object of the template (its final slots, in order): the action.
+    pub actions: Vec<Vec<f64>>,
+    pub tuning_seeds: Vec<u64>,
+    pub tuning_episodes: u64,
+    pub tuning_mean: f64,
+    /// Grid points per friction / restitution axis (the third attribute gets `2 × grid + 1`).
+    pub grid: usize,
+    /// Action sets scored while searching.
+    pub evaluated: usize,
+}
+
+fn axis(min: f64, max: f64, points: usize) -> Vec<f64> {
+    if points <= 1 {
+        return vec![0.5 * (min + max)];
+    }
+    (0..points).map(|i| min + (max - min) * i as f64 / (points - 1) as f64).collect()
+}
+
+/// The grid of one class's actions.
+pub fn action_grid(class: ClassName, grid: usize) -> Vec<Vec<f64>> {
+    let d = class.action_box().dims;
+    let mut out = Vec::new();
+    for &f in &axis(d[0].min, d[0].max, grid) {
+        for &r in &axis(d[1].min, d[1].max, grid) {
+            for &t in &axis(d[2].min, d[2].max, 2 * grid + 1) {
+                out.push(vec![f, r, t]);
+            }
+        }
+    }
+    out
+}
+
+/// Searches the best constant action per object on the tuning seeds: every grid point of each
+/// object in turn with the others held (two rounds when there are several objects; one
+/// suffices for one), starting from the box's midpoints. Ties keep the earlier candidate.
+pub fn best_constant(
+    template: &Template,
+    tuning_seeds: &[u64],
+    tuning_episodes: u64,
+    grid: usize,
+    threads: usize,
+    mut progress: impl FnMut(usize, usize),
+) -> Constant {
+    let n = template.objects.len();
+    let mut actions: Vec<Vec<f64>> = template.objects.iter().map(|o| o.class.action_box().midpoint()).collect();
+    let rounds = if n > 1 { 2 } else { 1 };
+    let total: usize = rounds * template.objects.iter().map(|o| action_grid(o.class, grid).len()).sum::<usize>();
+    // The midpoints are the first candidate, so the result is never worse than them.
+    let (mut best, _) = score_constant(template, &actions, tuning_seeds, 0..tuning_episodes, threads);
+    let mut evaluated = 1;
+    for _ in 0..rounds {
+        for k in 0..n {
+            for a in action_grid(template.objects[k].class, grid) {
+                let mut trial = actions.clone();
+                trial[k] = a;
+                let (mean, _) = score_constant(template, &trial, tuning_seeds, 0..tuning_episodes, threads);
+                evaluated += 1;
+                progress(evaluated, total);
+                if mean > best {
+                    best = mean;
+                    actions = trial;
+                }
+            }
+        }
+    }
+    Constant { actions, tuning_seeds: tuning_seeds.to_vec(), tuning_episodes, tuning_mean: best, grid, evaluated }
+}
+
+/// One model's held-out fit.
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+pub struct Fit {
+    /// The object (index into the final slots) and its class.
+    pub object: usize,
+    pub class: ClassName,
+    /// What was fitted, e.g. `p(s, a) → s'`.
+    pub model: String,
+    /// Where the data came from.
+    pub data: String,
+    pub train_rows: usize,
+    pub held_out_rows: usize,
+    /// Held-out mean squared error per output in target-standard-deviation units (1.0 = no better
+    /// than predicting the mean; 0 = exact), with the outputs' names.
+    pub per_output: Vec<(String, f64)>,
+}
+
+/// One object's interactions from random-action episodes of the scene, aligned row for row.
+#[derive(Default)]
+struct Rows {
+    pre_action: Vec<f32>,
+    post_action: Vec<f32>,
+    post: Vec<f32>,
+    reward: Vec<f32>,
+}
+
+impl Rows {
+    fn len(&self) -> usize {
+        self.reward.len()
+    }
+}
+
+/// Random-action episodes of the scene: per object, every interaction where it acted.
+fn scene_rows(template: &Template, seed_value: u64, episodes: u64, threads: usize) -> Vec<Rows> {
+    let per = par_map(0..episodes, threads, &|e, pipeline| {
+        let draw = BallDraw::for_episode(&template.scene, seed_value, e);
+        let mut rng = seed::rng(seed_value, seed::stream::PROBE, e);
+        let o = run_episode(template, &draw, pipeline, |k, _| {
+            Some(template.objects[k].class.action_box().sample(&mut rng))
+        });
+        (o.reward, o.interactions)
+    });
+    let mut rows: Vec<Rows> = (0..template.objects.len()).map(|_| Rows::default()).collect();
+    for (reward, interactions) in per {
+        for (k, it) in interactions.iter().enumerate() {
+            if let (Some(pre), Some(post), Some(a)) = (it.pre_state, it.post_state, &it.action) {
+                let r = &mut rows[k];
+                r.pre_action.extend(pre.iter().chain(a).map(|&v| v as f32));
+                r.post_action.extend(post.iter().chain(a).map(|&v| v as f32));
+                r.post.extend(post.iter().map(|&v| v as f32));
+                r.reward.push(reward as f32);
+            }
+        }
+    }
+    rows
+}
+
+/// Held-out error per output with the target's own spread as the unit.
+fn per_output_in_target_units(predicted: &[f32], target: &[f32], dim: usize) -> Vec<f64> {
+    let n = (target.len() / dim).max(1) as f64;
+    (0..dim)
+        .map(|j| {
+            let t: Vec<f64> = target.iter().skip(j).step_by(dim).map(|&v| f64::from(v)).collect();
+            let mean = t.iter().sum::<f64>() / n;
+            let var = t.iter().map(|v| (v - mean).powi(2)).sum::<f64>() / n;
+            let se =
+                predicted.iter().skip(j).step_by(dim).zip(&t).map(|(&p, v)| (f64::from(p) - v).powi(2)).sum::<f64>()
+                    / n;
+            se / var.max(1e-12)
+        })
+        .collect()
+}
+
+fn named(names: &[&str], values: Vec<f64>) -> Vec<(String, f64)> {
+    names.iter().map(|n| n.to_string()).zip(values).collect()
+}
+
+/// The fits of every object's models on `episodes` random-action episodes of `seed_value`
+/// (90 % train, the last 10 % held out); `pretrained` scores a class's simulator-trained
+/// transition model on all of the object's in-scene rows.
+pub fn fits(
+    template: &Template,
+    seed_value: u64,
+    episodes: u64,
+    hidden: usize,
+    epochs: usize,
+    threads: usize,
+    pretrained: &dyn Fn(ClassName) -> Option<Mlp>,
+) -> Result<Vec<Fit>, LabError> {
+    let data = "scene, random actions".to_string();
+    let mut out = Vec::new();
+    for (k, rows) in scene_rows(template, seed_value, episodes, threads).into_iter().enumerate() {
+        let class = template.objects[k].class;
+        let n = rows.len();
+        if n < 100 {
+            continue;
+        }
+        let split = n * 9 / 10;
+        let fit = |model: &str, data: &str, per_output: Vec<(String, f64)>| Fit {
+            object: k,
+            class,
+            model: model.into(),
+            data: data.into(),
+            train_rows: split,
+            held_out_rows: n - split,
+            per_output,
+        };
+        let din = STATE_DIM + ACTION_DIM;
+        let (p, _) = train_offline(
+            &rows.pre_action,
+            &rows.post,
+            Arch { input: din, hidden, output: POST_STATE_DIM },
+            epochs,
+            seed_value,
+            || {},
+        )?;
+        let held = |v: &[f32], dim: usize| v[split * dim..].to_vec();
+        let mut predicted_post = Vec::new();
+        p.predict(&mut held(&rows.pre_action, din), &mut predicted_post, &mut Scratch::default());
+        out.push(fit(
+            "p(s, a) → s'",
+            &data,
+            named(
+                &POST_STATE_NAMES,
+                per_output_in_target_units(&predicted_post, &held(&rows.post, POST_STATE_DIM), POST_STATE_DIM),
+            ),
+        ));
+        let qin = POST_STATE_DIM + ACTION_DIM;
+        let (q, _) = train_offline(
+            &rows.post_action,
+            &rows.reward,
+            Arch { input: qin, hidden, output: 1 },
+            epochs,
+            seed_value,
+            || {},
+        )?;
+        let mut r_true_post = Vec::new();
+        q.predict(&mut held(&rows.post_action, qin), &mut r_true_post, &mut Scratch::default());
+        let r_held = held(&rows.reward, 1);
+        out.push(fit(
+            "Q(s', a) → r, true s'",
+            &data,
+            named(&["r"], per_output_in_target_units(&r_true_post, &r_held, 1)),
+        ));
+        // The composition the argmax uses: the reward model on the transition model's s'.
+        let mut composed_in: Vec<f32> = Vec::with_capacity((n - split) * qin);
+        for (s, a) in predicted_post.chunks_exact(POST_STATE_DIM).zip(held(&rows.pre_action, din).chunks_exact(din)) {
+            composed_in.extend_from_slice(s);
+            composed_in.extend_from_slice(&a[STATE_DIM..]);
+        }
+        let mut r_composed = Vec::new();
+        q.predict(&mut composed_in, &mut r_composed, &mut Scratch::default());
+        out.push(fit("Q(p(s, a), a) → r", &data, named(&["r"], per_output_in_target_units(&r_composed, &r_held, 1))));
+        let (dqn, _) = train_offline(
+            &rows.pre_action,
+            &rows.reward,
+            Arch { input: din, hidden, output: 1 },
+            epochs,
+            seed_value,
+            || {},
+        )?;
+        let mut r_dqn = Vec::new();
+        dqn.predict(&mut held(&rows.pre_action, din), &mut r_dqn, &mut Scratch::default());
+        out.push(fit("Q(s, a) → r (DQN)", &data, named(&["r"], per_output_in_target_units(&r_dqn, &r_held, 1))));
+        if let Some(m) = pretrained(class) {
+            let mut all = Vec::new();
+            m.predict(&mut rows.pre_action.clone(), &mut all, &mut Scratch::default());
+            let mut f = fit(
+                "p(s, a) → s', pre-trained in the simulator",
+                "scene, random actions (all rows held out)",
+                named(&POST_STATE_NAMES, per_output_in_target_units(&all, &rows.post, POST_STATE_DIM)),
+            );
+            f.train_rows = 0;
+            f.held_out_rows = n;
+            out.push(f);
+        }
+    }
+    Ok(out)
+}
+
+/// Everything [`probe_preset`] measured.
+#[derive(Clone, Debug, Serialize, Deserialize)]
+pub struct ProbeReport {
+    pub preset: String,
+    pub scene: String,
+    /// The final window's objects (slot, class), in template order.
+    pub objects: Vec<(usize, ClassName)>,
+    pub seeds: Vec<u64>,
+    pub window: (u64, u64),
+    pub oracle_budget: usize,
+    /// Per reported seed.
+    pub sensitivity: Vec<(u64, Sensitivity)>,
+    pub fits: Vec<Fit>,
+    /// Random-action episodes (of the first tuning seed) behind the fits.
+    pub fit_episodes: u64,
+    pub seconds: f64,
+    pub commit: String,
+}
+
+/// How to probe.
+#[derive(Clone, Debug)]
+pub struct ProbeOptions {
+    pub action_noise: f64,
+    pub start_shift: f64,
+    pub trials: usize,
+    pub fit_episodes: u64,
+    pub fit_epochs: usize,
+    pub threads: usize,
+}
+
+impl Default for ProbeOptions {
+    fn default() -> Self {
+        ProbeOptions {
+            action_noise: 0.02,
+            start_shift: 1e-3,
+            trials: 8,
+            fit_episodes: 20_000,
+            fit_epochs: 40,
+            threads: std::thread::available_parallelism().map_or(1, |n| n.get()),
+        }
+    }
+}
+
+/// Probes a preset's final-window world: sensitivity on the reported seeds' final window (the
+/// episodes the statistics use), model fits on random-action episodes of the first tuning seed,
+/// the simulator-trained transition models from `pretrained`.
+pub fn probe_preset(
+    preset: &crate::preset::Preset,
+    opts: &ProbeOptions,
+    pretrained: &dyn Fn(ClassName) -> Option<Mlp>,
+) -> Result<ProbeReport, LabError> {
+    let t0 = std::time::Instant::now();
+    let scene = paprl_env::scene::SceneSpec::load(&preset.scene)?;
+    preset.check_against(scene.slots.len())?;
+    let slots = crate::experiment::final_slots(preset, scene.slots.len());
+    let template = Template::new(&scene, &slots);
+    let window = (preset.episodes.saturating_sub(preset.last), preset.episodes);
+    let seeds = preset.seed_list();
+    let sensitivity = seeds
+        .iter()
+        .map(|&s| {
+            let r = sensitivity(
+                &template,
+                s,
+                window.0..window.1,
+                preset.oracle_budget.max(1),
+                opts.action_noise,
+                opts.start_shift,
+                opts.trials,
+                opts.threads,
+            );
+            (s, r)
+        })
+        .collect();
+    let tuning = crate::experiment::TUNING_SEEDS[0];
+    let fits =
+        fits(&template, tuning, opts.fit_episodes, preset.learn.hidden, opts.fit_epochs, opts.threads, pretrained)?;
+    Ok(ProbeReport {
+        preset: preset.name.clone(),
+        scene: scene.name.clone(),
+        objects: template.objects.iter().map(|o| (o.slot, o.class)).collect(),
+        seeds,
+        window,
+        oracle_budget: preset.oracle_budget,
+        sensitivity,
+        fits,
+        fit_episodes: opts.fit_episodes,
+        seconds: t0.elapsed().as_secs_f64(),
+        commit: crate::experiment::commit(),
+    })
+}
+
+/// Loads a class transition model from its tensors (a pre-trained one, `transition.*`).
+pub fn transition_model(tensors: &[paprl_agent::model::NamedTensor], hidden: usize) -> Result<Mlp, LabError> {
+    let kind = paprl_core::ModelKind::Transition;
+    let mut m = Mlp::new(
+        Arch { input: kind.input_dim(), hidden, output: kind.output_dim() },
+        paprl_agent::pretrain::LR,
+        &mut seed::rng(0, seed::stream::PLACEHOLDER, 0),
+    )
+    .map_err(paprl_agent::AgentError::from)?;
+    let map = tensors.iter().map(|t| (t.name.clone(), t.clone())).collect();
+    m.import(kind.prefix(), &map, false)?;
+    Ok(m)
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use paprl_env::scene::builtin;
+
+    #[test]
+    fn grids_cover_the_box_and_par_map_keeps_order() {
+        let g = action_grid(ClassName::ArcWall, 4);
+        assert_eq!(g.len(), 4 * 4 * 9);
+        assert_eq!(g[0], vec![0.4, 0.4, -50.0]);
+        assert_eq!(g[g.len() - 1], vec![0.9, 0.9, 50.0]);
+        assert!(g.iter().any(|a| a[2] == 0.0), "the spin axis has its midpoint");
+        let v = par_map(3..40, 3, &|e, _| e * 2);
+        assert_eq!(v, (3..40).map(|e| e * 2).collect::<Vec<_>>());
+    }
+
+    /// Zero noise and zero shift replay the oracle exactly: everything it put in the basket
+    /// stays there, and the robust mean equals the oracle's; perturbing leaves the search alone.
+    #[test]
+    fn sensitivity_without_perturbation_is_the_oracle_itself() {
+        let s = builtin("single-rotating").unwrap();
+        let t = Template::new(&s, &[0]);
+        let exact = sensitivity(&t, 3, 0..12, 40, 0.0, 0.0, 2, 2);
+        assert_eq!(exact.episodes, 12);
+        assert!(exact.oracle_basket > 0.3, "the oracle found too little to test with: {exact:?}");
+        assert_eq!(exact.kept_under_action_noise, Some(1.0));
+        assert_eq!(exact.kept_under_start_shift, Some(1.0));
+        assert!((exact.robust_oracle_mean - exact.oracle_mean).abs() < 1e-12);
+        let noisy = sensitivity(&t, 3, 0..12, 40, 0.2, 0.05, 2, 2);
+        assert_eq!(noisy.oracle_mean, exact.oracle_mean, "perturbations must not change the search");
+    }
+
+    /// The constant search returns a grid point at least as good as the box's midpoint, and
+    /// scores it reproducibly.
+    #[test]
+    fn the_best_constant_beats_the_midpoint() {
+        let s = builtin("single-rotating").unwrap();
+        let t = Template::new(&s, &[0]);
+        let c = best_constant(&t, &[100], 30, 2, 2, |_, _| {});
+        assert_eq!(c.evaluated, 1 + 2 * 2 * 5);
+        let (mid, _) = score_constant(&t, &[ClassName::RotatingWall.action_box().midpoint()], &[100], 0..30, 2);
+        assert!(c.tuning_mean >= mid, "{} < midpoint {mid}", c.tuning_mean);
+        assert_eq!(score_constant(&t, &c.actions, &[100], 0..30, 1).0, c.tuning_mean);
+    }
+}

@@ -1,0 +1,152 @@
+//! `paprl probe NAME|all`: how learnable a preset's world is — the oracle under action noise
+//! and a shifted ball start, and the held-out fit of each object's models — printed as tables
+//! and written as JSON (`runs/probe/<preset>.json`). The work is `paprl_lab::probe`.
+
+use std::path::PathBuf;
+
+use clap::Args;
+use paprl_core::ClassName;
+use paprl_lab::experiment::{Options, pretrained_models};
+use paprl_lab::preset::{BUILTIN, Preset};
+use paprl_lab::probe::{ProbeOptions, ProbeReport, probe_preset, transition_model};
+
+#[derive(Args, Debug)]
+pub struct ProbeArgs {
+    /// A preset (as `paprl experiment`) or `all`.
+    #[arg(default_value = "all")]
+    pub name: String,
+    /// World seeds 0..N whose final window is probed (default: the preset's, 5).
+    #[arg(long, value_parser = clap::value_parser!(u64).range(1..))]
+    pub seeds: Option<u64>,
+    /// Uniform action noise, as a fraction of each attribute's range (±).
+    #[arg(long, default_value_t = 0.02)]
+    pub action_noise: f64,
+    /// Shift of the ball's start, metres and metres per second (±, on x, y, vx and vy).
+    #[arg(long, default_value_t = 1e-3)]
+    pub start_shift: f64,
+    /// Noisy and shifted replays per episode.
+    #[arg(long, default_value_t = 8, value_parser = clap::value_parser!(u64).range(1..=1000))]
+    pub trials: u64,
+    /// Random-action episodes behind the model fits.
+    #[arg(long, default_value_t = 20_000, value_parser = clap::value_parser!(u64).range(100..))]
+    pub fit_episodes: u64,
+    /// Output folder.
+    #[arg(long, default_value = "runs/probe")]
+    pub out: PathBuf,
+    #[arg(long, default_value_t = std::thread::available_parallelism().map_or(1, |n| n.get()))]
+    pub jobs: usize,
+}
+
+/// The report as Markdown: a sensitivity table over seeds and a fit table per object.
+pub fn markdown(r: &ProbeReport) -> String {
+    use std::fmt::Write as _;
+    let mut s = String::new();
+    let objs: Vec<String> = r.objects.iter().map(|(slot, c)| format!("slot {slot} {c}")).collect();
+    let _ = writeln!(
+        s,
+        "#### `{}` — scene `{}` ({}), episodes {}..{} of seeds {:?}\n",
+        r.preset,
+        r.scene,
+        objs.join(", "),
+        r.window.0,
+        r.window.1,
+        r.seeds
+    );
+    if let Some((_, first)) = r.sensitivity.first() {
+        let _ = writeln!(
+            s,
+            "| seed | oracle basket | oracle mean | kept under ±{:.0} % action noise | robust oracle mean | kept under ±{} mm, ±{} mm/s start shift | shifted mean |",
+            first.action_noise * 100.0,
+            first.start_shift * 1e3,
+            first.start_shift * 1e3
+        );
+        let _ = writeln!(s, "| --- | --- | --- | --- | --- | --- | --- |");
+    }
+    let kept = |v: Option<f64>| v.map_or("— (no successes)".into(), |v| format!("{v:.3}"));
+    for (seed, x) in &r.sensitivity {
+        let _ = writeln!(
+            s,
+            "| {seed} | {:.3} | {:.3} | {} | {:.3} | {} | {:.3} |",
+            x.oracle_basket,
+            x.oracle_mean,
+            kept(x.kept_under_action_noise),
+            x.robust_oracle_mean,
+            kept(x.kept_under_start_shift),
+            x.start_shifted_mean
+        );
+    }
+    let _ = writeln!(
+        s,
+        "\nHeld-out error per output (MSE / variance of the target: 0 exact, 1 no better than its mean), {} random-action episodes of tuning seed {}:\n",
+        r.fit_episodes,
+        paprl_lab::experiment::TUNING_SEEDS[0]
+    );
+    let _ = writeln!(s, "| object | model | rows (train / held out) | per output |");
+    let _ = writeln!(s, "| --- | --- | --- | --- |");
+    for f in &r.fits {
+        let per: Vec<String> = f.per_output.iter().map(|(n, v)| format!("{n} {v:.2}")).collect();
+        let _ = writeln!(
+            s,
+            "| {} {} | {} | {} / {} | {} |",
+            f.object,
+            f.class,
+            f.model,
+            f.train_rows,
+            f.held_out_rows,
+            per.join(", ")
+        );
+    }
+    s
+}
+
+pub async fn run(a: ProbeArgs) -> anyhow::Result<()> {
+    if !(0.0..=0.5).contains(&a.action_noise) {
+        anyhow::bail!("--action-noise {} must be in [0, 0.5] (a fraction of each attribute's range)", a.action_noise);
+    }
+    if !(a.start_shift.is_finite() && a.start_shift >= 0.0) {
+        anyhow::bail!("--start-shift {} must be finite and ≥ 0", a.start_shift);
+    }
+    let list: Vec<Preset> = if a.name == "all" {
+        BUILTIN.iter().map(|(n, _)| Preset::builtin(n)).collect::<Result<_, _>>()?
+    } else {
+        vec![Preset::builtin(&a.name)?]
+    };
+    std::fs::create_dir_all(&a.out).map_err(|e| anyhow::anyhow!("creating {}: {e}", a.out.display()))?;
+    let mut all = String::new();
+    for mut preset in list {
+        if let Some(s) = a.seeds {
+            preset.seeds = s;
+        }
+        let opts = ProbeOptions {
+            action_noise: a.action_noise,
+            start_shift: a.start_shift,
+            trials: a.trials as usize,
+            fit_episodes: a.fit_episodes,
+            threads: a.jobs.max(1),
+            ..ProbeOptions::default()
+        };
+        let exp = Options { jobs: a.jobs.max(1), ..Options::new(a.out.clone()) };
+        eprintln!("probing {} (oracle on {} seeds' final window, then model fits) …", preset.name, preset.seeds);
+        let p = preset.clone();
+        let report = tokio::task::spawn_blocking(move || -> anyhow::Result<ProbeReport> {
+            let scene = paprl_env::scene::SceneSpec::load(&p.scene)?;
+            let (models, _) = pretrained_models(&scene, p.learn.hidden, &exp)?;
+            let hidden = p.learn.hidden;
+            let lookup = |c: ClassName| models.get(&c).and_then(|t| transition_model(t, hidden).ok());
+            Ok(probe_preset(&p, &opts, &lookup)?)
+        })
+        .await??;
+        let md = markdown(&report);
+        print!("{md}");
+        let path = a.out.join(format!("{}.json", preset.name));
+        std::fs::write(&path, serde_json::to_string_pretty(&report)?)
+            .map_err(|e| anyhow::anyhow!("writing {}: {e}", path.display()))?;
+        println!("({:.0} s; wrote {})\n", report.seconds, path.display());
+        all.push_str(&md);
+        all.push('\n');
+    }
+    let path = a.out.join("probe.md");
+    std::fs::write(&path, all).map_err(|e| anyhow::anyhow!("writing {}: {e}", path.display()))?;
+    println!("wrote {}", path.display());
+    Ok(())
+}
