@@ -69,7 +69,9 @@ pub struct AgentArgs {
     /// With --method fixed: the action, comma-separated (rotating-wall f,e,theta_rad; arc-wall f,e,omega_deg_s).
     #[arg(long, env = "PAPRL_ACTION", value_parser = parse_action, allow_hyphen_values = true)]
     pub action: Option<Floats>,
-    /// The address the environment should dial (default: the bound listen address).
+    /// The address the environment should dial (default: the bound listen address). `{hostname}`
+    /// and `{port}` expand to this machine's host name and the bound port, so that every replica
+    /// of a scaled container service advertises its own (`{hostname}:{port}`).
     #[arg(long, env = "PAPRL_ADVERTISE")]
     pub advertise: Option<String>,
     /// When the environment removes the object, join again instead of exiting.
@@ -167,13 +169,35 @@ async fn leave(env: &str, object_id: u64) {
 }
 
 /// Serves the agent on `listener`, joins, and runs until `shutdown` or removal.
+/// This machine's host name (a container's is its id, which its network's DNS resolves).
+fn hostname() -> String {
+    std::fs::read_to_string("/proc/sys/kernel/hostname")
+        .ok()
+        .map(|h| h.trim().to_string())
+        .filter(|h| !h.is_empty())
+        .or_else(|| std::env::var("HOSTNAME").ok())
+        .unwrap_or_else(|| "localhost".into())
+}
+
+/// `--advertise` with `{hostname}` and `{port}` filled in.
+pub fn expand_advertise(template: &str, port: u16) -> String {
+    let mut a = template.replace("{port}", &port.to_string());
+    if a.contains("{hostname}") {
+        a = a.replace("{hostname}", &hostname());
+    }
+    a
+}
+
 pub async fn run(
     listener: TcpListener,
     args: AgentArgs,
     shutdown: impl Future<Output = ()> + Send + 'static,
 ) -> Result<(), AgentError> {
     let local = listener.local_addr()?;
-    let advertise = args.advertise.clone().unwrap_or_else(|| local.to_string());
+    let advertise = match &args.advertise {
+        Some(a) => expand_advertise(a, local.port()),
+        None => local.to_string(),
+    };
     if advertise.starts_with("0.0.0.0") || advertise.starts_with("[::]") {
         tracing::warn!(%advertise, "advertising an unspecified address; pass --advertise HOST:PORT the environment can dial");
     }
@@ -307,5 +331,13 @@ mod tests {
         assert!(logged.contains("<redacted>"));
         assert_eq!(args.token.unwrap().expose(), "s3cr3t-t0ken");
         assert_eq!(args.server.listen(), DEFAULT_LISTEN, "the agent's own default listen address");
+    }
+
+    #[test]
+    fn advertise_expands_the_host_name_and_the_bound_port() {
+        assert_eq!(expand_advertise("agent-3:{port}", 50060), "agent-3:50060");
+        let h = expand_advertise("{hostname}:{port}", 7);
+        assert!(h.ends_with(":7") && !h.contains('{') && h.len() > 2, "{h}");
+        assert_eq!(expand_advertise("10.0.0.5:9000", 1), "10.0.0.5:9000");
     }
 }

@@ -129,7 +129,23 @@ async fn autorun_loop(world: Arc<World>, token: CancellationToken, interval_ms: 
         }
         let r = world.run_episode(&mut runner).await;
         drop(runner);
-        tracing::info!(episode = r.episode, reward = r.reward, in_basket = r.in_basket, "episode");
+        // One line per episode, for people following `docker-compose logs -f env`: who was
+        // there (id:class) and which reward model each acted on.
+        let objects: Vec<String> = r
+            .objects
+            .iter()
+            .map(|o| {
+                let model = if o.acted { o.model_in_use.as_str() } else { "-" };
+                format!("{}:{}:{model}", o.object_id, o.class_name)
+            })
+            .collect();
+        tracing::info!(
+            episode = r.episode,
+            reward = format!("{:.3}", r.reward),
+            in_basket = r.in_basket,
+            objects = %objects.join(" "),
+            "episode"
+        );
         if interval_ms > 0 {
             tokio::select! {
                 _ = token.cancelled() => return,

@@ -365,3 +365,59 @@ pub async fn join(a: JoinArgs) -> anyhow::Result<()> {
 
 /// How long a `paprl join` agent keeps trying to join.
 pub const JOIN_TIMEOUT: std::time::Duration = std::time::Duration::from_secs(20);
+
+#[derive(Args, Debug)]
+pub struct HealthArgs {
+    /// The server to ask (HOST:PORT). Default: this container's own server, from PAPRL_LISTEN
+    /// with an unspecified host (0.0.0.0, [::]) read as loopback — what a HEALTHCHECK needs.
+    pub addr: Option<String>,
+    /// The service to ask about ("" is the whole server).
+    #[arg(long, default_value = "")]
+    pub service: String,
+    /// Give up after this many milliseconds.
+    #[arg(long, default_value_t = 2000)]
+    pub timeout_ms: u64,
+}
+
+/// The address `paprl health` asks when given none.
+fn own_address() -> anyhow::Result<String> {
+    let listen = std::env::var("PAPRL_LISTEN")
+        .map_err(|_| anyhow::anyhow!("give the server's HOST:PORT, or set PAPRL_LISTEN (as the images do)"))?;
+    let port = listen
+        .rsplit_once(':')
+        .map(|(_, p)| p.to_string())
+        .ok_or_else(|| anyhow::anyhow!("PAPRL_LISTEN={listen} is not HOST:PORT"))?;
+    let host = listen.rsplit_once(':').map_or("", |(h, _)| h);
+    Ok(match host {
+        "0.0.0.0" | "" => format!("127.0.0.1:{port}"),
+        "[::]" => format!("[::1]:{port}"),
+        _ => listen,
+    })
+}
+
+/// `paprl health`: the gRPC health protocol's Check, exit status 0 only when SERVING.
+pub async fn health(a: HealthArgs) -> anyhow::Result<()> {
+    use tonic_health::pb::HealthCheckRequest;
+    use tonic_health::pb::health_client::HealthClient;
+    let addr = match a.addr {
+        Some(a) => a,
+        None => own_address()?,
+    };
+    let deadline = std::time::Duration::from_millis(a.timeout_ms.max(1));
+    let check = async {
+        let ch = tonic::transport::Endpoint::from_shared(paprl_core::server::to_uri(&addr))?
+            .connect_timeout(deadline)
+            .connect()
+            .await?;
+        let r = HealthClient::new(ch).check(HealthCheckRequest { service: a.service.clone() }).await?;
+        anyhow::Ok(r.into_inner().status)
+    };
+    let status = tokio::time::timeout(deadline, check)
+        .await
+        .map_err(|_| anyhow::anyhow!("{addr}: no health answer within {} ms", a.timeout_ms))?
+        .map_err(|e| anyhow::anyhow!("{addr}: {e}"))?;
+    let name = tonic_health::pb::health_check_response::ServingStatus::try_from(status)
+        .map_or("UNKNOWN".to_string(), |s| s.as_str_name().to_string());
+    println!("{addr}: {name}");
+    if name == "SERVING" { Ok(()) } else { anyhow::bail!("{addr} is {name}") }
+}

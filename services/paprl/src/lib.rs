@@ -63,6 +63,8 @@ pub enum Cmd {
     Join(commands::JoinArgs),
     /// Make an object leave a running environment.
     Leave(commands::LeaveArgs),
+    /// Ask a server for its gRPC health (exit 0 only when SERVING): the images' HEALTHCHECK.
+    Health(commands::HealthArgs),
     /// Ask an agent to describe itself: class, method, model in use, trust factor, counters.
     Describe(commands::DescribeArgs),
 }
@@ -103,6 +105,7 @@ pub fn main_entry() -> ExitCode {
             Cmd::Leave(a) => commands::leave(a).await,
             Cmd::Join(a) => commands::join(a).await,
             Cmd::Describe(a) => commands::describe(a).await,
+            Cmd::Health(a) => commands::health(a).await,
         }
     });
     match r {

@@ -1,0 +1,34 @@
+#!/usr/bin/env bash
+# Builds PaPRL's container image from this checkout: statically linked release binaries
+# (glibc, `+crt-static`, so the image needs no libc), staged with a passwd file into a context
+# for deploy/Dockerfile, then `docker build`. Prints the image's size.
+#
+#   deploy/build-images.sh [TAG]        (default tag: paprl:local)
+#
+# The static build goes to target/x86_64-unknown-linux-gnu/ and leaves the ordinary target/
+# alone, so tests and this build do not invalidate each other.
+set -euo pipefail
+cd "$(dirname "$0")/.."
+tag="${1:-paprl:local}"
+triple="$(rustc -vV | sed -n 's/^host: //p')"
+echo "building static binaries for $triple …"
+RUSTFLAGS="-C target-feature=+crt-static" cargo build --release --locked --target "$triple" \
+    -p paprl -p paprl-env -p paprl-agent -p paprl-registry
+out="target/$triple/release"
+ctx="target/docker-context"
+rm -rf "$ctx"
+mkdir -p "$ctx/bin" "$ctx/etc" "$ctx/data"
+for b in paprl paprl-env paprl-agent paprl-registry; do
+    # The image carries no debugger: strip the debug info the release profile keeps.
+    objcopy --strip-debug "$out/$b" "$ctx/bin/$b" 2>/dev/null || cp "$out/$b" "$ctx/bin/$b"
+    if ldd "$ctx/bin/$b" 2>&1 | grep -q "=>"; then
+        echo "error: $b is dynamically linked; the image has no libc" >&2
+        exit 1
+    fi
+done
+printf 'root:x:0:0:root:/:/sbin/nologin\npaprl:x:10001:10001:paprl:/data:/sbin/nologin\n' > "$ctx/etc/passwd"
+printf 'root:x:0:\npaprl:x:10001:\n' > "$ctx/etc/group"
+cp deploy/Dockerfile "$ctx/Dockerfile"
+docker build --quiet -t "$tag" "$ctx" > /dev/null
+size="$(docker image inspect "$tag" --format '{{.Size}}')"
+echo "built $tag: $((size / 1024 / 1024)) MiB ($(ls "$ctx/bin" | tr '\n' ' '))"
