@@ -17,7 +17,9 @@ RUSTFLAGS="-C target-feature=+crt-static" cargo build --release --locked --targe
 out="target/$triple/release"
 ctx="target/docker-context"
 rm -rf "$ctx"
-mkdir -p "$ctx/bin" "$ctx/etc" "$ctx/data"
+# The volumes mount under /data; empty folders owned by the user make Docker initialise a new
+# named volume with that owner (a missing mount point would be created as root).
+mkdir -p "$ctx/bin" "$ctx/etc" "$ctx/data/registry" "$ctx/data/state"
 for b in paprl paprl-env paprl-agent paprl-registry; do
     # The image carries no debugger: strip the debug info the release profile keeps.
     objcopy --strip-debug "$out/$b" "$ctx/bin/$b" 2>/dev/null || cp "$out/$b" "$ctx/bin/$b"

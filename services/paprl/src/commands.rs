@@ -415,9 +415,39 @@ pub async fn health(a: HealthArgs) -> anyhow::Result<()> {
     let status = tokio::time::timeout(deadline, check)
         .await
         .map_err(|_| anyhow::anyhow!("{addr}: no health answer within {} ms", a.timeout_ms))?
-        .map_err(|e| anyhow::anyhow!("{addr}: {e}"))?;
+        .map_err(|e| anyhow::anyhow!("{addr}: {e} (is a PaPRL server listening there?)"))?;
     let name = tonic_health::pb::health_check_response::ServingStatus::try_from(status)
         .map_or("UNKNOWN".to_string(), |s| s.as_str_name().to_string());
     println!("{addr}: {name}");
     if name == "SERVING" { Ok(()) } else { anyhow::bail!("{addr} is {name}") }
+}
+
+#[derive(Args, Debug)]
+pub struct ModelsArgs {
+    /// The class registry.
+    #[arg(long, env = "PAPRL_REGISTRY", default_value = "127.0.0.1:50052")]
+    pub registry: String,
+}
+
+/// `paprl models`: every class's latest model versions in a registry, one line per kind.
+pub async fn models(a: ModelsArgs) -> anyhow::Result<()> {
+    let mut c =
+        paprl_proto::v1::class_registry_client::ClassRegistryClient::connect(paprl_core::server::to_uri(&a.registry))
+            .await
+            .with_context(|| format!("connecting to the registry at {}", a.registry))?;
+    let r = c
+        .list_classes(paprl_proto::v1::ListClassesRequest {})
+        .await
+        .map_err(|s| explain("listing the registry's classes", s))?
+        .into_inner();
+    println!("{:<14} {:<11} {:>7} {:>9} {:>8} {:>10}", "class", "kind", "version", "producer", "trust", "bytes");
+    for class in &r.classes {
+        for m in &class.latest {
+            println!(
+                "{:<14} {:<11} {:>7} {:>9} {:>8.4} {:>10}",
+                m.class_name, m.kind, m.version, m.producer_object_id, m.trust_factor, m.size_bytes
+            );
+        }
+    }
+    Ok(())
 }

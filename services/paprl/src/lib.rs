@@ -4,7 +4,8 @@
 //! not learnable), `serve env|agent|registry` (the same `run()` the thin `paprl-env` /
 //! `paprl-agent` / `paprl-registry` binaries call, so `paprl` can start every process of a world
 //! from itself), and small clients of a running world (`objects`, `watch`, `run`, `join`,
-//! `leave`, `describe`). The work itself lives in the service crates and `paprl-lab`.
+//! `leave`, `describe`, `models`, `health`). The work itself lives in the service crates and
+//! `paprl-lab`.
 
 pub mod bench;
 pub mod commands;
@@ -63,6 +64,8 @@ pub enum Cmd {
     Join(commands::JoinArgs),
     /// Make an object leave a running environment.
     Leave(commands::LeaveArgs),
+    /// List a class registry's latest model versions per class and kind.
+    Models(commands::ModelsArgs),
     /// Ask a server for its gRPC health (exit 0 only when SERVING): the images' HEALTHCHECK.
     Health(commands::HealthArgs),
     /// Ask an agent to describe itself: class, method, model in use, trust factor, counters.
@@ -106,6 +109,7 @@ pub fn main_entry() -> ExitCode {
             Cmd::Join(a) => commands::join(a).await,
             Cmd::Describe(a) => commands::describe(a).await,
             Cmd::Health(a) => commands::health(a).await,
+            Cmd::Models(a) => commands::models(a).await,
         }
     });
     match r {

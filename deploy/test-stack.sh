@@ -1,0 +1,116 @@
+#!/usr/bin/env bash
+# The compose stack end to end, against a real Docker engine (run by .ci/run; skipped, saying
+# why, when no engine answers): build the image, bring the stack up under a unique project name,
+# wait for health, check that episodes run and EndEpisode rewards reach the agents, scale a
+# class up and down and see the object table follow, `docker kill` an agent and see the world
+# drop it and carry on, restart the registry and see no model version lost. Everything it made —
+# containers, network, volume, image — is removed on exit, also when a step fails. Every wait is
+# bounded; the whole test is bounded by STACK_TEST_TIMEOUT_S (default 600).
+set -euo pipefail
+cd "$(dirname "$0")/.."
+
+if ! docker info > /dev/null 2>&1; then
+    echo "SKIP deploy/test-stack.sh: no Docker engine answers (docker info failed)"
+    exit 0
+fi
+if command -v docker-compose > /dev/null 2>&1; then
+    compose_cmd=(docker-compose)
+elif docker compose version > /dev/null 2>&1; then
+    compose_cmd=(docker compose)
+else
+    echo "SKIP deploy/test-stack.sh: neither docker-compose nor the docker compose plugin is installed"
+    exit 0
+fi
+
+project="paprltest$$"
+tag="paprl-stack-test:$project"
+deadline=$(($(date +%s) + ${STACK_TEST_TIMEOUT_S:-600}))
+port="$(python3 -c 'import socket; s=socket.socket(); s.bind(("127.0.0.1", 0)); print(s.getsockname()[1])')"
+export PAPRL_IMAGE="$tag" PAPRL_ENV_PORT="$port" PAPRL_EPISODE_INTERVAL_MS=20
+compose() { "${compose_cmd[@]}" -p "$project" -f deploy/docker-compose.yml "$@"; }
+
+cleanup() {
+    local rc=$?
+    if [ "$rc" -ne 0 ]; then
+        echo "--- stack test failed (exit $rc); the last log lines of each service:"
+        compose logs --tail 30 --no-color 2>&1 | tail -120 || true
+    fi
+    compose down --volumes --remove-orphans --timeout 5 > /dev/null 2>&1 || true
+    docker image rm -f "$tag" > /dev/null 2>&1 || true
+    exit "$rc"
+}
+trap cleanup EXIT
+
+step() { echo "== $*"; }
+fail() { echo "FAIL: $*" >&2; exit 1; }
+# wait_for SECONDS WHAT COMMAND…: polls COMMAND every half second until it succeeds.
+wait_for() {
+    local limit=$(($(date +%s) + $1)) what=$2
+    shift 2
+    until "$@" > /dev/null 2>&1; do
+        if [ "$(date +%s)" -ge "$limit" ] || [ "$(date +%s)" -ge "$deadline" ]; then
+            fail "timed out waiting for $what"
+        fi
+        sleep 0.5
+    done
+}
+
+step "building the image $tag"
+deploy/build-images.sh "$tag"
+paprl="target/$(rustc -vV | sed -n 's/^host: //p')/release/paprl"
+env_addr="127.0.0.1:$port"
+
+objects() { "$paprl" objects --env "$env_addr" | tail -n +2; }
+object_count() { objects | grep -c . || true; }
+count_is() { [ "$(object_count)" = "$1" ]; }
+class_count_is() { [ "$(objects | awk -v c="$1" '$2 == c' | grep -c . || true)" = "$2" ]; }
+healthy() { [ "$(docker inspect -f '{{.State.Health.Status}}' "$(compose ps -q "$1" | head -1)")" = healthy ]; }
+container_of() { compose ps -q "$1" | sed -n "${2:-1}p"; }
+episodes() { compose logs --no-color env 2>/dev/null | grep -c ' episode ' || true; }
+more_episodes_than() { [ "$(episodes)" -gt "$1" ]; }
+models() { docker exec "$(container_of registry)" paprl models --registry 127.0.0.1:50052 | tail -n +2 | sort; }
+
+step "docker-compose up (project $project, env on $env_addr)"
+compose up -d
+wait_for 90 "the registry to be healthy" healthy registry
+wait_for 90 "the env to be healthy" healthy env
+wait_for 120 "three objects to join (2 rotating walls, 1 arc wall)" count_is 3
+class_count_is rotating-wall 2 || fail "expected 2 rotating walls: $(objects)"
+class_count_is arc-wall 1 || fail "expected 1 arc wall: $(objects)"
+
+step "episodes run, and EndEpisode rewards reach the agents"
+wait_for 120 "20 episodes in the env's log" more_episodes_than 20
+ended_positive() {
+    docker exec "$(container_of arc-wall)" paprl describe 127.0.0.1:50060 | awk '/episodes ended/ { exit !($3 > 0) }'
+}
+wait_for 120 "the arc wall's agent to receive an EndEpisode" ended_positive
+
+step "scale rotating-wall to 3: a fourth object joins"
+compose up -d --no-recreate --scale rotating-wall=3 rotating-wall
+wait_for 120 "a fourth object" count_is 4
+class_count_is rotating-wall 3 || fail "expected 3 rotating walls: $(objects)"
+
+step "scale rotating-wall back to 2: the stopped container's object leaves"
+compose up -d --no-recreate --scale rotating-wall=2 rotating-wall
+wait_for 120 "the object table to drop to 3" count_is 3
+
+step "docker kill the arc wall's container: the world drops the object and carries on"
+docker kill "$(container_of arc-wall)" > /dev/null
+wait_for 120 "the killed object to be removed" class_count_is arc-wall 0
+before=$(episodes)
+wait_for 60 "episodes after the kill" more_episodes_than "$((before + 5))"
+
+step "restart the registry: no model version lost"
+have_models() { [ -n "$(models)" ]; }
+wait_for 180 "a published model in the registry" have_models
+saved="$(models)"
+compose restart registry > /dev/null
+wait_for 90 "the registry to be healthy again" healthy registry
+after="$(models)"
+# Versions only grow; every (class, kind) seen before is there with at least its version.
+while read -r class kind version _; do
+    got="$(echo "$after" | awk -v c="$class" -v k="$kind" '$1 == c && $2 == k { print $3 }')"
+    [ -n "$got" ] && [ "$got" -ge "$version" ] || fail "$class $kind: version $version before the restart, '$got' after"
+done <<< "$saved"
+
+step "stack test passed"
