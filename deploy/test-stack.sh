@@ -85,10 +85,17 @@ ended_positive() {
 }
 wait_for 120 "the arc wall's agent to receive an EndEpisode" ended_positive
 
-step "scale rotating-wall to 3: a fourth object joins"
+step "objects publish; scale rotating-wall to 3: a fourth object joins and inherits"
+have_models() { [ -n "$(models)" ]; }
+wall_models() { models | awk '$1 == "rotating-wall" && $2 == "reward"' | grep -q .; }
+wait_for 180 "a published rotating-wall reward model in the registry" wall_models
 compose up -d --no-recreate --scale rotating-wall=3 rotating-wall
 wait_for 120 "a fourth object" count_is 4
 class_count_is rotating-wall 3 || fail "expected 3 rotating walls: $(objects)"
+third="$(compose ps -q rotating-wall | xargs docker inspect -f '{{.Created}} {{.Id}}' | sort | tail -1 | cut -d' ' -f2)"
+inherited() { docker logs "$third" 2>&1 | grep 'inherited the class model' | grep -q 'kind=reward'; }
+wait_for 60 "the newcomer's log to say which reward model version it inherited" inherited
+docker logs "$third" 2>&1 | grep 'inherited the class model' | sed 's/^/   newcomer: /' | head -2
 
 step "scale rotating-wall back to 2: the stopped container's object leaves"
 compose up -d --no-recreate --scale rotating-wall=2 rotating-wall
@@ -101,8 +108,7 @@ before=$(episodes)
 wait_for 60 "episodes after the kill" more_episodes_than "$((before + 5))"
 
 step "restart the registry: no model version lost"
-have_models() { [ -n "$(models)" ]; }
-wait_for 180 "a published model in the registry" have_models
+wait_for 60 "models in the registry" have_models
 saved="$(models)"
 compose restart registry > /dev/null
 wait_for 90 "the registry to be healthy again" healthy registry
@@ -113,4 +119,4 @@ while read -r class kind version _; do
     [ -n "$got" ] && [ "$got" -ge "$version" ] || fail "$class $kind: version $version before the restart, '$got' after"
 done <<< "$saved"
 
-step "stack test passed"
+step "stack test passed in $(($(date +%s) - deadline + ${STACK_TEST_TIMEOUT_S:-600})) s"

@@ -279,16 +279,9 @@ pub fn window_reference(
     let t0 = std::time::Instant::now();
     let template = Template::new(scene, slots);
     let r = paprl_env::oracle::evaluate_range(&template, seed, first..end, budget, threads, &|| {});
-    let robust = crate::probe::sensitivity(
-        &template,
-        seed,
-        first..end,
-        budget,
-        ROBUST_NOISE,
-        START_SHIFT,
-        ROBUST_TRIALS,
-        threads,
-    );
+    let perturb =
+        crate::probe::Perturbation { action_noise: ROBUST_NOISE, start_shift: START_SHIFT, trials: ROBUST_TRIALS };
+    let robust = crate::probe::sensitivity(&template, seed, first..end, budget, &perturb, threads);
     let reference = Reference {
         scene: scene.name.clone(),
         seed,
@@ -337,6 +330,9 @@ pub fn phases(preset: &Preset, slots: usize) -> Vec<Phase> {
     out
 }
 
+/// One method's per-episode rewards, per seed (in seed order).
+pub type SeedCurves = Vec<(u64, Vec<f64>)>;
+
 /// One method within one phase.
 #[derive(Clone, Debug, Serialize)]
 pub struct PhaseMethod {
@@ -364,7 +360,7 @@ pub struct PhaseSummary {
 pub fn phase_summaries(
     preset: &Preset,
     scene: &SceneSpec,
-    curves: &[(ExpMethod, Vec<(u64, Vec<f64>)>)],
+    curves: &[(ExpMethod, SeedCurves)],
     cache_dir: &Path,
     threads: usize,
 ) -> Result<Vec<PhaseSummary>, LabError> {

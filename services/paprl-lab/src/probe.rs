@@ -72,6 +72,17 @@ pub struct Sensitivity {
     pub start_shifted_mean: f64,
 }
 
+/// How the oracle's actions and the ball's start are perturbed.
+#[derive(Clone, Debug, PartialEq)]
+pub struct Perturbation {
+    /// Uniform noise on each action attribute, ± this fraction of its range.
+    pub action_noise: f64,
+    /// The ball's start moved by ± this (m on x, y; m/s on vx, vy).
+    pub start_shift: f64,
+    /// Noisy and shifted replays per episode.
+    pub trials: usize,
+}
+
 /// The oracle on episodes `range` of `seed_value`, then its actions replayed `trials` times with
 /// action noise and `trials` times with the ball's start shifted.
 pub fn sensitivity(
@@ -79,11 +90,10 @@ pub fn sensitivity(
     seed_value: u64,
     range: Range<u64>,
     budget: usize,
-    action_noise: f64,
-    start_shift: f64,
-    trials: usize,
+    perturb: &Perturbation,
     threads: usize,
 ) -> Sensitivity {
+    let Perturbation { action_noise, start_shift, trials } = *perturb;
     struct One {
         basket: bool,
         reward: f64,
@@ -494,16 +504,9 @@ pub fn probe_preset(
     let sensitivity = seeds
         .iter()
         .map(|&s| {
-            let r = sensitivity(
-                &template,
-                s,
-                window.0..window.1,
-                preset.oracle_budget.max(1),
-                opts.action_noise,
-                opts.start_shift,
-                opts.trials,
-                opts.threads,
-            );
+            let perturb =
+                Perturbation { action_noise: opts.action_noise, start_shift: opts.start_shift, trials: opts.trials };
+            let r = sensitivity(&template, s, window.0..window.1, preset.oracle_budget.max(1), &perturb, opts.threads);
             (s, r)
         })
         .collect();
@@ -561,13 +564,14 @@ mod tests {
     fn sensitivity_without_perturbation_is_the_oracle_itself() {
         let s = builtin("single-rotating").unwrap();
         let t = Template::new(&s, &[0]);
-        let exact = sensitivity(&t, 3, 0..12, 40, 0.0, 0.0, 2, 2);
+        let none = Perturbation { action_noise: 0.0, start_shift: 0.0, trials: 2 };
+        let exact = sensitivity(&t, 3, 0..12, 40, &none, 2);
         assert_eq!(exact.episodes, 12);
         assert!(exact.oracle_basket > 0.3, "the oracle found too little to test with: {exact:?}");
         assert_eq!(exact.kept_under_action_noise, Some(1.0));
         assert_eq!(exact.kept_under_start_shift, Some(1.0));
         assert!((exact.robust_oracle_mean - exact.oracle_mean).abs() < 1e-12);
-        let noisy = sensitivity(&t, 3, 0..12, 40, 0.2, 0.05, 2, 2);
+        let noisy = sensitivity(&t, 3, 0..12, 40, &Perturbation { action_noise: 0.2, start_shift: 0.05, trials: 2 }, 2);
         assert_eq!(noisy.oracle_mean, exact.oracle_mean, "perturbations must not change the search");
     }
 
