@@ -336,6 +336,13 @@ fn per_output_in_target_units(predicted: &[f32], target: &[f32], dim: usize) -> 
         .collect()
 }
 
+/// Raw outputs of `m` on raw rows (copied: prediction normalises in place).
+fn predict(m: &Mlp, rows: &[f32]) -> Vec<f32> {
+    let mut out = Vec::new();
+    m.predict(&mut rows.to_vec(), &mut out, &mut Scratch::default());
+    out
+}
+
 fn named(names: &[&str], values: Vec<f64>) -> Vec<(String, f64)> {
     names.iter().map(|n| n.to_string()).zip(values).collect()
 }
@@ -371,17 +378,18 @@ pub fn fits(
             per_output,
         };
         let din = STATE_DIM + ACTION_DIM;
-        let (p, _) = train_offline(
-            &rows.pre_action,
-            &rows.post,
-            Arch { input: din, hidden, output: POST_STATE_DIM },
-            epochs,
-            seed_value,
-            || {},
-        )?;
+        let qin = POST_STATE_DIM + ACTION_DIM;
+        // Fitted on the first 90 % of the rows (train_offline's split), scored on the rest.
+        let train = |x: &[f32], y: &[f32], input: usize, output: usize| {
+            train_offline(x, y, Arch { input, hidden, output }, epochs, seed_value, || {}).map(|(m, _)| m)
+        };
         let held = |v: &[f32], dim: usize| v[split * dim..].to_vec();
-        let mut predicted_post = Vec::new();
-        p.predict(&mut held(&rows.pre_action, din), &mut predicted_post, &mut Scratch::default());
+        let r_held = held(&rows.reward, 1);
+        let reward_fit = |model: &str, predicted: &[f32]| {
+            fit(model, &data, named(&["r"], per_output_in_target_units(predicted, &r_held, 1)))
+        };
+        let p = train(&rows.pre_action, &rows.post, din, POST_STATE_DIM)?;
+        let predicted_post = predict(&p, &held(&rows.pre_action, din));
         out.push(fit(
             "p(s, a) → s'",
             &data,
@@ -390,46 +398,19 @@ pub fn fits(
                 per_output_in_target_units(&predicted_post, &held(&rows.post, POST_STATE_DIM), POST_STATE_DIM),
             ),
         ));
-        let qin = POST_STATE_DIM + ACTION_DIM;
-        let (q, _) = train_offline(
-            &rows.post_action,
-            &rows.reward,
-            Arch { input: qin, hidden, output: 1 },
-            epochs,
-            seed_value,
-            || {},
-        )?;
-        let mut r_true_post = Vec::new();
-        q.predict(&mut held(&rows.post_action, qin), &mut r_true_post, &mut Scratch::default());
-        let r_held = held(&rows.reward, 1);
-        out.push(fit(
-            "Q(s', a) → r, true s'",
-            &data,
-            named(&["r"], per_output_in_target_units(&r_true_post, &r_held, 1)),
-        ));
+        let q = train(&rows.post_action, &rows.reward, qin, 1)?;
+        out.push(reward_fit("Q(s', a) → r, true s'", &predict(&q, &held(&rows.post_action, qin))));
         // The composition the argmax uses: the reward model on the transition model's s'.
         let mut composed_in: Vec<f32> = Vec::with_capacity((n - split) * qin);
         for (s, a) in predicted_post.chunks_exact(POST_STATE_DIM).zip(held(&rows.pre_action, din).chunks_exact(din)) {
             composed_in.extend_from_slice(s);
             composed_in.extend_from_slice(&a[STATE_DIM..]);
         }
-        let mut r_composed = Vec::new();
-        q.predict(&mut composed_in, &mut r_composed, &mut Scratch::default());
-        out.push(fit("Q(p(s, a), a) → r", &data, named(&["r"], per_output_in_target_units(&r_composed, &r_held, 1))));
-        let (dqn, _) = train_offline(
-            &rows.pre_action,
-            &rows.reward,
-            Arch { input: din, hidden, output: 1 },
-            epochs,
-            seed_value,
-            || {},
-        )?;
-        let mut r_dqn = Vec::new();
-        dqn.predict(&mut held(&rows.pre_action, din), &mut r_dqn, &mut Scratch::default());
-        out.push(fit("Q(s, a) → r (DQN)", &data, named(&["r"], per_output_in_target_units(&r_dqn, &r_held, 1))));
+        out.push(reward_fit("Q(p(s, a), a) → r", &predict(&q, &composed_in)));
+        let dqn = train(&rows.pre_action, &rows.reward, din, 1)?;
+        out.push(reward_fit("Q(s, a) → r (DQN)", &predict(&dqn, &held(&rows.pre_action, din))));
         if let Some(m) = pretrained(class) {
-            let mut all = Vec::new();
-            m.predict(&mut rows.pre_action.clone(), &mut all, &mut Scratch::default());
+            let all = predict(&m, &rows.pre_action);
             let mut f = fit(
                 "p(s, a) → s', pre-trained in the simulator",
                 "scene, random actions (all rows held out)",
