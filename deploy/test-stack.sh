@@ -5,7 +5,7 @@
 # class up and down and see the object table follow, `docker kill` an agent and see the world
 # drop it and carry on, restart the registry and see no model version lost. Everything it made —
 # containers, network, volume, image — is removed on exit, also when a step fails. Every wait is
-# bounded; the whole test is bounded by STACK_TEST_TIMEOUT_S (default 600).
+# bounded; the steps after the image build are bounded by STACK_TEST_TIMEOUT_S (default 600).
 set -euo pipefail
 cd "$(dirname "$0")/.."
 
@@ -24,7 +24,6 @@ fi
 
 project="paprltest$$"
 tag="paprl-stack-test:$project"
-deadline=$(($(date +%s) + ${STACK_TEST_TIMEOUT_S:-600}))
 port="$(python3 -c 'import socket; s=socket.socket(); s.bind(("127.0.0.1", 0)); print(s.getsockname()[1])')"
 export PAPRL_IMAGE="$tag" PAPRL_ENV_PORT="$port" PAPRL_EPISODE_INTERVAL_MS=20
 compose() { "${compose_cmd[@]}" -p "$project" -f deploy/docker-compose.yml "$@"; }
@@ -57,6 +56,8 @@ wait_for() {
 
 step "building the image $tag"
 deploy/build-images.sh "$tag"
+# The stack's own steps are bounded from here (a cold static build can take minutes before).
+deadline=$(($(date +%s) + ${STACK_TEST_TIMEOUT_S:-600}))
 paprl="target/$(rustc -vV | sed -n 's/^host: //p')/release/paprl"
 env_addr="127.0.0.1:$port"
 
@@ -119,4 +120,4 @@ while read -r class kind version _; do
     [ -n "$got" ] && [ "$got" -ge "$version" ] || fail "$class $kind: version $version before the restart, '$got' after"
 done <<< "$saved"
 
-step "stack test passed in $(($(date +%s) - deadline + ${STACK_TEST_TIMEOUT_S:-600})) s"
+step "stack test passed ($(($(date +%s) - deadline + ${STACK_TEST_TIMEOUT_S:-600})) s after the image build)"
