@@ -431,10 +431,9 @@ pub struct ModelsArgs {
 
 /// `paprl models`: every class's latest model versions in a registry, one line per kind.
 pub async fn models(a: ModelsArgs) -> anyhow::Result<()> {
-    let mut c =
-        paprl_proto::v1::class_registry_client::ClassRegistryClient::connect(paprl_core::server::to_uri(&a.registry))
-            .await
-            .with_context(|| format!("connecting to the registry at {}", a.registry))?;
+    let mut c = paprl_agent::registry_client::connect(&a.registry)
+        .await
+        .with_context(|| format!("connecting to the registry at {}", a.registry))?;
     let r = c
         .list_classes(paprl_proto::v1::ListClassesRequest {})
         .await
