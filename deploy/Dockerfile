@@ -5,13 +5,16 @@
 #
 #   context/bin/{paprl,paprl-env,paprl-agent,paprl-registry}
 #   context/etc/{passwd,group}     (the non-root user 10001 "paprl")
+#   context/etc/ssl/certs/ca-certificates.crt   (the build machine's CAs, for S3 over https)
 #
 # Each service picks its binary with `command:` (compose) or `command`/`args` (Kubernetes);
 # every flag is also a PAPRL_* environment variable. Logs go to stdout/stderr.
 FROM scratch
 COPY etc/passwd etc/group /etc/
+COPY etc/ssl/ /etc/ssl/
 COPY bin/ /usr/local/bin/
 ENV PATH=/usr/local/bin \
+    SSL_CERT_FILE=/etc/ssl/certs/ca-certificates.crt \
     PAPRL_LISTEN=0.0.0.0:50051
 # Writable places for the user: the registry's store and agents' state live in volumes mounted
 # here.

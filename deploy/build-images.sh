@@ -28,6 +28,15 @@ for b in paprl paprl-env paprl-agent paprl-registry; do
         exit 1
     fi
 done
+# CA certificates for the registry's S3 client over https (rustls reads SSL_CERT_FILE): the
+# build machine's bundle, or an empty one (a plain-http endpoint still works) with a warning.
+mkdir -p "$ctx/etc/ssl/certs"
+if [ -r /etc/ssl/certs/ca-certificates.crt ]; then
+    cp /etc/ssl/certs/ca-certificates.crt "$ctx/etc/ssl/certs/"
+else
+    echo "warning: /etc/ssl/certs/ca-certificates.crt not found; the image trusts no CA (S3 over https will fail)" >&2
+    : > "$ctx/etc/ssl/certs/ca-certificates.crt"
+fi
 printf 'root:x:0:0:root:/:/sbin/nologin\npaprl:x:10001:10001:paprl:/data:/sbin/nologin\n' > "$ctx/etc/passwd"
 printf 'root:x:0:\npaprl:x:10001:\n' > "$ctx/etc/group"
 cp deploy/Dockerfile "$ctx/Dockerfile"

@@ -3,9 +3,12 @@
 # why, when no engine answers): build the image, bring the stack up under a unique project name,
 # wait for health, check that episodes run and EndEpisode rewards reach the agents, scale a
 # class up and down and see the object table follow, `docker kill` an agent and see the world
-# drop it and carry on, restart the registry and see no model version lost. Everything it made —
-# containers, network, volume, image — is removed on exit, also when a step fails. Every wait is
-# bounded; the steps after the image build are bounded by STACK_TEST_TIMEOUT_S (default 600).
+# drop it and carry on, restart the registry and see no model version lost; then, when moto is
+# installed (PyPI `moto[server]`), move the registry onto S3 with deploy/docker-compose.s3.yml
+# (moto on the host, on the stack network's gateway) and see publications land in the bucket and
+# survive a registry restart. Everything it made — containers, network, volume, image, the moto
+# process — is removed on exit, also when a step fails. Every wait is bounded; the steps after the
+# image build are bounded by STACK_TEST_TIMEOUT_S (default 600).
 set -euo pipefail
 cd "$(dirname "$0")/.."
 
@@ -34,6 +37,7 @@ cleanup() {
         echo "--- stack test failed (exit $rc); the last log lines of each service:"
         compose logs --tail 30 --no-color 2>&1 | tail -120 || true
     fi
+    if [ -n "${MOTO_PID:-}" ]; then kill "$MOTO_PID" 2> /dev/null || true; fi
     compose down --volumes --remove-orphans --timeout 5 > /dev/null 2>&1 || true
     docker image rm -f "$tag" > /dev/null 2>&1 || true
     exit "$rc"
@@ -119,5 +123,45 @@ while read -r class kind version _; do
     got="$(echo "$after" | awk -v c="$class" -v k="$kind" '$1 == c && $2 == k { print $3 }')"
     [ -n "$got" ] && [ "$got" -ge "$version" ] || fail "$class $kind: version $version before the restart, '$got' after"
 done <<< "$saved"
+
+step "the registry on S3 (deploy/docker-compose.s3.yml)"
+if python3 -c 'import moto.server, boto3' 2> /dev/null; then
+    gateway="$(docker network inspect "${project}_default" -f '{{(index .IPAM.Config 0).Gateway}}')"
+    bucket=paprl-stack-test
+    moto_log="$(mktemp)"
+    coproc MOTO { exec python3 deploy/s3/moto-server.py "$bucket" --host "$gateway" --until-stdin-closes 2> "$moto_log"; }
+    read -r -t 60 ready s3addr <&"${MOTO[0]}" || fail "moto did not start: $(tail -5 "$moto_log")"
+    [ "$ready" = READY ] || fail "moto said '$ready $s3addr'"
+    echo "   moto on $s3addr (the stack network's gateway)"
+    export PAPRL_S3_ENDPOINT="http://$s3addr" PAPRL_S3_BUCKET="$bucket"
+    compose -f deploy/docker-compose.s3.yml up -d --no-deps registry
+    wait_for 90 "the registry on S3 to be healthy" healthy registry
+    docker logs "$(container_of registry)" 2>&1 | grep -q "store=s3://$bucket/registry" ||
+        fail "the registry's log does not name the bucket: $(docker logs "$(container_of registry)" 2>&1 | tail -3)"
+    wait_for 180 "a rotating-wall reward model published to the registry on S3" wall_models
+    in_bucket() {
+        python3 - "$PAPRL_S3_ENDPOINT" "$bucket" << 'PY'
+import sys, boto3
+s3 = boto3.client("s3", endpoint_url=sys.argv[1], region_name="us-east-1",
+                  aws_access_key_id="test", aws_secret_access_key="test")
+keys = [o["Key"] for o in s3.list_objects_v2(Bucket=sys.argv[2]).get("Contents", [])]
+print(sum(k.startswith("registry/models/") and k.endswith(".safetensors") for k in keys))
+PY
+    }
+    saved="$(models)"
+    stored="$(in_bucket)"
+    [ "$stored" -ge 1 ] || fail "no model files in the bucket"
+    echo "   $stored model files in s3://$bucket/registry"
+    compose -f deploy/docker-compose.s3.yml restart registry > /dev/null
+    wait_for 90 "the registry on S3 to be healthy again" healthy registry
+    after="$(models)"
+    while read -r class kind version _; do
+        got="$(echo "$after" | awk -v c="$class" -v k="$kind" '$1 == c && $2 == k { print $3 }')"
+        [ -n "$got" ] && [ "$got" -ge "$version" ] || fail "S3: $class $kind: version $version before the restart, '$got' after"
+    done <<< "$saved"
+    [ "$(in_bucket)" -ge "$stored" ] || fail "the bucket lost model files across the registry restart"
+else
+    echo "   SKIP: python3 with moto[server] not found (pip install 'moto[server]'; .ci/run does)"
+fi
 
 step "stack test passed ($(($(date +%s) - deadline + ${STACK_TEST_TIMEOUT_S:-600})) s after the image build)"

@@ -1,6 +1,7 @@
-# The class registry: one per store, so one replica, its store on a PersistentVolumeClaim (or,
-# with PAPRL_STORE=s3://bucket/prefix and the image built with the registry's `s3` feature, an
-# S3 bucket). Every world of the cluster shares it: objects of a class inherit across worlds.
+# The class registry: one per store, so one replica, its store on a PersistentVolumeClaim (or
+# an S3 bucket: PAPRL_STORE=s3://bucket/prefix with AWS_REGION, AWS_ENDPOINT_URL for another
+# S3-compatible server, and AWS_ACCESS_KEY_ID / AWS_SECRET_ACCESS_KEY from a Secret). Every world
+# of the cluster shares it: objects of a class inherit across worlds.
 apiVersion: v1
 kind: Service
 metadata:

@@ -169,10 +169,14 @@ impl InProcessRegistry {
         };
         let addr = listener.local_addr().expect("bound").to_string();
         let (tx, rx) = oneshot::channel();
-        let task = tokio::spawn(paprl_registry::run(listener, args, async move {
+        let mut task = tokio::spawn(paprl_registry::run(listener, args, async move {
             let _ = rx.await;
         }));
-        launch::wait_healthy(&addr, "paprl.v1.ClassRegistry", TIMEOUT).await.expect("registry healthy");
+        // A registry that fails to start (its store unreadable) ends its task: say why.
+        tokio::select! {
+            healthy = launch::wait_healthy(&addr, "paprl.v1.ClassRegistry", TIMEOUT) => healthy.expect("registry healthy"),
+            ended = &mut task => panic!("the registry stopped before serving: {ended:?}"),
+        }
         InProcessRegistry { addr, stop: Some(tx), task: Some(task) }
     }
 

@@ -24,6 +24,17 @@ pub struct RegistryArgs {
     /// Where models are kept: a directory, `file:///…`, or an object-store URL (`s3://bucket/prefix`).
     #[arg(long, env = "PAPRL_STORE", default_value = "./registry-data")]
     pub store: String,
+    /// An object-store setting `key=value`, repeatable (in `PAPRL_STORE_OPTIONS`: comma
+    /// separated), e.g. `aws_endpoint=http://127.0.0.1:9000`, `aws_allow_http=true`. Wins over
+    /// the `AWS_*` variables, which S3 stores also read. Prefer the variables for secret keys.
+    #[arg(
+        long = "store-option",
+        value_name = "KEY=VALUE",
+        env = "PAPRL_STORE_OPTIONS",
+        value_delimiter = ',',
+        hide_env_values = true
+    )]
+    pub store_options: Vec<crate::store::StoreOption>,
     /// When set, PutModel needs `authorization: Bearer <token>`; reads stay open.
     #[arg(long, env = "PAPRL_TOKEN", hide_env_values = true)]
     pub token: Option<paprl_core::server::Secret>,
@@ -40,7 +51,7 @@ pub async fn run(
     args: RegistryArgs,
     shutdown: impl Future<Output = ()> + Send + 'static,
 ) -> Result<(), RegistryError> {
-    let store = ModelStore::open(&args.store)?;
+    let store = ModelStore::open(&args.store, &args.store_options)?;
     let token = args.token.as_ref().map(|t| t.expose().to_string());
     let svc = RegistryService::open(store, token, args.max_upload_bytes).await?;
     const SERVICE: &str = "paprl.v1.ClassRegistry";

@@ -1,12 +1,18 @@
 //! The `ClassRegistry` gRPC service: versioned class models. Reads are open; `PutModel` needs
 //! `authorization: Bearer <token>` when the registry has a token. A refused upload leaves the
 //! registry unchanged.
+//!
+//! Locking: one writer at a time assigns versions (`writer`), while the index itself is locked
+//! only for the moments it is read or extended, never across a store call, so readers never wait
+//! on a slow store write.
 
 use std::collections::{BTreeMap, HashMap};
 
 use paprl_core::server::BoxStream;
 use paprl_proto::v1::class_registry_server::ClassRegistry;
 use paprl_proto::v1::*;
+use std::sync::RwLock;
+
 use tokio::sync::{Mutex, broadcast};
 use tonic::{Request, Response, Status};
 
@@ -16,7 +22,9 @@ use crate::validate;
 
 pub struct RegistryService {
     store: ModelStore,
-    index: Mutex<BTreeMap<Line, Vec<ModelInfo>>>,
+    index: RwLock<BTreeMap<Line, Vec<ModelInfo>>>,
+    /// Held by the one `PutModel` that is choosing and writing a version.
+    writer: Mutex<()>,
     token: Option<String>,
     max_upload_bytes: usize,
     events: broadcast::Sender<ModelInfo>,
@@ -49,11 +57,77 @@ impl RegistryService {
         let (events, _) = broadcast::channel(256);
         Ok(RegistryService {
             store,
-            index: Mutex::new(index),
+            index: RwLock::new(index),
+            writer: Mutex::new(()),
             token: token.filter(|t| !t.is_empty()),
             max_upload_bytes,
             events,
         })
+    }
+
+    /// The index for reading (a poisoned lock still holds a consistent map: it is only ever
+    /// extended by a push after the store acknowledged).
+    fn read_index(&self) -> std::sync::RwLockReadGuard<'_, BTreeMap<Line, Vec<ModelInfo>>> {
+        self.index.read().unwrap_or_else(|p| p.into_inner())
+    }
+
+    fn latest_version(&self, line: &Line) -> u64 {
+        self.read_index().get(line).and_then(|v| v.last()).map_or(0, |i| i.version)
+    }
+
+    /// Adds a version the store holds, keeping the line in version order.
+    fn learn(&self, info: ModelInfo) {
+        let mut index = self.index.write().unwrap_or_else(|p| p.into_inner());
+        let v = index.entry((info.class_name.clone(), info.kind.clone())).or_default();
+        if !v.iter().any(|i| i.version == info.version) {
+            v.push(info);
+            v.sort_by_key(|i| i.version);
+        }
+    }
+
+    /// Writes `weights` as the line's next version. A version already in the store but not in
+    /// the index (written by a put whose answer was lost, or by another registry on the same
+    /// bucket) is learned and skipped; an answer lost on a put that did land is recognised by
+    /// the stored bytes being exactly ours.
+    async fn store_next(&self, mut info: ModelInfo, weights: &[u8]) -> Result<ModelInfo, RegistryError> {
+        const ATTEMPTS: usize = 16;
+        let _writer = self.writer.lock().await;
+        let line = (info.class_name.clone(), info.kind.clone());
+        let internal = |e: String| RegistryError::Internal(e);
+        let st = safetensors::SafeTensors::deserialize(weights).map_err(|e| internal(e.to_string()))?;
+        for _ in 0..ATTEMPTS {
+            info.version = self.latest_version(&line) + 1;
+            info.created_unix_ms = now_ms();
+            info.size_bytes = weights.len() as u64;
+            // Re-encode with the info in the metadata, keeping the validated tensors as they are.
+            let mut meta = HashMap::new();
+            meta.insert(
+                INFO_KEY.to_string(),
+                serde_json::to_string(&StoredInfo::from(&info)).map_err(|e| internal(e.to_string()))?,
+            );
+            let bytes = safetensors::serialize(st.tensors(), Some(meta)).map_err(|e| internal(e.to_string()))?;
+            match self.store.put(&info, bytes.clone()).await {
+                Ok(()) => {}
+                Err(RegistryError::Backend(object_store::Error::AlreadyExists { .. })) => {
+                    let theirs = self.store.get(&line.0, &line.1, info.version).await?;
+                    if theirs != bytes {
+                        let found = crate::store::info_of(&theirs)?;
+                        tracing::warn!(class = %line.0, kind = %line.1, version = found.version,
+                            "the store holds a version this registry had not indexed; skipping past it");
+                        self.learn(found);
+                        continue;
+                    }
+                    // Ours: a retried request whose first attempt had landed.
+                }
+                Err(e) => return Err(e),
+            }
+            self.learn(info.clone());
+            return Ok(info);
+        }
+        Err(RegistryError::Internal(format!(
+            "{ATTEMPTS} consecutive versions of {}/{} were taken by other writers; try again",
+            line.0, line.1
+        )))
     }
 
     fn authorise<T>(&self, req: &Request<T>) -> Result<(), RegistryError> {
@@ -74,7 +148,7 @@ impl RegistryService {
 #[tonic::async_trait]
 impl ClassRegistry for RegistryService {
     async fn list_classes(&self, _: Request<ListClassesRequest>) -> Result<Response<ListClassesResponse>, Status> {
-        let index = self.index.lock().await;
+        let index = self.read_index();
         let mut by_class: BTreeMap<String, Vec<ModelInfo>> = BTreeMap::new();
         for ((class, _), versions) in index.iter() {
             if let Some(latest) = versions.last() {
@@ -89,7 +163,7 @@ impl ClassRegistry for RegistryService {
         let r = request.into_inner();
         check_class_kind(&r.class_name, &r.kind)?;
         let info = {
-            let index = self.index.lock().await;
+            let index = self.read_index();
             let versions = index.get(&(r.class_name.clone(), r.kind.clone()));
             let found = match (versions, r.version) {
                 (Some(v), 0) => v.last(),
@@ -113,7 +187,7 @@ impl ClassRegistry for RegistryService {
     async fn put_model(&self, request: Request<PutModelRequest>) -> Result<Response<PutModelResponse>, Status> {
         self.authorise(&request)?;
         let r = request.into_inner();
-        let Some(mut info) = r.info else {
+        let Some(info) = r.info else {
             return Err(
                 RegistryError::InvalidArgument("info is required (class_name, kind, metadata_json)".into()).into()
             );
@@ -141,24 +215,8 @@ impl ClassRegistry for RegistryService {
         }
         validate::validate(&info.class_name, &info.kind, &info.metadata_json, &r.weights)?;
 
-        // One writer at a time: versions are dense and assigned in acknowledgement order.
-        let mut index = self.index.lock().await;
-        let line = (info.class_name.clone(), info.kind.clone());
-        info.version = index.get(&line).and_then(|v| v.last()).map_or(1, |i| i.version + 1);
-        info.created_unix_ms = now_ms();
-        info.size_bytes = r.weights.len() as u64;
-        // Re-encode with the info in the metadata, keeping the validated tensors as they are.
-        let internal = |e: String| RegistryError::Internal(e);
-        let st = safetensors::SafeTensors::deserialize(&r.weights).map_err(|e| internal(e.to_string()))?;
-        let mut meta = HashMap::new();
-        meta.insert(
-            INFO_KEY.to_string(),
-            serde_json::to_string(&StoredInfo::from(&info)).map_err(|e| internal(e.to_string()))?,
-        );
-        let bytes = safetensors::serialize(st.tensors(), Some(meta)).map_err(|e| internal(e.to_string()))?;
-        self.store.put(&info, bytes).await?;
-        index.entry(line).or_default().push(info.clone());
-        drop(index);
+        // One writer at a time: versions are assigned in acknowledgement order.
+        let info = self.store_next(info, &r.weights).await?;
         tracing::info!(class = %info.class_name, kind = %info.kind, version = info.version, producer = info.producer_object_id, "model stored");
         let _ = self.events.send(info.clone());
         Ok(Response::new(PutModelResponse { info: Some(info) }))

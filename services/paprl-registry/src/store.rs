@@ -4,11 +4,20 @@
 //!
 //! Writes are whole-object puts with `PutMode::Create`: a reader never sees a partial model
 //! (object_store stages local files and renames them; S3 puts are atomic), an acknowledged
-//! version is never overwritten, and the local store fsyncs before it acknowledges. The index of
-//! versions is rebuilt from the store at start-up, so a restart keeps every version.
+//! version is never overwritten (on S3 the put carries `If-None-Match: *`, so two registries on
+//! one bucket cannot overwrite each other either), and the local store fsyncs before it
+//! acknowledges. The index of versions is rebuilt from the store at start-up, so a restart keeps
+//! every version.
+//!
+//! S3 (`s3://bucket/prefix`, feature `s3`, on by default) is configured by the usual `AWS_*`
+//! variables (`AWS_ENDPOINT_URL`, `AWS_ALLOW_HTTP`, `AWS_REGION`, `AWS_ACCESS_KEY_ID`, …) and by
+//! `--store-option key=value` pairs, which win over the variables. Calls retry briefly (see
+//! [`S3_RETRY_TIMEOUT`]) so a store that blips is ridden over and one that is down fails fast
+//! with UNAVAILABLE instead of holding a publication for minutes.
 
 use std::collections::BTreeMap;
 use std::sync::Arc;
+use std::time::Duration;
 
 use futures::TryStreamExt;
 use object_store::local::LocalFileSystem;
@@ -29,14 +38,49 @@ pub struct ModelStore {
 /// The metadata key holding the `ModelInfo` JSON in every stored file.
 pub const INFO_KEY: &str = "paprl.model_info";
 
+/// How long one S3 call may keep retrying (connection refused, 5xx, timeouts) before it fails.
+pub const S3_RETRY_TIMEOUT: Duration = Duration::from_secs(5);
+/// Retries of one S3 call within [`S3_RETRY_TIMEOUT`] (backoff from 100 ms, doubling).
+pub const S3_MAX_RETRIES: usize = 4;
+/// One S3 request's own deadline, and its connect deadline.
+pub const S3_REQUEST_TIMEOUT: Duration = Duration::from_secs(20);
+pub const S3_CONNECT_TIMEOUT: Duration = Duration::from_secs(2);
+
+/// One `--store-option key=value`: an object-store setting (e.g. `aws_endpoint=http://…`).
+/// Its value never appears in `Debug` output: it may be a secret key.
+#[derive(Clone, PartialEq, Eq)]
+pub struct StoreOption {
+    pub key: String,
+    pub value: String,
+}
+
+impl std::fmt::Debug for StoreOption {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        write!(f, "{}=<redacted>", self.key)
+    }
+}
+
+impl std::str::FromStr for StoreOption {
+    type Err = String;
+    fn from_str(s: &str) -> Result<Self, String> {
+        match s.split_once('=') {
+            Some((k, v)) if !k.trim().is_empty() => {
+                Ok(StoreOption { key: k.trim().to_ascii_lowercase(), value: v.to_string() })
+            }
+            _ => Err(format!("expected key=value (e.g. aws_endpoint=http://127.0.0.1:9000), got {s:?}")),
+        }
+    }
+}
+
 pub fn object_path(class: &str, kind: &str, version: u64) -> Path {
     Path::from(format!("models/{class}/{kind}/v{version:012}.safetensors"))
 }
 
 impl ModelStore {
-    /// A directory path or `file://…` opens a local store (created if missing); other URLs
-    /// (`s3://bucket/prefix`, …) go through `object_store::parse_url`.
-    pub fn open(location: &str) -> Result<ModelStore, RegistryError> {
+    /// A directory path or `file://…` opens a local store (created if missing); `s3://bucket/prefix`
+    /// an S3 store (see the module docs); other URLs go through `object_store::parse_url_opts`.
+    /// Nothing is contacted yet: [`ModelStore::load_index`] is the first call.
+    pub fn open(location: &str, options: &[StoreOption]) -> Result<ModelStore, RegistryError> {
         let err = |e: String| RegistryError::Open(location.to_string(), e);
         let dir = match location.strip_prefix("file://") {
             Some(p) => Some(std::path::PathBuf::from(p)),
@@ -49,12 +93,25 @@ impl ModelStore {
             return Ok(ModelStore { store: Arc::new(fs), describe: dir.display().to_string() });
         }
         let url = url::Url::parse(location).map_err(|e| err(e.to_string()))?;
-        let (store, prefix) = object_store::parse_url(&url).map_err(|e| err(e.to_string()))?;
+        #[cfg(feature = "s3")]
+        if matches!(url.scheme(), "s3" | "s3a") {
+            let store = open_s3(&url, options).map_err(err)?;
+            return Ok(ModelStore::with_prefix(Arc::new(store), &url, location));
+        }
+        let opts = options.iter().map(|o| (o.key.as_str(), o.value.as_str()));
+        let (store, prefix) = object_store::parse_url_opts(&url, opts).map_err(|e| err(e.to_string()))?;
         if !prefix.as_ref().is_empty() {
             let s: Arc<dyn ObjectStore> = Arc::new(object_store::prefix::PrefixStore::new(store, prefix));
             return Ok(ModelStore { store: s, describe: location.to_string() });
         }
         Ok(ModelStore { store: Arc::from(store), describe: location.to_string() })
+    }
+
+    fn with_prefix(store: Arc<dyn ObjectStore>, url: &url::Url, location: &str) -> ModelStore {
+        let prefix = url.path().trim_matches('/');
+        let store: Arc<dyn ObjectStore> =
+            if prefix.is_empty() { store } else { Arc::new(object_store::prefix::PrefixStore::new(store, prefix)) };
+        ModelStore { store, describe: location.to_string() }
     }
 
     pub fn describe(&self) -> &str {
@@ -91,6 +148,43 @@ impl ModelStore {
         let path = object_path(class, kind, version);
         Ok(self.store.get(&path).await?.bytes().await?.to_vec())
     }
+}
+
+/// An S3 store: `AWS_*` variables, then the options; brief retries and bounded timeouts.
+#[cfg(feature = "s3")]
+fn open_s3(url: &url::Url, options: &[StoreOption]) -> Result<object_store::aws::AmazonS3, String> {
+    use object_store::ClientConfigKey;
+    use object_store::aws::{AmazonS3Builder, AmazonS3ConfigKey};
+    // Timeouts as settings (not `with_client_options`, which would replace what the variables
+    // set, such as AWS_ALLOW_HTTP); the variables and options below may override them.
+    let secs = |d: Duration| format!("{}s", d.as_secs());
+    let mut b = AmazonS3Builder::new()
+        .with_config(AmazonS3ConfigKey::Client(ClientConfigKey::Timeout), secs(S3_REQUEST_TIMEOUT))
+        .with_config(AmazonS3ConfigKey::Client(ClientConfigKey::ConnectTimeout), secs(S3_CONNECT_TIMEOUT));
+    for (k, v) in std::env::vars() {
+        if k.starts_with("AWS_")
+            && let Ok(key) = k.to_ascii_lowercase().parse::<AmazonS3ConfigKey>()
+        {
+            b = b.with_config(key, v);
+        }
+    }
+    b = b.with_url(url.as_str());
+    for o in options {
+        let key: AmazonS3ConfigKey = o.key.parse().map_err(|_| {
+            format!(
+                "--store-option {}: not an S3 setting (e.g. aws_endpoint, aws_allow_http, aws_region, \
+                 aws_access_key_id)",
+                o.key
+            )
+        })?;
+        b = b.with_config(key, &o.value);
+    }
+    let retry = object_store::RetryConfig {
+        backoff: object_store::BackoffConfig::default(),
+        max_retries: S3_MAX_RETRIES,
+        retry_timeout: S3_RETRY_TIMEOUT,
+    };
+    b.with_retry(retry).build().map_err(|e| e.to_string())
 }
 
 /// The `ModelInfo` a stored file carries in its metadata.

@@ -10,4 +10,5 @@ mod inheritance;
 mod learning;
 mod processes;
 mod registry;
+mod registry_s3;
 mod stock_clients;
