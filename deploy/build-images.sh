@@ -5,16 +5,16 @@
 #
 #   deploy/build-images.sh [TAG]        (default tag: paprl:local)
 #
-# The static build goes to target/x86_64-unknown-linux-gnu/ and leaves the ordinary target/
-# alone, so tests and this build do not invalidate each other.
+# The static build has a target directory of its own (target/static/), so it neither invalidates
+# nor waits on the lock of the ordinary target/ build: tests and this build can run side by side.
 set -euo pipefail
 cd "$(dirname "$0")/.."
 tag="${1:-paprl:local}"
 triple="$(rustc -vV | sed -n 's/^host: //p')"
 echo "building static binaries for $triple …"
-RUSTFLAGS="-C target-feature=+crt-static" cargo build --release --locked --target "$triple" \
+RUSTFLAGS="-C target-feature=+crt-static" cargo build --release --locked --target "$triple" --target-dir target/static \
     -p paprl -p paprl-env -p paprl-agent -p paprl-registry
-out="target/$triple/release"
+out="target/static/$triple/release"
 ctx="target/docker-context"
 rm -rf "$ctx"
 # The volumes mount under /data; empty folders owned by the user make Docker initialise a new

@@ -73,6 +73,23 @@ impl Outcome {
     }
 }
 
+/// The ball and every object's rotation at one step.
+#[derive(Clone, Debug, PartialEq, serde::Serialize)]
+pub struct Frame {
+    pub step: u32,
+    /// Ball centre, metres.
+    pub ball: [f32; 2],
+    /// Per object (in the episode's object order): its body's rotation, radians.
+    pub angles: Vec<f32>,
+}
+
+/// Frames sampled every `every` physics steps (plus the first and the last).
+#[derive(Clone, Debug, PartialEq)]
+pub struct Frames {
+    pub every: u32,
+    pub frames: Vec<Frame>,
+}
+
 /// One episode in progress. `Clone` lets a search branch at a decision point.
 #[derive(Clone)]
 pub struct Episode {
@@ -91,6 +108,8 @@ pub struct Episode {
     termination: Option<Termination>,
     /// Positions of the ball after every step, when recording (tests and replay checks).
     trace: Option<Vec<[f32; 5]>>,
+    /// Sampled frames for viewers and recordings, when recording.
+    frames: Option<Frames>,
     /// Fixed segments, for the free-flight clearance test.
     statics: Vec<((f64, f64), (f64, f64))>,
     /// Bodies that move by themselves (arcs), advanced by the free-flight path too.
@@ -133,6 +152,7 @@ impl Episode {
             awaiting: None,
             termination: None,
             trace: None,
+            frames: None,
             statics: scene.statics.iter().map(|g| ((g.a[0], g.a[1]), (g.b[0], g.b[1]))).collect(),
             spinning: template
                 .objects
@@ -155,6 +175,40 @@ impl Episode {
 
     pub fn trace(&self) -> Option<&[[f32; 5]]> {
         self.trace.as_deref()
+    }
+
+    /// Records a [`Frame`] now, every `every` steps after, and at the end (for the viewer and
+    /// `paprl record`; the physics is the same with or without it).
+    pub fn record_frames(&mut self, every: u32) {
+        let mut f = Frames { every: every.max(1), frames: Vec::new() };
+        f.frames.push(self.frame());
+        self.frames = Some(f);
+    }
+
+    /// The frames recorded so far (empty unless [`Episode::record_frames`] was called).
+    pub fn take_frames(&mut self) -> Option<Frames> {
+        self.frames.take()
+    }
+
+    fn frame(&self) -> Frame {
+        let (p, _, _) = self.ball_raw();
+        Frame {
+            step: self.steps,
+            ball: [p.x, p.y],
+            angles: (0..self.objects.len()).map(|k| self.object_angle(k)).collect(),
+        }
+    }
+
+    fn record_frame(&mut self, last: bool) {
+        let due = self.frames.as_ref().is_some_and(|f| {
+            (last || self.steps.is_multiple_of(f.every)) && f.frames.last().is_none_or(|x| x.step != self.steps)
+        });
+        if due {
+            let frame = self.frame();
+            if let Some(f) = &mut self.frames {
+                f.frames.push(frame);
+            }
+        }
     }
 
     fn ball_raw(&self) -> (Vector, Vector, Real) {
@@ -213,6 +267,7 @@ impl Episode {
         loop {
             if self.termination.is_some() {
                 self.close_interactions();
+                self.record_frame(true);
                 return Advance::Done;
             }
             let (p, v, _) = self.ball_raw();
@@ -248,6 +303,7 @@ impl Episode {
                 );
                 trace.push([p.x, p.y, v.x, v.y, w]);
             }
+            self.record_frame(false);
             self.end_finished_interactions(free);
             self.observe();
         }
@@ -436,6 +492,41 @@ mod tests {
             assert_eq!(fast.trace(), slow.trace(), "episode {e}: ball trajectories differ");
             assert_eq!(fast.object_angle(0).to_bits(), slow.object_angle(0).to_bits(), "arc rotation differs");
             assert_eq!(fast.outcome().unwrap().reward, slow.outcome().unwrap().reward);
+        }
+    }
+
+    #[test]
+    fn recording_frames_changes_nothing_and_samples_evenly() {
+        for name in ["single-rotating", "two-arc"] {
+            let s = builtin(name).unwrap();
+            let t = all_slots(&s);
+            for e in 0..5 {
+                let draw = BallDraw::for_episode(&s, 5, e);
+                let (plain, trace) = traced(&t, &draw, true, e);
+                let mut pipeline = PhysicsPipeline::new();
+                let mut rng = seed::rng(e, 99, 0);
+                let mut ep = Episode::new(&t, &draw);
+                ep.record_frames(3);
+                ep.record_trace();
+                while let Advance::Decide { index, .. } = ep.advance(&mut pipeline) {
+                    let a = random_action(&t, index, &mut rng);
+                    ep.apply(Some(&a));
+                }
+                assert_eq!(ep.outcome().unwrap(), plain, "{name} {e}: frames changed the outcome");
+                assert_eq!(ep.trace().unwrap(), &trace[..], "{name} {e}: frames changed the trajectory");
+                let f = ep.take_frames().unwrap();
+                assert_eq!(f.frames.first().unwrap().step, 0);
+                assert_eq!(f.frames.last().unwrap().step, plain.steps, "the last frame is the last step");
+                for w in f.frames.windows(2) {
+                    assert!(w[1].step > w[0].step && w[1].step - w[0].step <= 3, "{:?}", (w[0].step, w[1].step));
+                }
+                for fr in &f.frames[1..f.frames.len() - 1] {
+                    assert_eq!(fr.step % 3, 0);
+                    let [x, y, ..] = trace[fr.step as usize - 1];
+                    assert_eq!(fr.ball, [x, y], "a frame's ball is the trajectory's at that step");
+                    assert_eq!(fr.angles.len(), t.objects.len());
+                }
+            }
         }
     }
 

@@ -4,8 +4,8 @@
 //! reward (`reward`), one episode as a state machine (`episode`), the table of joined objects
 //! and the wait-and-see loop over it (`world`), its gRPC face (`service`), the gRPC client of
 //! each agent (`client`), the oracle (`oracle`), the reward-free simulator of PaP-offline
-//! (`simulator`), the crate's errors (`error`) and the server entry point (`server`). Learning
-//! lives in `paprl-agent`; this crate never imports it.
+//! (`simulator`), the live web viewer (`viewer`), the crate's errors (`error`) and the server
+//! entry point (`server`). Learning lives in `paprl-agent`; this crate never imports it.
 
 pub mod ball;
 pub mod client;
@@ -20,6 +20,7 @@ pub mod service;
 pub mod simulator;
 pub mod template;
 pub mod trigger;
+pub mod viewer;
 pub mod world;
 
 pub use error::EnvError;

@@ -57,6 +57,21 @@ pub struct EnvArgs {
     /// Largest gRPC message accepted, bytes.
     #[arg(long, env = "PAPRL_MAX_MESSAGE_BYTES", default_value_t = 4 << 20)]
     pub max_message_bytes: usize,
+    /// Serve the live viewer (a web page of the world and its episodes) on HOST:PORT; off when
+    /// not given. Port 0 picks a free port (logged, and written to --http-port-file).
+    #[arg(long, env = "PAPRL_HTTP", value_name = "HOST:PORT")]
+    pub http: Option<String>,
+    /// Where to write the viewer's bound address.
+    #[arg(long, env = "PAPRL_HTTP_PORT_FILE", requires = "http")]
+    pub http_port_file: Option<std::path::PathBuf>,
+    /// With --http: trajectory samples per simulated second sent to the viewer (1..=60).
+    #[arg(long, env = "PAPRL_HTTP_SAMPLE_HZ", default_value_t = 30.0, value_parser = sample_hz)]
+    pub http_sample_hz: f64,
+}
+
+fn sample_hz(s: &str) -> Result<f64, String> {
+    let v: f64 = s.parse().map_err(|_| format!("{s:?} is not a number"))?;
+    if (1.0..=60.0).contains(&v) { Ok(v) } else { Err(format!("{v} is outside 1..=60 samples per second")) }
 }
 
 /// Where the environment listens unless told (the address every client defaults to).
@@ -72,6 +87,7 @@ impl EnvArgs {
             max_objects: self.max_objects,
             max_episodes_per_call: self.max_episodes_per_call,
             watch_buffer: self.watch_buffer,
+            frame_every: self.http.is_some().then(|| crate::viewer::frame_every(self.http_sample_hz)),
         }
     }
 }
@@ -92,6 +108,16 @@ pub async fn run(
         .max_encoding_message_size(args.max_message_bytes);
     let autorun =
         args.autorun.then(|| tokio::spawn(autorun_loop(world.clone(), token.clone(), args.episode_interval_ms)));
+    let viewer = match &args.http {
+        Some(addr) => {
+            let (l, local) = paprl_core::server::bind(addr, args.http_port_file.as_deref())
+                .await
+                .map_err(|e| EnvError::Process(format!("--http {addr}: {e}")))?;
+            tracing::info!(url = %format!("http://{local}/"), "viewer serving");
+            Some(tokio::spawn(crate::viewer::serve(l, world.clone(), token.clone())))
+        }
+        None => None,
+    };
     let t = token.clone();
     let signal = async move {
         shutdown.await;
@@ -99,6 +125,9 @@ pub async fn run(
     };
     paprl_core::server::serve(router.add_service(svc), listener, health, SERVICE, signal).await?;
     if let Some(h) = autorun {
+        let _ = h.await;
+    }
+    if let Some(h) = viewer {
         let _ = h.await;
     }
     world.remove_all("environment shutting down");

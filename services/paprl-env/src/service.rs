@@ -195,7 +195,10 @@ impl Environment for EnvService {
                 tokio::select! {
                     _ = shutdown.cancelled() => return None,
                     r = rx.recv() => match r {
-                        Ok(result) => return Some((Ok(WatchEpisodesResponse { result: Some(result), dropped }), (rx, shutdown))),
+                        Ok(p) => {
+                            let result = Some(p.result.clone());
+                            return Some((Ok(WatchEpisodesResponse { result, dropped }), (rx, shutdown)));
+                        }
                         Err(tokio::sync::broadcast::error::RecvError::Lagged(n)) => dropped += n,
                         Err(tokio::sync::broadcast::error::RecvError::Closed) => return None,
                     },

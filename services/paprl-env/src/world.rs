@@ -13,7 +13,7 @@ use rapier2d::prelude::PhysicsPipeline;
 use tokio::sync::broadcast;
 
 use crate::ball::BallDraw;
-use crate::episode::{Advance, Episode};
+use crate::episode::{Advance, Episode, Frames};
 use crate::error::EnvError;
 use crate::scene::{SLOT_MATCH_TOLERANCE_M, SceneSpec};
 use crate::template::Template;
@@ -29,6 +29,9 @@ pub struct WorldConfig {
     pub max_objects: usize,
     pub max_episodes_per_call: u32,
     pub watch_buffer: usize,
+    /// Record the ball and the objects' rotations every this many physics steps, for the
+    /// viewer (`None`: no frames are recorded).
+    pub frame_every: Option<u32>,
 }
 
 impl WorldConfig {
@@ -54,6 +57,7 @@ impl Default for WorldConfig {
             max_objects: 16,
             max_episodes_per_call: 100_000,
             watch_buffer: 1024,
+            frame_every: None,
         }
     }
 }
@@ -128,12 +132,22 @@ struct Participant {
     link: Arc<dyn ObjectLink>,
 }
 
+/// What the world publishes after each episode, to `WatchEpisodes` watchers and the viewer
+/// alike: the result and, when the world records frames, the episode's sampled frames and the
+/// slot of each object (in the result's object order).
+#[derive(Debug)]
+pub struct Published {
+    pub result: EpisodeResult,
+    pub frames: Option<Frames>,
+    pub slots: Vec<u32>,
+}
+
 pub struct World {
     scene: SceneSpec,
     cfg: WorldConfig,
     state: Mutex<State>,
     runner: Arc<tokio::sync::Mutex<Runner>>,
-    watch: broadcast::Sender<EpisodeResult>,
+    watch: broadcast::Sender<Arc<Published>>,
     membership: tokio::sync::Notify,
 }
 
@@ -367,7 +381,7 @@ impl World {
         self.membership.notified().await
     }
 
-    pub fn subscribe(&self) -> broadcast::Receiver<EpisodeResult> {
+    pub fn subscribe(&self) -> broadcast::Receiver<Arc<Published>> {
         self.watch.subscribe()
     }
 
@@ -402,6 +416,9 @@ impl World {
         let template = runner.template(&self.scene, &participants);
         let draw = BallDraw::for_episode(&self.scene, self.cfg.seed, episode);
         let mut ep = Episode::new(&template, &draw);
+        if let Some(every) = self.cfg.frame_every {
+            ep.record_frames(every);
+        }
         let mut outcomes: Vec<ObjectOutcome> = participants
             .iter()
             .map(|p| ObjectOutcome { object_id: p.id, class_name: p.class.as_str().into(), ..Default::default() })
@@ -432,7 +449,8 @@ impl World {
         };
         tracing::debug!(episode, reward = result.reward, in_basket = result.in_basket, "episode finished");
         // No watcher is fine.
-        let _ = self.watch.send(result.clone());
+        let slots = participants.iter().map(|p| p.slot as u32).collect();
+        let _ = self.watch.send(Arc::new(Published { result: result.clone(), frames: ep.take_frames(), slots }));
         result
     }
 

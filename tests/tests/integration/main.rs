@@ -12,3 +12,4 @@ mod processes;
 mod registry;
 mod registry_s3;
 mod stock_clients;
+mod viewer;

@@ -1,0 +1,271 @@
+//! The live viewer: with `--http HOST:PORT` the env also serves a web page that draws its world
+//! and episodes, and the data the page draws from. Plain HTML, JS and CSS embedded in the binary
+//! (no front-end build). The data comes from the same publication `WatchEpisodes` reads
+//! ([`World::subscribe`]) and is just as lossy: a page that reads slowly misses episodes (each
+//! event says how many, `dropped`) and never slows the world.
+//!
+//! | route | what |
+//! | --- | --- |
+//! | `GET /` | the page (`/viewer.js`, `/viewer.css`) |
+//! | `GET /scene.json` | the scene, its slots and who is in them now ([`SceneView`]) |
+//! | `GET /events` | Server-Sent Events: `episode` ([`EpisodeView`]) for every episode |
+//! | `GET /healthz` | `ok` |
+
+use std::convert::Infallible;
+use std::sync::Arc;
+use std::time::Duration;
+
+use axum::Router;
+use axum::extract::State;
+use axum::http::header;
+use axum::response::sse::{Event, KeepAlive, Sse};
+use axum::response::{IntoResponse, Json};
+use axum::routing::get;
+use futures::Stream;
+use serde::Serialize;
+use tokio::net::TcpListener;
+use tokio::sync::broadcast::error::RecvError;
+use tokio_util::sync::CancellationToken;
+
+use crate::physics::DT_S;
+use crate::world::{Published, World};
+
+const PAGE: &str = include_str!("viewer/index.html");
+const SCRIPT: &str = include_str!("viewer/viewer.js");
+const STYLE: &str = include_str!("viewer/viewer.css");
+
+/// How often the page's connection carries a comment when no episode comes, so proxies and the
+/// browser keep it open.
+const KEEP_ALIVE: Duration = Duration::from_secs(10);
+/// How long a page waits before reconnecting after the env went away (the SSE `retry` field).
+const RECONNECT_MS: u64 = 1000;
+
+/// Physics steps between two recorded frames for a sampling rate in frames per simulated
+/// second (at least one step; the physics runs at 60 steps per second).
+pub fn frame_every(sample_hz: f64) -> u32 {
+    let steps_per_s = 1.0 / DT_S;
+    (steps_per_s / sample_hz.clamp(1.0, steps_per_s)).round().max(1.0) as u32
+}
+
+#[derive(Serialize)]
+pub struct SceneView {
+    pub name: String,
+    pub width: f64,
+    pub height: f64,
+    pub ball_radius: f64,
+    pub wall_thickness: f64,
+    pub basket: [f64; 4],
+    /// Spawn region `[x0, x1, y0, y1]`.
+    pub spawn: [f64; 4],
+    pub statics: Vec<[f64; 4]>,
+    pub slots: Vec<SlotView>,
+    pub objects: Vec<ObjectView>,
+    pub seed: u64,
+    pub next_episode: u64,
+    /// Seconds of simulated time per physics step.
+    pub step_s: f64,
+}
+
+#[derive(Serialize)]
+pub struct SlotView {
+    pub slot: u32,
+    pub class: String,
+    pub x: f64,
+    pub y: f64,
+    /// Rotating wall: length; arc wall: radius (metres).
+    pub size: f64,
+    pub default_action: Vec<f64>,
+    /// 0 when empty.
+    pub object_id: u64,
+}
+
+#[derive(Serialize)]
+pub struct ObjectView {
+    pub id: u64,
+    pub class: String,
+    pub slot: u32,
+    pub state: String,
+    pub method: String,
+    pub model_in_use: String,
+    pub trust_factor: f64,
+    pub decisions: u64,
+}
+
+#[derive(Serialize)]
+pub struct EpisodeView<'a> {
+    pub episode: u64,
+    pub reward: f64,
+    pub in_basket: bool,
+    pub outcome: &'a str,
+    pub steps: u32,
+    /// Episodes this page missed since its previous event (it read too slowly).
+    pub dropped: u64,
+    pub objects: Vec<EpisodeObject<'a>>,
+    pub removed: &'a [u64],
+    /// Seconds of simulated time per physics step (frames carry their step index).
+    pub step_s: f64,
+    pub frames: &'a [crate::episode::Frame],
+}
+
+#[derive(Serialize)]
+pub struct EpisodeObject<'a> {
+    pub id: u64,
+    pub class: &'a str,
+    pub slot: u32,
+    pub triggered: bool,
+    pub acted: bool,
+    pub failed: bool,
+    pub action: &'a [f64],
+    pub model_in_use: &'a str,
+    pub trust_factor: f64,
+}
+
+pub fn scene_view(world: &World) -> SceneView {
+    let s = world.scene();
+    SceneView {
+        name: s.name.clone(),
+        width: s.width,
+        height: s.height,
+        ball_radius: s.ball_radius,
+        wall_thickness: s.wall_thickness,
+        basket: [s.basket.x0, s.basket.x1, s.basket.y0, s.basket.y1],
+        spawn: [s.spawn.x[0], s.spawn.x[1], s.spawn.y[0], s.spawn.y[1]],
+        statics: s.statics.iter().map(|g| [g.a[0], g.a[1], g.b[0], g.b[1]]).collect(),
+        slots: world
+            .slots()
+            .into_iter()
+            .map(|sl| SlotView {
+                slot: sl.slot,
+                class: sl.class_name,
+                x: sl.position.as_ref().map_or(0.0, |p| p.x),
+                y: sl.position.as_ref().map_or(0.0, |p| p.y),
+                size: sl.size,
+                default_action: sl.default_action,
+                object_id: sl.object_id,
+            })
+            .collect(),
+        objects: world
+            .list_objects()
+            .into_iter()
+            .map(|o| ObjectView {
+                id: o.object_id,
+                class: o.class_name,
+                slot: o.slot,
+                state: o.state,
+                method: o.method,
+                model_in_use: o.model_in_use,
+                trust_factor: o.trust_factor,
+                decisions: o.decisions,
+            })
+            .collect(),
+        seed: world.config().seed,
+        next_episode: world.next_episode(),
+        step_s: DT_S,
+    }
+}
+
+/// The JSON of one `episode` event.
+pub fn episode_json(p: &Published, dropped: u64) -> String {
+    let r = &p.result;
+    let view = EpisodeView {
+        episode: r.episode,
+        reward: r.reward,
+        in_basket: r.in_basket,
+        outcome: &r.outcome,
+        steps: r.steps,
+        dropped,
+        objects: r
+            .objects
+            .iter()
+            .enumerate()
+            .map(|(i, o)| EpisodeObject {
+                id: o.object_id,
+                class: &o.class_name,
+                slot: p.slots.get(i).copied().unwrap_or(0),
+                triggered: o.triggered,
+                acted: o.acted,
+                failed: o.failed,
+                action: &o.action,
+                model_in_use: &o.model_in_use,
+                trust_factor: o.trust_factor,
+            })
+            .collect(),
+        removed: &r.removed,
+        step_s: DT_S,
+        frames: p.frames.as_ref().map_or(&[], |f| &f.frames),
+    };
+    // Plain data of numbers and strings: serialising cannot fail; non-finite numbers become null.
+    serde_json::to_string(&view).unwrap_or_else(|_| "{}".into())
+}
+
+fn events(world: Arc<World>, shutdown: CancellationToken) -> impl Stream<Item = Result<Event, Infallible>> {
+    let rx = world.subscribe();
+    let first = Event::default().retry(Duration::from_millis(RECONNECT_MS)).comment("paprl viewer");
+    let episodes = futures::stream::unfold((rx, shutdown), |(mut rx, shutdown)| async move {
+        let mut dropped = 0u64;
+        loop {
+            tokio::select! {
+                _ = shutdown.cancelled() => return None,
+                r = rx.recv() => match r {
+                    Ok(p) => {
+                        let ev = Event::default().event("episode").data(episode_json(&p, dropped));
+                        return Some((Ok(ev), (rx, shutdown)));
+                    }
+                    Err(RecvError::Lagged(n)) => dropped += n,
+                    Err(RecvError::Closed) => return None,
+                },
+            }
+        }
+    });
+    futures::StreamExt::chain(futures::stream::once(async { Ok(first) }), episodes)
+}
+
+#[derive(Clone)]
+struct AppState {
+    world: Arc<World>,
+    shutdown: CancellationToken,
+}
+
+fn app(world: Arc<World>, shutdown: CancellationToken) -> Router {
+    let static_file = |body: &'static str, kind: &'static str| {
+        move || async move { ([(header::CONTENT_TYPE, kind), (header::CACHE_CONTROL, "no-cache")], body) }
+    };
+    Router::new()
+        .route("/", get(static_file(PAGE, "text/html; charset=utf-8")))
+        .route("/viewer.js", get(static_file(SCRIPT, "text/javascript; charset=utf-8")))
+        .route("/viewer.css", get(static_file(STYLE, "text/css; charset=utf-8")))
+        .route("/healthz", get(|| async { "ok" }))
+        .route(
+            "/scene.json",
+            get(|State(s): State<AppState>| async move {
+                ([(header::CACHE_CONTROL, "no-cache")], Json(scene_view(&s.world))).into_response()
+            }),
+        )
+        .route(
+            "/events",
+            get(|State(s): State<AppState>| async move {
+                Sse::new(events(s.world, s.shutdown)).keep_alive(KeepAlive::new().interval(KEEP_ALIVE))
+            }),
+        )
+        .with_state(AppState { world, shutdown })
+}
+
+/// Serves the viewer on `listener` until `shutdown` is cancelled (open event streams end then).
+pub async fn serve(listener: TcpListener, world: Arc<World>, shutdown: CancellationToken) -> std::io::Result<()> {
+    let stop = shutdown.clone();
+    axum::serve(listener, app(world, shutdown)).with_graceful_shutdown(async move { stop.cancelled().await }).await
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn sampling_rate_to_steps() {
+        assert_eq!(frame_every(30.0), 2);
+        assert_eq!(frame_every(60.0), 1);
+        assert_eq!(frame_every(1000.0), 1);
+        assert_eq!(frame_every(0.0), 60);
+        assert_eq!(frame_every(10.0), 6);
+    }
+}
