@@ -74,7 +74,7 @@ impl Outcome {
 }
 
 /// The ball and every object's rotation at one step.
-#[derive(Clone, Debug, PartialEq, serde::Serialize)]
+#[derive(Clone, Debug, PartialEq, serde::Serialize, serde::Deserialize)]
 pub struct Frame {
     pub step: u32,
     /// Ball centre, metres.

@@ -2,7 +2,10 @@
 //! environment and one agent process per slot of a scene on loopback ports it picks (each object
 //! its own OS process, started from this same binary), runs episodes with a progress bar —
 //! halfway an object joins and inherits its class's models — prints the summary and the learning
-//! curve next to random agents, and stops every process it started, also on ctrl-c.
+//! curve next to random agents, and stops every process it started, also on ctrl-c. With
+//! `--http` the env also serves the live viewer; its URL is printed, and after the summary the
+//! world goes on (one episode every `--http-pace-ms`) so the page keeps showing it learn, until
+//! ctrl-c.
 
 use std::time::{Duration, Instant};
 
@@ -30,6 +33,13 @@ pub struct DemoArgs {
     /// Keep the processes' logs in this directory (default: a temporary one, removed at exit).
     #[arg(long)]
     pub log_dir: Option<std::path::PathBuf>,
+    /// Serve the live viewer on HOST:PORT (`--http` alone: 127.0.0.1:8080; port 0 picks one)
+    /// and keep the world running after the summary until ctrl-c.
+    #[arg(long, value_name = "HOST:PORT", num_args = 0..=1, default_missing_value = "127.0.0.1:8080")]
+    pub http: Option<String>,
+    /// With --http: after the summary, one episode every this many milliseconds.
+    #[arg(long, default_value_t = 1000, requires = "http")]
+    pub http_pace_ms: u64,
 }
 
 pub async fn run(a: DemoArgs) -> anyhow::Result<()> {
@@ -48,6 +58,10 @@ pub async fn run(a: DemoArgs) -> anyhow::Result<()> {
         r = drive(&a, &scene, &exe, &dir, &mut services) => r,
         _ = tokio::signal::ctrl_c() => Err(anyhow::anyhow!("interrupted")),
     };
+    let outcome = match (outcome, &a.http) {
+        (Ok(()), Some(_)) => linger(&services[1].addr, a.http_pace_ms).await,
+        (o, _) => o,
+    };
     launch::stop_all(&mut services).await;
     if outcome.is_err() && a.log_dir.is_none() {
         // Keep the logs of a failed demo where the user can read them.
@@ -55,6 +69,27 @@ pub async fn run(a: DemoArgs) -> anyhow::Result<()> {
         eprintln!("process logs kept in {}", kept.display());
     }
     outcome
+}
+
+/// After the summary, with the viewer on: the world goes on, paced, until ctrl-c.
+async fn linger(env_addr: &str, pace_ms: u64) -> anyhow::Result<()> {
+    println!("\nthe world goes on for the viewer (an episode every {pace_ms} ms); ctrl-c stops it");
+    let mut client = crate::commands::connect(env_addr).await?;
+    let pace = async {
+        loop {
+            let mut s = client
+                .run_episodes(paprl_proto::v1::RunEpisodesRequest { episodes: 1 })
+                .await
+                .map_err(|s| crate::commands::explain("running episodes", s))?
+                .into_inner();
+            while futures::StreamExt::next(&mut s).await.is_some() {}
+            tokio::time::sleep(Duration::from_millis(pace_ms)).await;
+        }
+    };
+    tokio::select! {
+        r = pace => r,
+        _ = tokio::signal::ctrl_c() => Ok(()),
+    }
 }
 
 fn agent_args(a: &DemoArgs, env: &str, registry: &str, slot: &paprl_env::scene::SlotSpec, seed: u64) -> Vec<String> {
@@ -140,10 +175,20 @@ async fn drive(
             .iter()
             .map(|s| s.to_string())
             .collect();
+    let mut env_args = env_args;
+    let http_file = dir.join("env.http");
+    if let Some(h) = &a.http {
+        env_args.extend(["--http".into(), h.clone(), "--http-port-file".into(), http_file.display().to_string()]);
+    }
     services.push(launch::spawn(exe, dir, "env", &env_args).await?);
     let env_addr = services[1].addr.clone();
     launch::wait_healthy(&env_addr, "paprl.v1.Environment", launch::START_TIMEOUT).await?;
     eprintln!("environment  {env_addr}  scene {}  seed {}", scene.name, a.seed);
+    if a.http.is_some() {
+        let http = std::fs::read_to_string(&http_file).context("reading the viewer's address")?;
+        // On stdout, for people and for scripts that open it.
+        println!("viewer       http://{http}/  (open it in a browser)");
+    }
 
     let n = scene.slots.len();
     // With several slots the last one starts empty and is filled halfway; with one, the object

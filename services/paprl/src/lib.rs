@@ -1,7 +1,7 @@
 //! The `paprl` command line: it parses flags, calls the libraries, and prints. `demo` (the whole
 //! system as local processes), `oracle`, `bench`, `learn` (learning curves in one process),
 //! `pretrain` (PaP-offline), `experiment` (the paper's figures), `probe` (why a scene is or is
-//! not learnable), `serve env|agent|registry` (the same `run()` the thin `paprl-env` /
+//! not learnable), `record` (episodes as an animated SVG), `serve env|agent|registry` (the same `run()` the thin `paprl-env` /
 //! `paprl-agent` / `paprl-registry` binaries call, so `paprl` can start every process of a world
 //! from itself), and small clients of a running world (`objects`, `watch`, `run`, `join`,
 //! `leave`, `describe`, `models`, `health`). The work itself lives in the service crates and
@@ -15,6 +15,7 @@ pub mod learn;
 pub mod pretrain;
 pub mod probe;
 pub mod progress;
+pub mod record;
 pub mod report;
 
 use std::process::ExitCode;
@@ -44,6 +45,9 @@ pub enum Cmd {
     Probe(probe::ProbeArgs),
     /// PaP-offline: train a class's transition model in the reward-free simulator and publish it.
     Pretrain(pretrain::PretrainArgs),
+    /// Render episodes to an animated SVG (a scene with random/oracle/default actions, or a
+    /// running env's viewer), for docs and papers.
+    Record(record::RecordArgs),
     /// Benchmarks (not tests).
     Bench {
         #[command(subcommand)]
@@ -101,6 +105,7 @@ pub fn main_entry() -> ExitCode {
             Cmd::Experiment(a) => experiment::run(a).await,
             Cmd::Pretrain(a) => pretrain::run(a).await,
             Cmd::Probe(a) => probe::run(a).await,
+            Cmd::Record(a) => record::run(a).await,
             Cmd::Bench { what } => bench::run(what).await,
             Cmd::Objects(a) => commands::objects(a).await,
             Cmd::Watch(a) => commands::watch(a).await,

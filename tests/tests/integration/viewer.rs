@@ -11,6 +11,7 @@
 use std::path::{Path, PathBuf};
 use std::time::{Duration, Instant};
 
+use clap::Parser;
 use futures::{SinkExt, StreamExt};
 use paprl_tests::*;
 use serde_json::{Value, json};
@@ -127,8 +128,95 @@ async fn the_viewer_serves_the_page_the_scene_and_episodes_with_frames() {
         assert!((0.0..=20.0).contains(&x) && (0.0..=20.0).contains(&y), "the ball starts inside the world");
         assert_eq!(ev["objects"][0]["slot"].as_u64(), Some(0));
     }
+
+    // `paprl record --from` turns the next live episodes into an animated SVG.
+    let out = dir.path().join("live.svg");
+    let cli = paprl::Cli::try_parse_from([
+        "paprl",
+        "record",
+        "--from",
+        http.as_str(),
+        "--episodes",
+        "2",
+        "--out",
+        out.to_str().unwrap(),
+    ])
+    .unwrap();
+    let paprl::Cmd::Record(args) = cli.cmd else { panic!("not the record command") };
+    let recording = tokio::spawn(paprl::record::run(args));
+    let mut env_client = env.client().await;
+    let mut more = 0;
+    while !recording.is_finished() {
+        assert!(more < 50, "the recording did not finish after {more} more episodes");
+        run_episodes(&mut env_client, 1).await;
+        more += 1;
+        tokio::time::sleep(Duration::from_millis(50)).await; // let the recorder connect and read
+    }
+    recording.await.unwrap().expect("paprl record --from");
+    let svg = std::fs::read_to_string(&out).unwrap();
+    assert_eq!(svg.matches("<g visibility").count(), 2, "two episodes recorded");
+    assert!(svg.contains("#1 rotating-wall"));
     agent.stop().await;
     env.stop().await;
+}
+
+/// `paprl demo --http` prints the viewer's URL, serves it, and keeps the world going after the
+/// summary until ctrl-c (SIGINT), then stops every process it started.
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn the_demo_serves_the_viewer_until_ctrl_c() {
+    use tokio::io::AsyncBufReadExt;
+    let exe = env!("CARGO_BIN_EXE_paprl-under-test");
+    let mut child = tokio::process::Command::new(exe)
+        .args([
+            "demo",
+            "--scene",
+            "single-rotating",
+            "--episodes",
+            "6",
+            "--http",
+            "127.0.0.1:0",
+            "--http-pace-ms",
+            "50",
+        ])
+        .stdout(std::process::Stdio::piped())
+        .stderr(std::process::Stdio::null())
+        .kill_on_drop(true)
+        .spawn()
+        .unwrap();
+    let mut lines = tokio::io::BufReader::new(child.stdout.take().unwrap()).lines();
+    let mut url = None;
+    let started = Instant::now();
+    while let Ok(Ok(Some(line))) = tokio::time::timeout(Duration::from_secs(120), lines.next_line()).await {
+        if let Some(rest) = line.strip_prefix("viewer") {
+            url = rest.split_whitespace().next().map(String::from);
+        }
+        if line.contains("ctrl-c stops it") {
+            break;
+        }
+        assert!(started.elapsed() < Duration::from_secs(180), "the demo did not reach its lingering phase");
+    }
+    let url = url.expect("the demo printed the viewer's URL");
+    let addr = url.trim_start_matches("http://").trim_end_matches('/').to_string();
+    let (_, scene) = http_get(&addr, "/scene.json").await;
+    let scene: Value = serde_json::from_str(&scene).unwrap();
+    assert_eq!(scene["name"], "single-rotating");
+    // The world goes on after the summary: its next episode index advances.
+    let next = scene["next_episode"].as_u64().unwrap();
+    eventually("the world to go on after the summary", TIMEOUT, || async {
+        let (_, s) = http_get(&addr, "/scene.json").await;
+        let s: Value = serde_json::from_str(&s).ok()?;
+        (s["next_episode"].as_u64()? > next).then_some(())
+    })
+    .await;
+    let pid = nix::unistd::Pid::from_raw(child.id().unwrap() as i32);
+    nix::sys::signal::kill(pid, nix::sys::signal::Signal::SIGINT).unwrap();
+    let status = tokio::time::timeout(Duration::from_secs(60), child.wait()).await.expect("the demo stops").unwrap();
+    assert!(status.success(), "{status}");
+    // Its processes are gone: the viewer's port refuses connections.
+    eventually("the demo's env to be gone", TIMEOUT, || async {
+        TcpStream::connect(&addr).await.is_err().then_some(())
+    })
+    .await;
 }
 
 #[tokio::test(flavor = "multi_thread", worker_threads = 2)]

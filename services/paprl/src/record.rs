@@ -1,0 +1,490 @@
+//! `paprl record`: renders episodes to an animated SVG (SMIL animation: it plays in browsers,
+//! in `<img>` tags and on GitHub, with no script) for docs and papers. The episodes come either
+//! from a scene run in this process with random, oracle or default actions (deterministic: the
+//! same flags write the same file), or from a running env's live viewer (`--from HOST:PORT`: the
+//! next episodes of whatever agents are joined there).
+
+use std::fmt::Write as _;
+use std::path::PathBuf;
+use std::time::Duration;
+
+use anyhow::{Context, bail};
+use clap::{Args, ValueEnum};
+use paprl_core::seed;
+use paprl_env::ball::BallDraw;
+use paprl_env::episode::{Advance, Episode, Frame};
+use paprl_env::scene::SceneSpec;
+use paprl_env::template::Template;
+use rapier2d::prelude::PhysicsPipeline;
+use serde::Deserialize;
+use tokio::io::{AsyncReadExt, AsyncWriteExt};
+
+#[derive(Clone, Copy, Debug, PartialEq, Eq, ValueEnum)]
+pub enum Policy {
+    /// Uniformly random actions.
+    Random,
+    /// The oracle's actions: the best found with the true simulator (--oracle-budget).
+    Oracle,
+    /// No object acts: every one keeps its slot's default attributes.
+    Defaults,
+}
+
+#[derive(Args, Debug)]
+pub struct RecordArgs {
+    /// Where to write the animation (`.svg`).
+    #[arg(long, short)]
+    pub out: PathBuf,
+    /// Built-in scene name or TOML file (every slot filled).
+    #[arg(long, default_value = "two-rotating")]
+    pub scene: String,
+    /// What the objects do.
+    #[arg(long, value_enum, default_value_t = Policy::Oracle)]
+    pub policy: Policy,
+    /// Episodes to record, one after the other in the animation (1..=50).
+    #[arg(long, default_value_t = 3, value_parser = clap::value_parser!(u32).range(1..=50))]
+    pub episodes: u32,
+    /// The world seed (the ball's draws) and the first episode index.
+    #[arg(long, default_value_t = 0)]
+    pub seed: u64,
+    #[arg(long, default_value_t = 0)]
+    pub first_episode: u64,
+    /// With --policy oracle: whole episodes' worth of search per episode.
+    #[arg(long, default_value_t = 2000)]
+    pub oracle_budget: usize,
+    /// Record the next episodes of a running env's viewer (`paprl-env --http HOST:PORT`)
+    /// instead of running a scene here.
+    #[arg(long, value_name = "HOST:PORT", conflicts_with_all = ["scene", "policy", "seed", "first_episode"])]
+    pub from: Option<String>,
+    /// Frames per simulated second (1..=60).
+    #[arg(long, default_value_t = 30.0)]
+    pub sample_hz: f64,
+    /// Playback speed relative to real time.
+    #[arg(long, default_value_t = 1.0)]
+    pub speed: f64,
+    /// Width of the picture in pixels.
+    #[arg(long, default_value_t = 480, value_parser = clap::value_parser!(u32).range(120..=4000))]
+    pub width: u32,
+}
+
+/// A scene as the viewer's `/scene.json` gives it (the fields drawn).
+#[derive(Clone, Debug, Deserialize)]
+pub struct SceneDrawing {
+    pub name: String,
+    pub width: f64,
+    pub height: f64,
+    pub ball_radius: f64,
+    pub wall_thickness: f64,
+    pub basket: [f64; 4],
+    pub spawn: [f64; 4],
+    pub statics: Vec<[f64; 4]>,
+    pub slots: Vec<SlotDrawing>,
+}
+
+#[derive(Clone, Debug, Deserialize)]
+pub struct SlotDrawing {
+    pub slot: u32,
+    pub class: String,
+    pub x: f64,
+    pub y: f64,
+    pub size: f64,
+}
+
+/// An episode as the viewer's `episode` event gives it (the fields drawn).
+#[derive(Clone, Debug, Deserialize)]
+pub struct EpisodeDrawing {
+    pub episode: u64,
+    pub reward: f64,
+    pub outcome: String,
+    pub step_s: f64,
+    pub objects: Vec<ObjectDrawing>,
+    pub frames: Vec<Frame>,
+}
+
+#[derive(Clone, Debug, Deserialize)]
+pub struct ObjectDrawing {
+    pub id: u64,
+    pub class: String,
+    pub slot: u32,
+}
+
+pub async fn run(a: RecordArgs) -> anyhow::Result<()> {
+    if !(1.0..=60.0).contains(&a.sample_hz) {
+        bail!("--sample-hz {} is outside 1..=60 frames per simulated second", a.sample_hz);
+    }
+    if !(a.speed.is_finite() && a.speed > 0.0 && a.speed <= 100.0) {
+        bail!("--speed {} must be in (0, 100]", a.speed);
+    }
+    match a.out.extension().and_then(|e| e.to_str()) {
+        Some("svg") => {}
+        _ => bail!("--out {}: only animated SVG is written (name the file *.svg)", a.out.display()),
+    }
+    let (scene, episodes, what) = match &a.from {
+        Some(addr) => {
+            let (s, e) = from_viewer(addr, a.episodes).await?;
+            (s, e, format!("live from {addr}"))
+        }
+        None => {
+            let spec = SceneSpec::load(&a.scene).context("--scene")?;
+            let every = paprl_env::viewer::frame_every(a.sample_hz);
+            let eps = in_process(&spec, a.policy, a.seed, a.first_episode, a.episodes, a.oracle_budget, every);
+            let policy = format!("{:?}", a.policy).to_lowercase();
+            (drawing_of(&spec), eps, format!("{policy} actions, seed {}", a.seed))
+        }
+    };
+    let svg = render(&scene, &episodes, &what, a.width, a.speed);
+    std::fs::write(&a.out, &svg).with_context(|| format!("writing {}", a.out.display()))?;
+    let secs: f64 = episodes.iter().map(|e| duration_s(e, a.speed) + HOLD_S).sum();
+    println!(
+        "wrote {} ({} episodes, {:.1} s loop, {} KiB): {}",
+        a.out.display(),
+        episodes.len(),
+        secs,
+        svg.len() / 1024,
+        episodes.iter().map(|e| format!("{} {:.3}", e.outcome, e.reward)).collect::<Vec<_>>().join(", ")
+    );
+    Ok(())
+}
+
+pub fn drawing_of(s: &SceneSpec) -> SceneDrawing {
+    SceneDrawing {
+        name: s.name.clone(),
+        width: s.width,
+        height: s.height,
+        ball_radius: s.ball_radius,
+        wall_thickness: s.wall_thickness,
+        basket: [s.basket.x0, s.basket.x1, s.basket.y0, s.basket.y1],
+        spawn: [s.spawn.x[0], s.spawn.x[1], s.spawn.y[0], s.spawn.y[1]],
+        statics: s.statics.iter().map(|g| [g.a[0], g.a[1], g.b[0], g.b[1]]).collect(),
+        slots: s
+            .slots
+            .iter()
+            .enumerate()
+            .map(|(i, sl)| SlotDrawing {
+                slot: i as u32,
+                class: sl.class.as_str().into(),
+                x: sl.x,
+                y: sl.y,
+                size: sl.size,
+            })
+            .collect(),
+    }
+}
+
+/// Runs episodes of `scene` with every slot filled (objects numbered from 1 by slot).
+pub fn in_process(
+    scene: &SceneSpec,
+    policy: Policy,
+    world_seed: u64,
+    first: u64,
+    n: u32,
+    oracle_budget: usize,
+    every: u32,
+) -> Vec<EpisodeDrawing> {
+    let slots: Vec<usize> = (0..scene.slots.len()).collect();
+    let template = Template::new(scene, &slots);
+    let mut pipeline = PhysicsPipeline::new();
+    (first..first + u64::from(n))
+        .map(|e| {
+            let draw = BallDraw::for_episode(scene, world_seed, e);
+            let oracle = (policy == Policy::Oracle).then(|| {
+                let mut rng = seed::rng(world_seed, seed::stream::ORACLE, e);
+                paprl_env::oracle::search(&template, &draw, oracle_budget, &mut rng)
+            });
+            let mut rng = seed::rng(world_seed, seed::stream::AGENT_POLICY, e);
+            let mut ep = Episode::new(&template, &draw);
+            ep.record_frames(every);
+            while let Advance::Decide { index, .. } = ep.advance(&mut pipeline) {
+                let action = match (&oracle, policy) {
+                    (Some(found), _) => found.actions[index].clone(),
+                    (None, Policy::Random) => Some(template.objects[index].class.action_box().sample(&mut rng)),
+                    _ => None,
+                };
+                ep.apply(action.as_deref());
+            }
+            let outcome = ep.outcome().expect("the episode finished");
+            EpisodeDrawing {
+                episode: e,
+                reward: outcome.reward,
+                outcome: outcome.termination.as_str().into(),
+                step_s: paprl_env::physics::DT_S,
+                objects: template
+                    .objects
+                    .iter()
+                    .enumerate()
+                    .map(|(k, o)| ObjectDrawing {
+                        id: k as u64 + 1,
+                        class: o.class.as_str().into(),
+                        slot: o.slot as u32,
+                    })
+                    .collect(),
+                frames: ep.take_frames().map(|f| f.frames).unwrap_or_default(),
+            }
+        })
+        .collect()
+}
+
+/// How long the viewer may take to answer, and to deliver the episodes asked for.
+const FETCH_TIMEOUT: Duration = Duration::from_secs(10);
+const EPISODES_TIMEOUT: Duration = Duration::from_secs(300);
+
+/// The scene and the next `n` episodes from a running env's viewer.
+async fn from_viewer(addr: &str, n: u32) -> anyhow::Result<(SceneDrawing, Vec<EpisodeDrawing>)> {
+    let addr = addr.trim_start_matches("http://").trim_end_matches('/');
+    let body = http_body(addr, "/scene.json", None).await?;
+    let scene: SceneDrawing = serde_json::from_str(&body).with_context(|| format!("{addr}/scene.json"))?;
+    let stream = http_body(addr, "/events", Some(n as usize)).await?;
+    let episodes: Vec<EpisodeDrawing> = stream
+        .split("\n\n")
+        .filter(|ev| ev.lines().any(|l| l == "event: episode"))
+        .filter_map(|ev| ev.lines().find_map(|l| l.strip_prefix("data: ")))
+        .filter_map(|d| serde_json::from_str(d).ok())
+        .take(n as usize)
+        .collect();
+    if episodes.len() < n as usize {
+        bail!("{addr}/events gave {} of {n} episodes", episodes.len());
+    }
+    Ok((scene, episodes))
+}
+
+/// An HTTP/1.0 GET of the viewer: the whole body, or for the event stream (`events: Some(n)`)
+/// everything up to the `n`-th complete `episode` event.
+async fn http_body(addr: &str, path: &str, events: Option<usize>) -> anyhow::Result<String> {
+    let what = format!("http://{addr}{path}");
+    let fetch = async {
+        let mut s = tokio::net::TcpStream::connect(addr)
+            .await
+            .with_context(|| format!("connecting to {addr} (is the env running with --http {addr}?)"))?;
+        s.write_all(format!("GET {path} HTTP/1.0\r\nHost: {addr}\r\n\r\n").as_bytes()).await?;
+        let mut buf = Vec::new();
+        let mut chunk = vec![0u8; 1 << 16];
+        loop {
+            let k = s.read(&mut chunk).await?;
+            if k == 0 {
+                break;
+            }
+            buf.extend_from_slice(&chunk[..k]);
+            if let Some(n) = events {
+                let text = String::from_utf8_lossy(&buf);
+                if text.matches("event: episode\n").count() > n {
+                    break; // the n-th event is complete once the next one begins
+                }
+                if text.matches("event: episode\n").count() == n && text.ends_with("\n\n") {
+                    break;
+                }
+            }
+        }
+        let text = String::from_utf8_lossy(&buf).to_string();
+        let (head, body) = text.split_once("\r\n\r\n").with_context(|| format!("{what}: not an HTTP answer"))?;
+        if head.split_whitespace().nth(1).is_none_or(|c| c != "200") {
+            bail!("{what}: {}", head.lines().next().unwrap_or(""));
+        }
+        Ok::<_, anyhow::Error>(body.to_string())
+    };
+    let limit = if events.is_some() { EPISODES_TIMEOUT } else { FETCH_TIMEOUT };
+    tokio::time::timeout(limit, fetch).await.with_context(|| format!("{what}: no answer within {limit:?}"))?
+}
+
+/// Seconds an episode takes on screen.
+fn duration_s(e: &EpisodeDrawing, speed: f64) -> f64 {
+    let last = e.frames.last().map_or(0, |f| f.step);
+    f64::from(last) * e.step_s / speed
+}
+
+/// Pause on each episode's last frame.
+const HOLD_S: f64 = 0.8;
+const HEADER_PX: f64 = 40.0;
+
+/// The animated SVG: each episode in turn (its own time window of one loop over all), the ball
+/// moving along its sampled trajectory with its trail, each object rotating as it did.
+pub fn render(scene: &SceneDrawing, episodes: &[EpisodeDrawing], what: &str, width: u32, speed: f64) -> String {
+    let w = f64::from(width);
+    let k = w / scene.width;
+    let h = scene.height * k + HEADER_PX;
+    let px = |x: f64| x * k;
+    let py = |y: f64| HEADER_PX + (scene.height - y) * k;
+    let windows: Vec<(f64, f64)> = episodes
+        .iter()
+        .scan(0.0, |t, e| {
+            let start = *t;
+            *t += duration_s(e, speed) + HOLD_S;
+            Some((start, *t))
+        })
+        .collect();
+    let total = windows.last().map_or(1.0, |w| w.1).max(0.1);
+    let mut s = String::new();
+    let _ = write!(
+        s,
+        r##"<svg xmlns="http://www.w3.org/2000/svg" width="{w:.0}" height="{h:.0}" viewBox="0 0 {w:.0} {h:.0}" font-family="sans-serif" font-size="12">
+<rect width="100%" height="100%" fill="#ffffff"/>
+<rect x="0.5" y="{top:.1}" width="{bw:.1}" height="{bh:.1}" fill="none" stroke="#bbbbbb"/>
+<text x="6" y="17" fill="#333333">PaPRL · {name} · {what}</text>
+"##,
+        top = HEADER_PX,
+        bw = w - 1.0,
+        bh = scene.height * k - 0.5,
+        name = xml(&scene.name),
+        what = xml(what),
+    );
+    let [bx0, bx1, by0, by1] = scene.basket;
+    let _ = writeln!(
+        s,
+        r##"<rect x="{:.1}" y="{:.1}" width="{:.1}" height="{:.1}" fill="#2e933c" fill-opacity="0.3" stroke="#2e933c"/>"##,
+        px(bx0),
+        py(by1),
+        (bx1 - bx0) * k,
+        (by1 - by0) * k
+    );
+    let [sx0, sx1, sy0, sy1] = scene.spawn;
+    let _ = writeln!(
+        s,
+        r##"<rect x="{:.1}" y="{:.1}" width="{:.1}" height="{:.1}" fill="none" stroke="#3d7dd8" stroke-dasharray="4 3"/>"##,
+        px(sx0),
+        py(sy1),
+        ((sx1 - sx0) * k).max(2.0),
+        ((sy1 - sy0) * k).max(2.0)
+    );
+    for [ax, ay, bx, by] in &scene.statics {
+        let _ = writeln!(
+            s,
+            r##"<line x1="{:.1}" y1="{:.1}" x2="{:.1}" y2="{:.1}" stroke="#555555" stroke-width="3"/>"##,
+            px(*ax),
+            py(*ay),
+            px(*bx),
+            py(*by)
+        );
+    }
+    let stroke = (scene.wall_thickness * k * 2.0).max(2.0);
+    for (e, &(t0, t1)) in episodes.iter().zip(&windows) {
+        let (a, b) = (t0 / total, t1 / total);
+        // Shown only during its window of the loop.
+        let _ = writeln!(
+            s,
+            r#"<g visibility="hidden"><animate attributeName="visibility" calcMode="discrete" values="hidden;visible;hidden" keyTimes="0;{a:.5};{b:.5}" dur="{total:.3}s" repeatCount="indefinite"/>"#
+        );
+        let _ = writeln!(
+            s,
+            r##"<text x="6" y="33" fill="#333333">episode {} · {} · reward {:.3}</text>"##,
+            e.episode,
+            xml(&e.outcome),
+            e.reward
+        );
+        // Key times of the frames inside the window (the first and last values held outside it).
+        let times: Vec<f64> = e.frames.iter().map(|f| (t0 + f64::from(f.step) * e.step_s / speed) / total).collect();
+        let key_times = |vals: &[String]| -> String {
+            let mut kt = vec!["0".to_string()];
+            kt.extend(times.iter().map(|t| format!("{t:.5}")));
+            kt.push("1".into());
+            let mut v = vec![vals[0].clone()];
+            v.extend(vals.iter().cloned());
+            v.push(vals[vals.len() - 1].clone());
+            format!(r#"values="{}" keyTimes="{}""#, v.join(";"), kt.join(";"))
+        };
+        for (idx, o) in e.objects.iter().enumerate() {
+            let Some(sl) = scene.slots.iter().find(|sl| sl.slot == o.slot) else { continue };
+            let (cx, cy) = (px(sl.x), py(sl.y));
+            let angles: Vec<f32> = e.frames.iter().map(|f| f.angles.get(idx).copied().unwrap_or(0.0)).collect();
+            let deg = |a: f32| format!("{:.2} {cx:.1} {cy:.1}", -f64::from(a).to_degrees());
+            let first = angles.first().copied().unwrap_or(0.0);
+            let (colour, shape) = if o.class == "arc-wall" {
+                let r = sl.size * k;
+                (
+                    "#7a4fbf",
+                    format!(
+                        r#"<path d="M {:.1} {cy:.1} A {r:.1} {r:.1} 0 0 0 {:.1} {cy:.1}" fill="none""#,
+                        cx - r,
+                        cx + r
+                    ),
+                )
+            } else {
+                let half = sl.size / 2.0 * k;
+                ("#333333", format!(r#"<line x1="{:.1}" y1="{cy:.1}" x2="{:.1}" y2="{cy:.1}""#, cx - half, cx + half))
+            };
+            let _ = write!(
+                s,
+                r#"{shape} stroke="{colour}" stroke-width="{stroke:.1}" transform="rotate({})">"#,
+                deg(first)
+            );
+            if angles.iter().any(|a| *a != first) {
+                let vals: Vec<String> = angles.iter().map(|a| deg(*a)).collect();
+                let _ = write!(
+                    s,
+                    r#"<animateTransform attributeName="transform" type="rotate" {} dur="{total:.3}s" repeatCount="indefinite"/>"#,
+                    key_times(&vals)
+                );
+            }
+            let closing = if o.class == "arc-wall" { "</path>" } else { "</line>" };
+            let _ = writeln!(s, "{closing}");
+            let _ = writeln!(
+                s,
+                r##"<text x="{:.1}" y="{:.1}" fill="#333333" font-size="10">#{} {}</text>"##,
+                cx + 6.0,
+                cy - 8.0,
+                o.id,
+                xml(&o.class)
+            );
+        }
+        if e.frames.is_empty() {
+            s.push_str("</g>\n");
+            continue;
+        }
+        let points: Vec<String> = e
+            .frames
+            .iter()
+            .map(|f| format!("{:.1},{:.1}", px(f64::from(f.ball[0])), py(f64::from(f.ball[1]))))
+            .collect();
+        let _ = writeln!(
+            s,
+            r##"<polyline points="{}" fill="none" stroke="#d1495b" stroke-opacity="0.35" stroke-width="1.5"/>"##,
+            points.join(" ")
+        );
+        let xs: Vec<String> = e.frames.iter().map(|f| format!("{:.1}", px(f64::from(f.ball[0])))).collect();
+        let ys: Vec<String> = e.frames.iter().map(|f| format!("{:.1}", py(f64::from(f.ball[1])))).collect();
+        let _ = writeln!(
+            s,
+            r##"<circle r="{:.1}" fill="#d1495b" cx="{}" cy="{}"><animate attributeName="cx" {} dur="{total:.3}s" repeatCount="indefinite"/><animate attributeName="cy" {} dur="{total:.3}s" repeatCount="indefinite"/></circle>"##,
+            (scene.ball_radius * k).max(3.0),
+            xs[0],
+            ys[0],
+            key_times(&xs),
+            key_times(&ys)
+        );
+        s.push_str("</g>\n");
+    }
+    s.push_str("</svg>\n");
+    s
+}
+
+fn xml(s: &str) -> String {
+    s.replace('&', "&amp;").replace('<', "&lt;").replace('>', "&gt;").replace('"', "&quot;")
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn recordings_are_deterministic_and_well_formed() {
+        let spec = paprl_env::scene::builtin("single-rotating").unwrap();
+        let a = in_process(&spec, Policy::Random, 3, 0, 2, 100, 2);
+        let b = in_process(&spec, Policy::Random, 3, 0, 2, 100, 2);
+        let sa = render(&drawing_of(&spec), &a, "random", 320, 1.0);
+        assert_eq!(sa, render(&drawing_of(&spec), &b, "random", 320, 1.0), "same flags, same file");
+        assert!(sa.starts_with("<svg") && sa.trim_end().ends_with("</svg>"));
+        assert_eq!(sa.matches("<g visibility").count(), 2, "one group per episode");
+        assert_eq!(sa.matches("<circle").count(), 2);
+        // Every animation's values and keyTimes pair up.
+        for anim in sa.split("<animate").skip(1) {
+            let field = |name: &str| anim.split(&format!("{name}=\"")).nth(1).unwrap().split('"').next().unwrap();
+            assert_eq!(field("values").split(';').count(), field("keyTimes").split(';').count(), "{anim:.200}");
+        }
+        // With the oracle's actions, the recorded episode is the one the oracle found.
+        let o = in_process(&spec, Policy::Oracle, 3, 0, 2, 200, 2);
+        let template = Template::new(&spec, &[0]);
+        for rec in &o {
+            let draw = BallDraw::for_episode(&spec, 3, rec.episode);
+            let found =
+                paprl_env::oracle::search(&template, &draw, 200, &mut seed::rng(3, seed::stream::ORACLE, rec.episode));
+            assert_eq!(rec.reward, found.reward, "episode {}", rec.episode);
+        }
+    }
+}
