@@ -4,6 +4,7 @@
 #   deploy/build-images.sh                                   # the image, from this checkout
 #   docker-compose -f deploy/docker-compose.yml up -d        # or `docker compose …`
 #   docker-compose -f deploy/docker-compose.yml logs -f env  # one line per episode
+#   open http://127.0.0.1:8080/                              # the live viewer
 #   docker-compose -f deploy/docker-compose.yml up -d --scale rotating-wall=3   # plug one in
 #   docker-compose -f deploy/docker-compose.yml stop arc-wall                   # unplug
 #
@@ -56,12 +57,15 @@ services:
       # Paced so that a person can follow the log; 0 runs flat out.
       PAPRL_EPISODE_INTERVAL_MS: ${PAPRL_EPISODE_INTERVAL_MS:-300}
       PAPRL_SEED: "0"
+      # The live viewer: open http://127.0.0.1:8080/ on the host.
+      PAPRL_HTTP: 0.0.0.0:8080
       RUST_LOG: info
     volumes:
       - ./scenes:/scenes:ro
     ports:
       # `paprl watch --env 127.0.0.1:50051` from the host.
       - "127.0.0.1:${PAPRL_ENV_PORT:-50051}:50051"
+      - "127.0.0.1:${PAPRL_VIEWER_PORT:-8080}:8080"
 
   rotating-wall:
     <<: *agent

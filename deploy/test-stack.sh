@@ -27,8 +27,10 @@ fi
 
 project="paprltest$$"
 tag="paprl-stack-test:$project"
-port="$(python3 -c 'import socket; s=socket.socket(); s.bind(("127.0.0.1", 0)); print(s.getsockname()[1])')"
-export PAPRL_IMAGE="$tag" PAPRL_ENV_PORT="$port" PAPRL_EPISODE_INTERVAL_MS=20
+free_port() { python3 -c 'import socket; s=socket.socket(); s.bind(("127.0.0.1", 0)); print(s.getsockname()[1])'; }
+port="$(free_port)"
+viewer_port="$(free_port)"
+export PAPRL_IMAGE="$tag" PAPRL_ENV_PORT="$port" PAPRL_VIEWER_PORT="$viewer_port" PAPRL_EPISODE_INTERVAL_MS=20
 compose() { "${compose_cmd[@]}" -p "$project" -f deploy/docker-compose.yml "$@"; }
 
 cleanup() {
@@ -82,6 +84,11 @@ wait_for 90 "the env to be healthy" healthy env
 wait_for 120 "three objects to join (2 rotating walls, 1 arc wall)" count_is 3
 class_count_is rotating-wall 2 || fail "expected 2 rotating walls: $(objects)"
 class_count_is arc-wall 1 || fail "expected 1 arc wall: $(objects)"
+
+step "the live viewer answers on the published port"
+viewer_has() { python3 -c "import sys, urllib.request; sys.exit(0 if sys.argv[2] in urllib.request.urlopen(sys.argv[1], timeout=5).read().decode() else 1)" "$@"; }
+wait_for 60 "the viewer's page" viewer_has "http://127.0.0.1:$viewer_port/" '<canvas id="world"'
+wait_for 60 "the viewer's scene" viewer_has "http://127.0.0.1:$viewer_port/scene.json" '"name":"playground"'
 
 step "episodes run, and EndEpisode rewards reach the agents"
 wait_for 120 "20 episodes in the env's log" more_episodes_than 20
