@@ -108,6 +108,22 @@ pub struct ObjectDrawing {
 }
 
 pub async fn run(a: RecordArgs) -> anyhow::Result<()> {
+    let (svg, episodes) = make(&a).await?;
+    std::fs::write(&a.out, &svg).with_context(|| format!("writing {}", a.out.display()))?;
+    let secs: f64 = episodes.iter().map(|e| duration_s(e, a.speed) + HOLD_S).sum();
+    println!(
+        "wrote {} ({} episodes, {:.1} s loop, {} KiB): {}",
+        a.out.display(),
+        episodes.len(),
+        secs,
+        svg.len() / 1024,
+        episodes.iter().map(|e| format!("{} {:.3}", e.outcome, e.reward)).collect::<Vec<_>>().join(", ")
+    );
+    Ok(())
+}
+
+/// The SVG the flags ask for, and the episodes in it (nothing is written).
+pub async fn make(a: &RecordArgs) -> anyhow::Result<(String, Vec<EpisodeDrawing>)> {
     if !(1.0..=60.0).contains(&a.sample_hz) {
         bail!("--sample-hz {} is outside 1..=60 frames per simulated second", a.sample_hz);
     }
@@ -131,18 +147,7 @@ pub async fn run(a: RecordArgs) -> anyhow::Result<()> {
             (drawing_of(&spec), eps, format!("{policy} actions, seed {}", a.seed))
         }
     };
-    let svg = render(&scene, &episodes, &what, a.width, a.speed);
-    std::fs::write(&a.out, &svg).with_context(|| format!("writing {}", a.out.display()))?;
-    let secs: f64 = episodes.iter().map(|e| duration_s(e, a.speed) + HOLD_S).sum();
-    println!(
-        "wrote {} ({} episodes, {:.1} s loop, {} KiB): {}",
-        a.out.display(),
-        episodes.len(),
-        secs,
-        svg.len() / 1024,
-        episodes.iter().map(|e| format!("{} {:.3}", e.outcome, e.reward)).collect::<Vec<_>>().join(", ")
-    );
-    Ok(())
+    Ok((render(&scene, &episodes, &what, a.width, a.speed), episodes))
 }
 
 pub fn drawing_of(s: &SceneSpec) -> SceneDrawing {
@@ -456,35 +461,4 @@ pub fn render(scene: &SceneDrawing, episodes: &[EpisodeDrawing], what: &str, wid
 
 fn xml(s: &str) -> String {
     s.replace('&', "&amp;").replace('<', "&lt;").replace('>', "&gt;").replace('"', "&quot;")
-}
-
-#[cfg(test)]
-mod tests {
-    use super::*;
-
-    #[test]
-    fn recordings_are_deterministic_and_well_formed() {
-        let spec = paprl_env::scene::builtin("single-rotating").unwrap();
-        let a = in_process(&spec, Policy::Random, 3, 0, 2, 100, 2);
-        let b = in_process(&spec, Policy::Random, 3, 0, 2, 100, 2);
-        let sa = render(&drawing_of(&spec), &a, "random", 320, 1.0);
-        assert_eq!(sa, render(&drawing_of(&spec), &b, "random", 320, 1.0), "same flags, same file");
-        assert!(sa.starts_with("<svg") && sa.trim_end().ends_with("</svg>"));
-        assert_eq!(sa.matches("<g visibility").count(), 2, "one group per episode");
-        assert_eq!(sa.matches("<circle").count(), 2);
-        // Every animation's values and keyTimes pair up.
-        for anim in sa.split("<animate").skip(1) {
-            let field = |name: &str| anim.split(&format!("{name}=\"")).nth(1).unwrap().split('"').next().unwrap();
-            assert_eq!(field("values").split(';').count(), field("keyTimes").split(';').count(), "{anim:.200}");
-        }
-        // With the oracle's actions, the recorded episode is the one the oracle found.
-        let o = in_process(&spec, Policy::Oracle, 3, 0, 2, 200, 2);
-        let template = Template::new(&spec, &[0]);
-        for rec in &o {
-            let draw = BallDraw::for_episode(&spec, 3, rec.episode);
-            let found =
-                paprl_env::oracle::search(&template, &draw, 200, &mut seed::rng(3, seed::stream::ORACLE, rec.episode));
-            assert_eq!(rec.reward, found.reward, "episode {}", rec.episode);
-        }
-    }
 }

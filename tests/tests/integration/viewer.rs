@@ -259,6 +259,56 @@ async fn a_page_that_never_reads_never_slows_the_world() {
     env.stop().await;
 }
 
+/// `paprl record` in this process: deterministic, well formed, and with the oracle's actions it
+/// records exactly the episode the oracle found.
+#[test]
+fn recordings_are_deterministic_and_well_formed() {
+    use paprl::record;
+    let spec = paprl_env::scene::builtin("single-rotating").unwrap();
+    let a = record::in_process(&spec, record::Policy::Random, 3, 0, 2, 100, 2);
+    let b = record::in_process(&spec, record::Policy::Random, 3, 0, 2, 100, 2);
+    let sa = record::render(&record::drawing_of(&spec), &a, "random", 320, 1.0);
+    assert_eq!(sa, record::render(&record::drawing_of(&spec), &b, "random", 320, 1.0), "same flags, same file");
+    assert!(sa.starts_with("<svg") && sa.trim_end().ends_with("</svg>"));
+    assert_eq!(sa.matches("<g visibility").count(), 2, "one group per episode");
+    assert_eq!(sa.matches("<circle").count(), 2);
+    // Every animation's values and keyTimes pair up.
+    for anim in sa.split("<animate").skip(1) {
+        let field = |name: &str| anim.split(&format!("{name}=\"")).nth(1).unwrap().split('"').next().unwrap();
+        assert_eq!(field("values").split(';').count(), field("keyTimes").split(';').count(), "{anim:.200}");
+    }
+    // With the oracle's actions, the recorded episode is the one the oracle found.
+    let o = record::in_process(&spec, record::Policy::Oracle, 3, 0, 2, 200, 2);
+    let template = paprl_env::template::Template::new(&spec, &[0]);
+    for rec in &o {
+        let draw = paprl_env::ball::BallDraw::for_episode(&spec, 3, rec.episode);
+        let found = paprl_env::oracle::search(
+            &template,
+            &draw,
+            200,
+            &mut paprl_core::seed::rng(3, paprl_core::seed::stream::ORACLE, rec.episode),
+        );
+        assert_eq!(rec.reward, found.reward, "episode {}", rec.episode);
+    }
+}
+
+/// The animation the README embeds is exactly what the command under it writes.
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn the_readme_recording_is_what_its_command_writes() {
+    let committed = concat!(env!("CARGO_MANIFEST_DIR"), "/../docs/media/two-rotating-oracle.svg");
+    let readme = std::fs::read_to_string(concat!(env!("CARGO_MANIFEST_DIR"), "/../README.md")).unwrap();
+    let command = "record --scene two-rotating --policy oracle\n--episodes 3 --speed 1.5 --out docs/media/two-rotating-oracle.svg";
+    assert!(readme.contains(command), "the README shows another command than this test runs");
+    let mut argv = vec!["paprl"];
+    argv.extend(command.split_whitespace());
+    let paprl::Cmd::Record(args) = paprl::Cli::try_parse_from(argv).unwrap().cmd else { panic!("not record") };
+    let (svg, _) = paprl::record::make(&args).await.unwrap();
+    assert!(
+        svg == std::fs::read_to_string(committed).unwrap(),
+        "docs/media/two-rotating-oracle.svg is stale: rerun the README's command"
+    );
+}
+
 // ---------- the real browser ----------
 
 fn chromium() -> Option<PathBuf> {
