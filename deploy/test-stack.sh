@@ -75,6 +75,15 @@ healthy() { [ "$(docker inspect -f '{{.State.Health.Status}}' "$(compose ps -q "
 container_of() { compose ps -q "$1" | sed -n "${2:-1}p"; }
 episodes() { compose logs --no-color env 2>/dev/null | grep -c ' episode ' || true; }
 more_episodes_than() { [ "$(episodes)" -gt "$1" ]; }
+# versions_kept BEFORE AFTER LABEL: versions only grow; every (class, kind) listed before a
+# restart is there after it with at least its version.
+versions_kept() {
+    local class kind version got
+    while read -r class kind version _; do
+        got="$(echo "$2" | awk -v c="$class" -v k="$kind" '$1 == c && $2 == k { print $3 }')"
+        [ -n "$got" ] && [ "$got" -ge "$version" ] || fail "$3: $class $kind: version $version before the restart, '$got' after"
+    done <<< "$1"
+}
 models() { docker exec "$(container_of registry)" paprl models --registry 127.0.0.1:50052 | tail -n +2 | sort; }
 
 step "docker-compose up (project $project, env on $env_addr)"
@@ -124,12 +133,7 @@ wait_for 60 "models in the registry" have_models
 saved="$(models)"
 compose restart registry > /dev/null
 wait_for 90 "the registry to be healthy again" healthy registry
-after="$(models)"
-# Versions only grow; every (class, kind) seen before is there with at least its version.
-while read -r class kind version _; do
-    got="$(echo "$after" | awk -v c="$class" -v k="$kind" '$1 == c && $2 == k { print $3 }')"
-    [ -n "$got" ] && [ "$got" -ge "$version" ] || fail "$class $kind: version $version before the restart, '$got' after"
-done <<< "$saved"
+versions_kept "$saved" "$(models)" "volume"
 
 step "the registry on S3 (deploy/docker-compose.s3.yml)"
 if python3 -c 'import moto.server, boto3' 2> /dev/null; then
@@ -161,11 +165,7 @@ PY
     echo "   $stored model files in s3://$bucket/registry"
     compose -f deploy/docker-compose.s3.yml restart registry > /dev/null
     wait_for 90 "the registry on S3 to be healthy again" healthy registry
-    after="$(models)"
-    while read -r class kind version _; do
-        got="$(echo "$after" | awk -v c="$class" -v k="$kind" '$1 == c && $2 == k { print $3 }')"
-        [ -n "$got" ] && [ "$got" -ge "$version" ] || fail "S3: $class $kind: version $version before the restart, '$got' after"
-    done <<< "$saved"
+    versions_kept "$saved" "$(models)" "S3"
     [ "$(in_bucket)" -ge "$stored" ] || fail "the bucket lost model files across the registry restart"
 else
     echo "   SKIP: python3 with moto[server] not found (pip install 'moto[server]'; .ci/run does)"

@@ -187,23 +187,8 @@ impl Environment for EnvService {
         &self,
         _: Request<WatchEpisodesRequest>,
     ) -> Result<Response<Self::WatchEpisodesStream>, Status> {
-        let rx = self.world.subscribe();
-        let shutdown = self.shutdown.clone();
-        let stream = futures::stream::unfold((rx, shutdown), |(mut rx, shutdown)| async move {
-            let mut dropped = 0u64;
-            loop {
-                tokio::select! {
-                    _ = shutdown.cancelled() => return None,
-                    r = rx.recv() => match r {
-                        Ok(p) => {
-                            let result = Some(p.result.clone());
-                            return Some((Ok(WatchEpisodesResponse { result, dropped }), (rx, shutdown)));
-                        }
-                        Err(tokio::sync::broadcast::error::RecvError::Lagged(n)) => dropped += n,
-                        Err(tokio::sync::broadcast::error::RecvError::Closed) => return None,
-                    },
-                }
-            }
+        let stream = futures::StreamExt::map(self.world.watch(self.shutdown.clone()), |(p, dropped)| {
+            Ok(WatchEpisodesResponse { result: Some(p.result.clone()), dropped })
         });
         // Results that arrive close together leave in one HTTP/2 DATA frame: one small frame per
         // result would make a watcher's own HTTP/2 library (h2's small-frame flood guard) close

@@ -22,12 +22,12 @@ use axum::response::sse::{Event, KeepAlive, Sse};
 use axum::response::{IntoResponse, Json};
 use axum::routing::get;
 use futures::Stream;
-use serde::Serialize;
+use serde::{Deserialize, Serialize};
 use tokio::net::TcpListener;
-use tokio::sync::broadcast::error::RecvError;
 use tokio_util::sync::CancellationToken;
 
 use crate::physics::DT_S;
+use crate::scene::SceneSpec;
 use crate::world::{Published, World};
 
 const PAGE: &str = include_str!("viewer/index.html");
@@ -47,7 +47,8 @@ pub fn frame_every(sample_hz: f64) -> u32 {
     (steps_per_s / sample_hz.clamp(1.0, steps_per_s)).round().max(1.0) as u32
 }
 
-#[derive(Serialize)]
+/// The scene as `/scene.json` gives it (and `paprl record` reads it).
+#[derive(Clone, Debug, Serialize, Deserialize)]
 pub struct SceneView {
     pub name: String,
     pub width: f64,
@@ -59,14 +60,18 @@ pub struct SceneView {
     pub spawn: [f64; 4],
     pub statics: Vec<[f64; 4]>,
     pub slots: Vec<SlotView>,
+    /// Who is joined now (empty for a scene drawn without a world).
+    #[serde(default)]
     pub objects: Vec<ObjectView>,
+    #[serde(default)]
     pub seed: u64,
+    #[serde(default)]
     pub next_episode: u64,
     /// Seconds of simulated time per physics step.
     pub step_s: f64,
 }
 
-#[derive(Serialize)]
+#[derive(Clone, Debug, Serialize, Deserialize)]
 pub struct SlotView {
     pub slot: u32,
     pub class: String,
@@ -76,10 +81,11 @@ pub struct SlotView {
     pub size: f64,
     pub default_action: Vec<f64>,
     /// 0 when empty.
+    #[serde(default)]
     pub object_id: u64,
 }
 
-#[derive(Serialize)]
+#[derive(Clone, Debug, Serialize, Deserialize)]
 pub struct ObjectView {
     pub id: u64,
     pub class: String,
@@ -91,37 +97,46 @@ pub struct ObjectView {
     pub decisions: u64,
 }
 
-#[derive(Serialize)]
-pub struct EpisodeView<'a> {
+/// One `episode` event (and what `paprl record` draws).
+#[derive(Clone, Debug, Serialize, Deserialize)]
+pub struct EpisodeView {
     pub episode: u64,
     pub reward: f64,
     pub in_basket: bool,
-    pub outcome: &'a str,
+    pub outcome: String,
     pub steps: u32,
     /// Episodes this page missed since its previous event (it read too slowly).
+    #[serde(default)]
     pub dropped: u64,
-    pub objects: Vec<EpisodeObject<'a>>,
-    pub removed: &'a [u64],
+    pub objects: Vec<EpisodeObject>,
+    #[serde(default)]
+    pub removed: Vec<u64>,
     /// Seconds of simulated time per physics step (frames carry their step index).
     pub step_s: f64,
-    pub frames: &'a [crate::episode::Frame],
+    pub frames: Vec<crate::episode::Frame>,
 }
 
-#[derive(Serialize)]
-pub struct EpisodeObject<'a> {
+#[derive(Clone, Debug, Serialize, Deserialize)]
+pub struct EpisodeObject {
     pub id: u64,
-    pub class: &'a str,
+    pub class: String,
     pub slot: u32,
+    #[serde(default)]
     pub triggered: bool,
+    #[serde(default)]
     pub acted: bool,
+    #[serde(default)]
     pub failed: bool,
-    pub action: &'a [f64],
-    pub model_in_use: &'a str,
+    #[serde(default)]
+    pub action: Vec<f64>,
+    #[serde(default)]
+    pub model_in_use: String,
+    #[serde(default)]
     pub trust_factor: f64,
 }
 
-pub fn scene_view(world: &World) -> SceneView {
-    let s = world.scene();
+/// A scene with no world around it: every slot empty, nobody joined.
+pub fn spec_view(s: &SceneSpec) -> SceneView {
     SceneView {
         name: s.name.clone(),
         width: s.width,
@@ -131,47 +146,60 @@ pub fn scene_view(world: &World) -> SceneView {
         basket: [s.basket.x0, s.basket.x1, s.basket.y0, s.basket.y1],
         spawn: [s.spawn.x[0], s.spawn.x[1], s.spawn.y[0], s.spawn.y[1]],
         statics: s.statics.iter().map(|g| [g.a[0], g.a[1], g.b[0], g.b[1]]).collect(),
-        slots: world
-            .slots()
-            .into_iter()
-            .map(|sl| SlotView {
-                slot: sl.slot,
-                class: sl.class_name,
-                x: sl.position.as_ref().map_or(0.0, |p| p.x),
-                y: sl.position.as_ref().map_or(0.0, |p| p.y),
+        slots: s
+            .slots
+            .iter()
+            .enumerate()
+            .map(|(i, sl)| SlotView {
+                slot: i as u32,
+                class: sl.class.as_str().into(),
+                x: sl.x,
+                y: sl.y,
                 size: sl.size,
-                default_action: sl.default_action,
-                object_id: sl.object_id,
+                default_action: sl.default_action(),
+                object_id: 0,
             })
             .collect(),
-        objects: world
-            .list_objects()
-            .into_iter()
-            .map(|o| ObjectView {
-                id: o.object_id,
-                class: o.class_name,
-                slot: o.slot,
-                state: o.state,
-                method: o.method,
-                model_in_use: o.model_in_use,
-                trust_factor: o.trust_factor,
-                decisions: o.decisions,
-            })
-            .collect(),
-        seed: world.config().seed,
-        next_episode: world.next_episode(),
+        objects: Vec::new(),
+        seed: 0,
+        next_episode: 0,
         step_s: DT_S,
     }
 }
 
-/// The JSON of one `episode` event.
-pub fn episode_json(p: &Published, dropped: u64) -> String {
+/// The scene of a running world: its slots' occupants and who is joined now.
+pub fn scene_view(world: &World) -> SceneView {
+    let mut v = spec_view(world.scene());
+    for (view, slot) in v.slots.iter_mut().zip(world.slots()) {
+        view.object_id = slot.object_id;
+    }
+    v.objects = world
+        .list_objects()
+        .into_iter()
+        .map(|o| ObjectView {
+            id: o.object_id,
+            class: o.class_name,
+            slot: o.slot,
+            state: o.state,
+            method: o.method,
+            model_in_use: o.model_in_use,
+            trust_factor: o.trust_factor,
+            decisions: o.decisions,
+        })
+        .collect();
+    v.seed = world.config().seed;
+    v.next_episode = world.next_episode();
+    v
+}
+
+/// The view of one published episode.
+pub fn episode_view(p: &Published, dropped: u64) -> EpisodeView {
     let r = &p.result;
-    let view = EpisodeView {
+    EpisodeView {
         episode: r.episode,
         reward: r.reward,
         in_basket: r.in_basket,
-        outcome: &r.outcome,
+        outcome: r.outcome.clone(),
         steps: r.steps,
         dropped,
         objects: r
@@ -180,42 +208,32 @@ pub fn episode_json(p: &Published, dropped: u64) -> String {
             .enumerate()
             .map(|(i, o)| EpisodeObject {
                 id: o.object_id,
-                class: &o.class_name,
+                class: o.class_name.clone(),
                 slot: p.slots.get(i).copied().unwrap_or(0),
                 triggered: o.triggered,
                 acted: o.acted,
                 failed: o.failed,
-                action: &o.action,
-                model_in_use: &o.model_in_use,
+                action: o.action.clone(),
+                model_in_use: o.model_in_use.clone(),
                 trust_factor: o.trust_factor,
             })
             .collect(),
-        removed: &r.removed,
+        removed: r.removed.clone(),
         step_s: DT_S,
-        frames: p.frames.as_ref().map_or(&[], |f| &f.frames),
-    };
+        frames: p.frames.as_ref().map(|f| f.frames.clone()).unwrap_or_default(),
+    }
+}
+
+/// The JSON of one `episode` event.
+pub fn episode_json(p: &Published, dropped: u64) -> String {
     // Plain data of numbers and strings: serialising cannot fail; non-finite numbers become null.
-    serde_json::to_string(&view).unwrap_or_else(|_| "{}".into())
+    serde_json::to_string(&episode_view(p, dropped)).unwrap_or_else(|_| "{}".into())
 }
 
 fn events(world: Arc<World>, shutdown: CancellationToken) -> impl Stream<Item = Result<Event, Infallible>> {
-    let rx = world.subscribe();
     let first = Event::default().retry(Duration::from_millis(RECONNECT_MS)).comment("paprl viewer");
-    let episodes = futures::stream::unfold((rx, shutdown), |(mut rx, shutdown)| async move {
-        let mut dropped = 0u64;
-        loop {
-            tokio::select! {
-                _ = shutdown.cancelled() => return None,
-                r = rx.recv() => match r {
-                    Ok(p) => {
-                        let ev = Event::default().event("episode").data(episode_json(&p, dropped));
-                        return Some((Ok(ev), (rx, shutdown)));
-                    }
-                    Err(RecvError::Lagged(n)) => dropped += n,
-                    Err(RecvError::Closed) => return None,
-                },
-            }
-        }
+    let episodes = futures::StreamExt::map(world.watch(shutdown), |(p, dropped)| {
+        Ok(Event::default().event("episode").data(episode_json(&p, dropped)))
     });
     futures::StreamExt::chain(futures::stream::once(async { Ok(first) }), episodes)
 }

@@ -385,6 +385,28 @@ impl World {
         self.watch.subscribe()
     }
 
+    /// Every publication from now on, each with how many this watcher missed before it (a
+    /// watcher that falls more than `watch_buffer` behind skips ahead; the world never waits).
+    /// Ends when `shutdown` is cancelled.
+    pub fn watch(
+        &self,
+        shutdown: tokio_util::sync::CancellationToken,
+    ) -> impl futures::Stream<Item = (Arc<Published>, u64)> + Send + use<> {
+        futures::stream::unfold((self.subscribe(), shutdown), |(mut rx, shutdown)| async move {
+            let mut dropped = 0u64;
+            loop {
+                tokio::select! {
+                    _ = shutdown.cancelled() => return None,
+                    r = rx.recv() => match r {
+                        Ok(p) => return Some(((p, dropped), (rx, shutdown))),
+                        Err(broadcast::error::RecvError::Lagged(n)) => dropped += n,
+                        Err(broadcast::error::RecvError::Closed) => return None,
+                    },
+                }
+            }
+        })
+    }
+
     /// Exclusive right to run episodes; `None` while another caller holds it.
     pub fn try_runner(&self) -> Option<tokio::sync::OwnedMutexGuard<Runner>> {
         self.runner.clone().try_lock_owned().ok()

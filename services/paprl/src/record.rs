@@ -12,11 +12,11 @@ use anyhow::{Context, bail};
 use clap::{Args, ValueEnum};
 use paprl_core::seed;
 use paprl_env::ball::BallDraw;
-use paprl_env::episode::{Advance, Episode, Frame};
+use paprl_env::episode::{Advance, Episode};
 use paprl_env::scene::SceneSpec;
 use paprl_env::template::Template;
+use paprl_env::viewer::EpisodeObject;
 use rapier2d::prelude::PhysicsPipeline;
-use serde::Deserialize;
 use tokio::io::{AsyncReadExt, AsyncWriteExt};
 
 #[derive(Clone, Copy, Debug, PartialEq, Eq, ValueEnum)]
@@ -66,46 +66,10 @@ pub struct RecordArgs {
     pub width: u32,
 }
 
-/// A scene as the viewer's `/scene.json` gives it (the fields drawn).
-#[derive(Clone, Debug, Deserialize)]
-pub struct SceneDrawing {
-    pub name: String,
-    pub width: f64,
-    pub height: f64,
-    pub ball_radius: f64,
-    pub wall_thickness: f64,
-    pub basket: [f64; 4],
-    pub spawn: [f64; 4],
-    pub statics: Vec<[f64; 4]>,
-    pub slots: Vec<SlotDrawing>,
-}
-
-#[derive(Clone, Debug, Deserialize)]
-pub struct SlotDrawing {
-    pub slot: u32,
-    pub class: String,
-    pub x: f64,
-    pub y: f64,
-    pub size: f64,
-}
-
-/// An episode as the viewer's `episode` event gives it (the fields drawn).
-#[derive(Clone, Debug, Deserialize)]
-pub struct EpisodeDrawing {
-    pub episode: u64,
-    pub reward: f64,
-    pub outcome: String,
-    pub step_s: f64,
-    pub objects: Vec<ObjectDrawing>,
-    pub frames: Vec<Frame>,
-}
-
-#[derive(Clone, Debug, Deserialize)]
-pub struct ObjectDrawing {
-    pub id: u64,
-    pub class: String,
-    pub slot: u32,
-}
+/// A scene to draw: what the viewer's `/scene.json` gives.
+pub type SceneDrawing = paprl_env::viewer::SceneView;
+/// An episode to draw: what the viewer's `episode` event gives.
+pub type EpisodeDrawing = paprl_env::viewer::EpisodeView;
 
 pub async fn run(a: RecordArgs) -> anyhow::Result<()> {
     let (svg, episodes) = make(&a).await?;
@@ -151,28 +115,7 @@ pub async fn make(a: &RecordArgs) -> anyhow::Result<(String, Vec<EpisodeDrawing>
 }
 
 pub fn drawing_of(s: &SceneSpec) -> SceneDrawing {
-    SceneDrawing {
-        name: s.name.clone(),
-        width: s.width,
-        height: s.height,
-        ball_radius: s.ball_radius,
-        wall_thickness: s.wall_thickness,
-        basket: [s.basket.x0, s.basket.x1, s.basket.y0, s.basket.y1],
-        spawn: [s.spawn.x[0], s.spawn.x[1], s.spawn.y[0], s.spawn.y[1]],
-        statics: s.statics.iter().map(|g| [g.a[0], g.a[1], g.b[0], g.b[1]]).collect(),
-        slots: s
-            .slots
-            .iter()
-            .enumerate()
-            .map(|(i, sl)| SlotDrawing {
-                slot: i as u32,
-                class: sl.class.as_str().into(),
-                x: sl.x,
-                y: sl.y,
-                size: sl.size,
-            })
-            .collect(),
-    }
+    paprl_env::viewer::spec_view(s)
 }
 
 /// Runs episodes of `scene` with every slot filled (objects numbered from 1 by slot).
@@ -210,18 +153,29 @@ pub fn in_process(
             EpisodeDrawing {
                 episode: e,
                 reward: outcome.reward,
+                in_basket: outcome.in_basket(),
                 outcome: outcome.termination.as_str().into(),
-                step_s: paprl_env::physics::DT_S,
+                steps: outcome.steps,
+                dropped: 0,
                 objects: template
                     .objects
                     .iter()
+                    .zip(&outcome.interactions)
                     .enumerate()
-                    .map(|(k, o)| ObjectDrawing {
+                    .map(|(k, (o, it))| EpisodeObject {
                         id: k as u64 + 1,
                         class: o.class.as_str().into(),
                         slot: o.slot as u32,
+                        triggered: it.triggered,
+                        acted: it.action.is_some(),
+                        failed: false,
+                        action: it.action.clone().unwrap_or_default(),
+                        model_in_use: format!("{policy:?}").to_lowercase(),
+                        trust_factor: 0.0,
                     })
                     .collect(),
+                removed: Vec::new(),
+                step_s: paprl_env::physics::DT_S,
                 frames: ep.take_frames().map(|f| f.frames).unwrap_or_default(),
             }
         })
