@@ -11,6 +11,9 @@ spec:
   selector: {app.kubernetes.io/name: paprl, app.kubernetes.io/component: env, paprl/world: world-0}
   ports:
     - {name: grpc, port: 50051, targetPort: grpc}
+    # The live viewer: `kubectl port-forward service/paprl-env-world-0 8080` and open
+    # http://127.0.0.1:8080/.
+    - {name: viewer, port: 8080, targetPort: viewer}
 ---
 apiVersion: apps/v1
 kind: Deployment
@@ -39,9 +42,11 @@ spec:
             - {name: PAPRL_AUTORUN, value: "true"}
             - {name: PAPRL_EPISODE_INTERVAL_MS, value: "0"}
             - {name: PAPRL_SEED, value: "0"}
+            - {name: PAPRL_HTTP, value: "0.0.0.0:8080"}
             - {name: RUST_LOG, value: info}
           ports:
             - {name: grpc, containerPort: 50051}
+            - {name: viewer, containerPort: 8080}
           readinessProbe:
             grpc: {port: 50051}
             periodSeconds: 5
