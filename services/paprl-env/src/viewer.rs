@@ -1,8 +1,9 @@
 //! The live viewer: with `--http HOST:PORT` the env also serves a web page that draws its world
 //! and episodes, and the data the page draws from. Plain HTML, JS and CSS embedded in the binary
 //! (no front-end build). The data comes from the same publication `WatchEpisodes` reads
-//! ([`World::subscribe`]) and is just as lossy: a page that reads slowly misses episodes (each
-//! event says how many, `dropped`) and never slows the world.
+//! ([`World::watch`]) and is just as lossy: a page that reads slowly misses episodes (each
+//! event says how many, `dropped`) and never slows the world. Trajectories go to one page at
+//! most every [`MIN_TRAJECTORY_INTERVAL`]; the results of the episodes between come without.
 //!
 //! | route | what |
 //! | --- | --- |
@@ -37,6 +38,9 @@ const STYLE: &str = include_str!("viewer/viewer.css");
 /// How often the page's connection carries a comment when no episode comes, so proxies and the
 /// browser keep it open.
 const KEEP_ALIVE: Duration = Duration::from_secs(10);
+/// Least time between two episodes whose trajectories one page is sent; the episodes between
+/// come without frames (their results still count in the chart).
+pub const MIN_TRAJECTORY_INTERVAL: Duration = Duration::from_millis(200);
 /// How long a page waits before reconnecting after the env went away (the SSE `retry` field).
 const RECONNECT_MS: u64 = 1000;
 
@@ -224,16 +228,23 @@ pub fn episode_view(p: &Published, dropped: u64) -> EpisodeView {
     }
 }
 
-/// The JSON of one `episode` event.
-pub fn episode_json(p: &Published, dropped: u64) -> String {
-    // Plain data of numbers and strings: serialising cannot fail; non-finite numbers become null.
-    serde_json::to_string(&episode_view(p, dropped)).unwrap_or_else(|_| "{}".into())
-}
-
 fn events(world: Arc<World>, shutdown: CancellationToken) -> impl Stream<Item = Result<Event, Infallible>> {
     let first = Event::default().retry(Duration::from_millis(RECONNECT_MS)).comment("paprl viewer");
-    let episodes = futures::StreamExt::map(world.watch(shutdown), |(p, dropped)| {
-        Ok(Event::default().event("episode").data(episode_json(&p, dropped)))
+    // Every episode's result goes out (the chart needs them all), but its trajectory only if
+    // the last one sent is old enough: a world running hundreds of episodes a second must not
+    // flood the page with frames it could never replay.
+    let mut last_frames: Option<std::time::Instant> = None;
+    let episodes = futures::StreamExt::map(world.watch(shutdown), move |(p, dropped)| {
+        let mut view = episode_view(&p, dropped);
+        let now = std::time::Instant::now();
+        if last_frames.is_some_and(|t| now.duration_since(t) < MIN_TRAJECTORY_INTERVAL) {
+            view.frames.clear();
+        } else if !view.frames.is_empty() {
+            last_frames = Some(now);
+        }
+        // Plain data of numbers and strings: serialising cannot fail.
+        let json = serde_json::to_string(&view).unwrap_or_else(|_| "{}".into());
+        Ok(Event::default().event("episode").data(json))
     });
     futures::StreamExt::chain(futures::stream::once(async { Ok(first) }), episodes)
 }

@@ -186,61 +186,78 @@ pub fn in_process(
 const FETCH_TIMEOUT: Duration = Duration::from_secs(10);
 const EPISODES_TIMEOUT: Duration = Duration::from_secs(300);
 
-/// The scene and the next `n` episodes from a running env's viewer.
+/// The scene and the next `n` episodes that come with a trajectory from a running env's viewer.
 async fn from_viewer(addr: &str, n: u32) -> anyhow::Result<(SceneDrawing, Vec<EpisodeDrawing>)> {
     let addr = addr.trim_start_matches("http://").trim_end_matches('/');
-    let body = http_body(addr, "/scene.json", None).await?;
+    let body = http_get(addr, "/scene.json").await?;
     let scene: SceneDrawing = serde_json::from_str(&body).with_context(|| format!("{addr}/scene.json"))?;
-    let stream = http_body(addr, "/events", Some(n as usize)).await?;
-    let episodes: Vec<EpisodeDrawing> = stream
-        .split("\n\n")
-        .filter(|ev| ev.lines().any(|l| l == "event: episode"))
-        .filter_map(|ev| ev.lines().find_map(|l| l.strip_prefix("data: ")))
-        .filter_map(|d| serde_json::from_str(d).ok())
-        .take(n as usize)
-        .collect();
-    if episodes.len() < n as usize {
-        bail!("{addr}/events gave {} of {n} episodes", episodes.len());
-    }
+    let what = format!("http://{addr}/events");
+    let read = async {
+        let mut s = connect(addr, "/events").await?;
+        let (mut text, mut episodes) = (String::new(), Vec::new());
+        let mut chunk = vec![0u8; 1 << 16];
+        while episodes.len() < n as usize {
+            let k = s.read(&mut chunk).await?;
+            if k == 0 {
+                bail!("{what} ended after {} of {n} episodes", episodes.len());
+            }
+            text.push_str(&String::from_utf8_lossy(&chunk[..k]));
+            // Complete events end with a blank line; keep the rest for the next read.
+            while let Some(end) = text.find("\n\n") {
+                let event: String = text.drain(..end + 2).collect();
+                let data = event.lines().find_map(|l| l.strip_prefix("data: "));
+                if event.lines().any(|l| l == "event: episode")
+                    && let Some(ep) = data.and_then(|d| serde_json::from_str::<EpisodeDrawing>(d).ok())
+                    && !ep.frames.is_empty()
+                {
+                    episodes.push(ep);
+                }
+            }
+        }
+        episodes.truncate(n as usize);
+        Ok::<_, anyhow::Error>(episodes)
+    };
+    let episodes = tokio::time::timeout(EPISODES_TIMEOUT, read)
+        .await
+        .with_context(|| format!("{what}: fewer than {n} episodes within {EPISODES_TIMEOUT:?}"))??;
     Ok((scene, episodes))
 }
 
-/// An HTTP/1.0 GET of the viewer: the whole body, or for the event stream (`events: Some(n)`)
-/// everything up to the `n`-th complete `episode` event.
-async fn http_body(addr: &str, path: &str, events: Option<usize>) -> anyhow::Result<String> {
+/// An HTTP/1.0 GET of the viewer, past its head (checked to be 200 OK); the rest is the body.
+async fn connect(addr: &str, path: &str) -> anyhow::Result<tokio::net::TcpStream> {
     let what = format!("http://{addr}{path}");
-    let fetch = async {
-        let mut s = tokio::net::TcpStream::connect(addr)
+    let mut s = tokio::time::timeout(FETCH_TIMEOUT, tokio::net::TcpStream::connect(addr))
+        .await
+        .with_context(|| format!("{what}: no answer within {FETCH_TIMEOUT:?}"))?
+        .with_context(|| format!("connecting to {addr} (is the env running with --http {addr}?)"))?;
+    s.write_all(format!("GET {path} HTTP/1.0\r\nHost: {addr}\r\n\r\n").as_bytes()).await?;
+    // The head, byte by byte: what follows it belongs to the caller.
+    let mut head = Vec::new();
+    let mut b = [0u8; 1];
+    while !head.ends_with(b"\r\n\r\n") {
+        let k = tokio::time::timeout(FETCH_TIMEOUT, s.read(&mut b))
             .await
-            .with_context(|| format!("connecting to {addr} (is the env running with --http {addr}?)"))?;
-        s.write_all(format!("GET {path} HTTP/1.0\r\nHost: {addr}\r\n\r\n").as_bytes()).await?;
-        let mut buf = Vec::new();
-        let mut chunk = vec![0u8; 1 << 16];
-        loop {
-            let k = s.read(&mut chunk).await?;
-            if k == 0 {
-                break;
-            }
-            buf.extend_from_slice(&chunk[..k]);
-            if let Some(n) = events {
-                let text = String::from_utf8_lossy(&buf);
-                if text.matches("event: episode\n").count() > n {
-                    break; // the n-th event is complete once the next one begins
-                }
-                if text.matches("event: episode\n").count() == n && text.ends_with("\n\n") {
-                    break;
-                }
-            }
+            .with_context(|| format!("{what}: no answer within {FETCH_TIMEOUT:?}"))??;
+        if k == 0 || head.len() > 16 << 10 {
+            bail!("{what}: not an HTTP answer");
         }
-        let text = String::from_utf8_lossy(&buf).to_string();
-        let (head, body) = text.split_once("\r\n\r\n").with_context(|| format!("{what}: not an HTTP answer"))?;
-        if head.split_whitespace().nth(1).is_none_or(|c| c != "200") {
-            bail!("{what}: {}", head.lines().next().unwrap_or(""));
-        }
-        Ok::<_, anyhow::Error>(body.to_string())
-    };
-    let limit = if events.is_some() { EPISODES_TIMEOUT } else { FETCH_TIMEOUT };
-    tokio::time::timeout(limit, fetch).await.with_context(|| format!("{what}: no answer within {limit:?}"))?
+        head.push(b[0]);
+    }
+    let head = String::from_utf8_lossy(&head);
+    if head.split_whitespace().nth(1).is_none_or(|c| c != "200") {
+        bail!("{what}: {}", head.lines().next().unwrap_or(""));
+    }
+    Ok(s)
+}
+
+/// A whole (small) body.
+async fn http_get(addr: &str, path: &str) -> anyhow::Result<String> {
+    let mut s = connect(addr, path).await?;
+    let mut body = Vec::new();
+    tokio::time::timeout(FETCH_TIMEOUT, s.read_to_end(&mut body))
+        .await
+        .with_context(|| format!("http://{addr}{path}: no whole answer within {FETCH_TIMEOUT:?}"))??;
+    Ok(String::from_utf8_lossy(&body).to_string())
 }
 
 /// Seconds an episode takes on screen.

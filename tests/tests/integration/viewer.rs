@@ -116,11 +116,16 @@ async fn the_viewer_serves_the_page_the_scene_and_episodes_with_frames() {
     }
     assert!(body.contains("retry: 1000"), "the stream tells the page how soon to reconnect");
     let got = sse_episodes(&body);
+    // Every result arrives; trajectories at most every 200 ms per page, so the first has one.
+    assert!(!got[0]["frames"].as_array().unwrap().is_empty(), "the first episode comes with its trajectory");
     for (ev, r) in got.iter().zip(&results) {
         assert_eq!(ev["episode"].as_u64(), Some(r.episode));
         assert_eq!(ev["reward"].as_f64(), Some(r.reward));
         assert_eq!(ev["steps"].as_u64(), Some(u64::from(r.steps)));
         let frames = ev["frames"].as_array().unwrap();
+        if frames.is_empty() {
+            continue;
+        }
         // 30 samples per simulated second at 60 steps per second: every 2nd step, plus the last.
         assert!(frames.len() >= (r.steps as usize) / 2, "{} frames for {} steps", frames.len(), r.steps);
         assert_eq!(frames.last().unwrap()["step"].as_u64(), Some(u64::from(r.steps)));

@@ -93,6 +93,9 @@ function onEpisode(ep) {
   $("last").textContent =
     `episode ${ep.episode}: ${ep.outcome}, reward ${ep.reward.toFixed(3)}, ${ep.steps} steps` +
     (dropped ? ` · ${dropped} episodes not shown (the page fell behind)` : "");
+  // Episodes sent without a trajectory (the world runs faster than the page could replay) count
+  // in the chart and the table only.
+  if (!ep.frames || !ep.frames.length) return;
   if ($("follow").checked) queue = [ep];
   else { queue.push(ep); if (queue.length > QUEUE) queue.shift(); }
 }
@@ -127,8 +130,16 @@ function drawSceneStatic(t) {
   }
 }
 
+// An object's attributes in a few characters: friction, elasticity, and the wall's angle or the
+// arc's spin (what `action` sets; the slot's defaults when it did not act).
+function attributes(cls, a) {
+  if (!a || a.length < 3) return "";
+  const last = cls === "arc-wall" ? `ω ${a[2].toFixed(0)}°/s` : `θ ${(a[2] * 180 / Math.PI).toFixed(0)}°`;
+  return `f ${a[0].toFixed(2)} · e ${a[1].toFixed(2)} · ${last}`;
+}
+
 // One object of `cls` at slot `sl`, rotated by `angle`; dimmed when the slot is empty.
-function drawObject(t, sl, cls, angle, label, empty) {
+function drawObject(t, sl, cls, angle, label, empty, attrs) {
   wctx.save();
   wctx.globalAlpha = empty ? 0.25 : 1;
   wctx.setLineDash(empty ? [3, 3] : []);
@@ -151,6 +162,10 @@ function drawObject(t, sl, cls, angle, label, empty) {
   wctx.fillStyle = "#333";
   wctx.font = "11px system-ui, sans-serif";
   wctx.fillText(label, t.x(sl.x) + 6, t.y(sl.y) - 8);
+  if (attrs) {
+    wctx.fillStyle = "#666";
+    wctx.fillText(attrs, t.x(sl.x) + 6, t.y(sl.y) + 16);
+  }
   wctx.restore();
 }
 
@@ -196,9 +211,11 @@ function drawWorld(now) {
     const hit = inEpisode.get(sl.slot);
     if (ep && hit) {
       const angle = pos.angles[hit.k] !== undefined ? pos.angles[hit.k] : 0;
-      drawObject(t, sl, hit.o.class, angle, `#${hit.o.id} ${hit.o.class}`, false);
+      const acted = hit.o.acted ? hit.o.action : sl.default_action;
+      drawObject(t, sl, hit.o.class, angle, `#${hit.o.id} ${hit.o.class}`, false, attributes(hit.o.class, acted));
     } else if (!ep && sl.object_id) {
-      drawObject(t, sl, sl.class, sl.class === "rotating-wall" ? (sl.default_action[2] || 0) : 0, `#${sl.object_id} ${sl.class}`, false);
+      drawObject(t, sl, sl.class, sl.class === "rotating-wall" ? (sl.default_action[2] || 0) : 0, `#${sl.object_id} ${sl.class}`, false,
+        attributes(sl.class, sl.default_action));
     } else {
       drawObject(t, sl, sl.class, sl.class === "rotating-wall" ? (sl.default_action[2] || 0) : 0, `slot ${sl.slot}`, true);
     }
@@ -208,7 +225,7 @@ function drawWorld(now) {
   trails.forEach((old, n) => {
     if (ep && old === ep) return;
     wctx.strokeStyle = css("--ball");
-    wctx.globalAlpha = 0.12 + 0.5 * (n / Math.max(1, trails.length));
+    wctx.globalAlpha = 0.2 + 0.5 * (n / Math.max(1, trails.length));
     trailPath(t, old.frames, old.frames.length);
   });
   wctx.globalAlpha = 1;
