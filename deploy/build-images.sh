@@ -23,7 +23,7 @@ mkdir -p "$ctx/bin" "$ctx/etc" "$ctx/data/registry" "$ctx/data/state"
 for b in paprl paprl-env paprl-agent paprl-registry; do
     # The image carries no debugger: strip the debug info the release profile keeps.
     objcopy --strip-debug "$out/$b" "$ctx/bin/$b" 2>/dev/null || cp "$out/$b" "$ctx/bin/$b"
-    if ldd "$ctx/bin/$b" 2>&1 | grep -q "=>"; then
+    if ldd "$ctx/bin/$b" 2>&1 | grep "=>" > /dev/null; then
         echo "error: $b is dynamically linked; the image has no libc" >&2
         exit 1
     fi

@@ -47,6 +47,8 @@ cleanup() {
 trap cleanup EXIT
 
 step() { echo "== $*"; }
+# (Under pipefail, `producer | grep -q` can fail when grep exits at its first match and the
+# producer dies of SIGPIPE on a long log: the checks below let grep read everything.)
 fail() { echo "FAIL: $*" >&2; exit 1; }
 # wait_for SECONDS WHAT COMMAND…: polls COMMAND every half second until it succeeds.
 wait_for() {
@@ -108,13 +110,13 @@ wait_for 120 "the arc wall's agent to receive an EndEpisode" ended_positive
 
 step "objects publish; scale rotating-wall to 3: a fourth object joins and inherits"
 have_models() { [ -n "$(models)" ]; }
-wall_models() { models | awk '$1 == "rotating-wall" && $2 == "reward"' | grep -q .; }
+wall_models() { models | awk '$1 == "rotating-wall" && $2 == "reward"' | grep . > /dev/null; }
 wait_for 180 "a published rotating-wall reward model in the registry" wall_models
 compose up -d --no-recreate --scale rotating-wall=3 rotating-wall
 wait_for 120 "a fourth object" count_is 4
 class_count_is rotating-wall 3 || fail "expected 3 rotating walls: $(objects)"
 third="$(compose ps -q rotating-wall | xargs docker inspect -f '{{.Created}} {{.Id}}' | sort | tail -1 | cut -d' ' -f2)"
-inherited() { docker logs "$third" 2>&1 | grep 'inherited the class model' | grep -q 'kind=reward'; }
+inherited() { docker logs "$third" 2>&1 | grep 'inherited the class model' | grep 'kind=reward' > /dev/null; }
 wait_for 60 "the newcomer's log to say which reward model version it inherited" inherited
 docker logs "$third" 2>&1 | grep 'inherited the class model' | sed 's/^/   newcomer: /' | head -2
 
@@ -147,7 +149,7 @@ if python3 -c 'import moto.server, boto3' 2> /dev/null; then
     export PAPRL_S3_ENDPOINT="http://$s3addr" PAPRL_S3_BUCKET="$bucket"
     compose -f deploy/docker-compose.s3.yml up -d --no-deps registry
     wait_for 90 "the registry on S3 to be healthy" healthy registry
-    docker logs "$(container_of registry)" 2>&1 | grep -q "store=s3://$bucket/registry" ||
+    docker logs "$(container_of registry)" 2>&1 | grep "store=s3://$bucket/registry" > /dev/null ||
         fail "the registry's log does not name the bucket: $(docker logs "$(container_of registry)" 2>&1 | tail -3)"
     wait_for 180 "a rotating-wall reward model published to the registry on S3" wall_models
     in_bucket() {
