@@ -9,7 +9,7 @@
 //! | --- | --- |
 //! | `GET /` | the page (`/viewer.js`, `/viewer.css`) |
 //! | `GET /scene.json` | the scene, its slots and who is in them now ([`SceneView`]) |
-//! | `GET /events` | Server-Sent Events: `episode` ([`EpisodeView`]) for every episode |
+//! | `GET /events` | Server-Sent Events: `episode` ([`EpisodeView`]) for every episode; trajectories at most every [`MIN_TRAJECTORY_INTERVAL`], or all of them with `?trajectories=all` |
 //! | `GET /healthz` | `ok` |
 
 use std::convert::Infallible;
@@ -228,16 +228,22 @@ pub fn episode_view(p: &Published, dropped: u64) -> EpisodeView {
     }
 }
 
-fn events(world: Arc<World>, shutdown: CancellationToken) -> impl Stream<Item = Result<Event, Infallible>> {
+fn events(
+    world: Arc<World>,
+    shutdown: CancellationToken,
+    every_trajectory: bool,
+) -> impl Stream<Item = Result<Event, Infallible>> {
     let first = Event::default().retry(Duration::from_millis(RECONNECT_MS)).comment("paprl viewer");
     // Every episode's result goes out (the chart needs them all), but its trajectory only if
     // the last one sent is old enough: a world running hundreds of episodes a second must not
-    // flood the page with frames it could never replay.
+    // flood the page with frames it could never replay. `?trajectories=all` (recorders) asks
+    // for every one.
+    let min_interval = if every_trajectory { Duration::ZERO } else { MIN_TRAJECTORY_INTERVAL };
     let mut last_frames: Option<std::time::Instant> = None;
     let episodes = futures::StreamExt::map(world.watch(shutdown), move |(p, dropped)| {
         let mut view = episode_view(&p, dropped);
         let now = std::time::Instant::now();
-        if last_frames.is_some_and(|t| now.duration_since(t) < MIN_TRAJECTORY_INTERVAL) {
+        if last_frames.is_some_and(|t| now.duration_since(t) < min_interval) {
             view.frames.clear();
         } else if !view.frames.is_empty() {
             last_frames = Some(now);
@@ -272,8 +278,9 @@ fn app(world: Arc<World>, shutdown: CancellationToken) -> Router {
         )
         .route(
             "/events",
-            get(|State(s): State<AppState>| async move {
-                Sse::new(events(s.world, s.shutdown)).keep_alive(KeepAlive::new().interval(KEEP_ALIVE))
+            get(|State(s): State<AppState>, uri: axum::http::Uri| async move {
+                let all = uri.query().is_some_and(|q| q.split('&').any(|kv| kv == "trajectories=all"));
+                Sse::new(events(s.world, s.shutdown, all)).keep_alive(KeepAlive::new().interval(KEEP_ALIVE))
             }),
         )
         .with_state(AppState { world, shutdown })

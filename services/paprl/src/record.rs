@@ -186,14 +186,16 @@ pub fn in_process(
 const FETCH_TIMEOUT: Duration = Duration::from_secs(10);
 const EPISODES_TIMEOUT: Duration = Duration::from_secs(300);
 
-/// The scene and the next `n` episodes that come with a trajectory from a running env's viewer.
+/// The scene and the next `n` episodes of a running env's viewer (consecutive unless this
+/// reader falls behind the world).
 async fn from_viewer(addr: &str, n: u32) -> anyhow::Result<(SceneDrawing, Vec<EpisodeDrawing>)> {
     let addr = addr.trim_start_matches("http://").trim_end_matches('/');
     let body = http_get(addr, "/scene.json").await?;
     let scene: SceneDrawing = serde_json::from_str(&body).with_context(|| format!("{addr}/scene.json"))?;
     let what = format!("http://{addr}/events");
     let read = async {
-        let mut s = connect(addr, "/events").await?;
+        // Every trajectory: consecutive episodes, not the viewer's sample of them.
+        let mut s = connect(addr, "/events?trajectories=all").await?;
         let (mut text, mut episodes) = (String::new(), Vec::new());
         let mut chunk = vec![0u8; 1 << 16];
         while episodes.len() < n as usize {

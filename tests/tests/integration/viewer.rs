@@ -234,7 +234,9 @@ async fn a_page_that_never_reads_never_slows_the_world() {
     let socket = tokio::net::TcpSocket::new_v4().unwrap();
     socket.set_recv_buffer_size(4096).unwrap();
     let mut stalled = socket.connect(http.parse().unwrap()).await.unwrap();
-    stalled.write_all(b"GET /events HTTP/1.0\r\nAccept: text/event-stream\r\n\r\n").await.unwrap();
+    // Every trajectory (as a recorder asks): events of kilobytes, so the page's backlog outgrows
+    // the kernel's and the server's buffers within the run.
+    stalled.write_all(b"GET /events?trajectories=all HTTP/1.0\r\nAccept: text/event-stream\r\n\r\n").await.unwrap();
     // The world runs all its episodes regardless (bounded by the test's deadline, not timed).
     const N: u32 = 1500;
     let results = tokio::time::timeout(Duration::from_secs(300), run_episodes(&mut env.client().await, N))
