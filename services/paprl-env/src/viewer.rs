@@ -13,6 +13,7 @@
 //! | `GET /healthz` | `ok` |
 
 use std::convert::Infallible;
+use std::future::IntoFuture;
 use std::sync::Arc;
 use std::time::Duration;
 
@@ -286,10 +287,28 @@ fn app(world: Arc<World>, shutdown: CancellationToken) -> Router {
         .with_state(AppState { world, shutdown })
 }
 
+/// How long open pages get to finish when the env stops.
+pub const SHUTDOWN_GRACE: Duration = Duration::from_secs(2);
+
 /// Serves the viewer on `listener` until `shutdown` is cancelled (open event streams end then).
+/// A page that stopped reading would hold a graceful shutdown forever (its last bytes never
+/// leave), so after [`SHUTDOWN_GRACE`] the server stops waiting; such a connection closes when
+/// the process ends or its reader goes.
 pub async fn serve(listener: TcpListener, world: Arc<World>, shutdown: CancellationToken) -> std::io::Result<()> {
     let stop = shutdown.clone();
-    axum::serve(listener, app(world, shutdown)).with_graceful_shutdown(async move { stop.cancelled().await }).await
+    let server = axum::serve(listener, app(world, shutdown.clone()))
+        .with_graceful_shutdown(async move { stop.cancelled().await })
+        .into_future();
+    tokio::select! {
+        r = server => r,
+        _ = async {
+            shutdown.cancelled().await;
+            tokio::time::sleep(SHUTDOWN_GRACE).await;
+        } => {
+            tracing::info!(grace = ?SHUTDOWN_GRACE, "viewer: stopped waiting for pages that do not read");
+            Ok(())
+        }
+    }
 }
 
 #[cfg(test)]

@@ -263,7 +263,9 @@ async fn a_page_that_never_reads_never_slows_the_world() {
     assert!(evs.len() < N as usize);
     eprintln!("stalled page: {} episode events read before the first gap of {dropped}", evs.len());
     agent.stop().await;
+    // The page still reads nothing: the env stops anyway (its viewer waits a grace period).
     env.stop().await;
+    drop(stalled);
 }
 
 /// `paprl record` in this process: deterministic, well formed, and with the oracle's actions it
