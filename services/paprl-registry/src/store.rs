@@ -96,21 +96,21 @@ impl ModelStore {
         #[cfg(feature = "s3")]
         if matches!(url.scheme(), "s3" | "s3a") {
             let store = open_s3(&url, options).map_err(err)?;
-            return Ok(ModelStore::with_prefix(Arc::new(store), &url, location));
+            let prefix = Path::from_url_path(url.path()).map_err(|e| err(e.to_string()))?;
+            return Ok(ModelStore::prefixed(Arc::new(store), prefix, location));
         }
         let opts = options.iter().map(|o| (o.key.as_str(), o.value.as_str()));
         let (store, prefix) = object_store::parse_url_opts(&url, opts).map_err(|e| err(e.to_string()))?;
-        if !prefix.as_ref().is_empty() {
-            let s: Arc<dyn ObjectStore> = Arc::new(object_store::prefix::PrefixStore::new(store, prefix));
-            return Ok(ModelStore { store: s, describe: location.to_string() });
-        }
-        Ok(ModelStore { store: Arc::from(store), describe: location.to_string() })
+        Ok(ModelStore::prefixed(Arc::from(store), prefix, location))
     }
 
-    fn with_prefix(store: Arc<dyn ObjectStore>, url: &url::Url, location: &str) -> ModelStore {
-        let prefix = url.path().trim_matches('/');
-        let store: Arc<dyn ObjectStore> =
-            if prefix.is_empty() { store } else { Arc::new(object_store::prefix::PrefixStore::new(store, prefix)) };
+    /// `store` seen from under `prefix` (the URL's path), when there is one.
+    fn prefixed(store: Arc<dyn ObjectStore>, prefix: Path, location: &str) -> ModelStore {
+        let store: Arc<dyn ObjectStore> = if prefix.as_ref().is_empty() {
+            store
+        } else {
+            Arc::new(object_store::prefix::PrefixStore::new(store, prefix))
+        };
         ModelStore { store, describe: location.to_string() }
     }
 
