@@ -1,9 +1,10 @@
-# PaPRL's one image: paprl, paprl-env, paprl-agent and paprl-registry, statically linked, on
-# an empty base. Nothing is pulled (`FROM scratch`), so it builds on machines that cannot reach
+# PaPRL's one image: paprl, paprl-env, paprl-agent and paprl-registry with the few shared
+# libraries they load (glibc's), on an empty base. Nothing is pulled (`FROM scratch`), so it builds on machines that cannot reach
 # an image registry and, unchanged, on those that can. Build it with deploy/build-images.sh,
-# which compiles the static binaries and stages this folder's context:
+# which builds the release binaries and stages this folder's context:
 #
 #   context/bin/{paprl,paprl-env,paprl-agent,paprl-registry}
+#   context/lib/…, context/lib64/…  (the libraries `ldd` lists, at their paths)
 #   context/etc/{passwd,group}     (the non-root user 10001 "paprl")
 #   context/etc/ssl/certs/ca-certificates.crt   (the build machine's CAs, for S3 over https)
 #
@@ -12,6 +13,8 @@
 FROM scratch
 COPY etc/passwd etc/group /etc/
 COPY etc/ssl/ /etc/ssl/
+COPY lib/ /lib/
+COPY lib64/ /lib64/
 COPY bin/ /usr/local/bin/
 ENV PATH=/usr/local/bin \
     SSL_CERT_FILE=/etc/ssl/certs/ca-certificates.crt \

@@ -64,9 +64,9 @@ wait_for() {
 
 step "building the image $tag"
 deploy/build-images.sh "$tag"
-# The stack's own steps are bounded from here (a cold static build can take minutes before).
+# The stack's own steps are bounded from here (a cold release build can take minutes before).
 deadline=$(($(date +%s) + ${STACK_TEST_TIMEOUT_S:-600}))
-paprl="target/static/$(rustc -vV | sed -n 's/^host: //p')/release/paprl"
+paprl="target/release/paprl"
 env_addr="127.0.0.1:$port"
 
 objects() { "$paprl" objects --env "$env_addr" | tail -n +2; }

@@ -1,7 +1,8 @@
 //! Helpers for the integration tests: servers started in this process on `127.0.0.1:0`
 //! (`InProcessEnv`, `InProcessAgent`, `InProcessRegistry`), processes started from the test
 //! binary (through `paprl_lab::launch`), a port held but refusing connections
-//! (`reserve_port`), and `eventually`, a bounded poll instead of sleeps.
+//! (`reserve_port`), an endpoint that only passes `Join`'s health check (`HealthyEndpoint`),
+//! and `eventually`, a bounded poll instead of sleeps.
 
 use std::future::Future;
 use std::time::{Duration, Instant};
@@ -58,14 +59,24 @@ impl InProcessEnv {
     /// Unless the flags say otherwise, the Decide deadline is generous, so that no test's
     /// counts depend on the machine's load.
     pub async fn start(flags: &[&str]) -> InProcessEnv {
+        Self::start_at("127.0.0.1:0", flags).await
+    }
+
+    /// [`start`](Self::start) on a given address (a restarted environment takes its old port).
+    /// Unless the flags say otherwise the membership lease is as generous as the deadline: an
+    /// object stays until it leaves, however loaded the machine.
+    pub async fn start_at(addr: &str, flags: &[&str]) -> InProcessEnv {
         let mut argv = vec!["paprl-env"];
         if !flags.contains(&"--decide-timeout-ms") {
             argv.extend(["--decide-timeout-ms", GENEROUS_DECIDE_MS]);
         }
+        if !flags.contains(&"--lease-ms") {
+            argv.extend(["--lease-ms", GENEROUS_DECIDE_MS]);
+        }
         argv.extend_from_slice(flags);
         let args = paprl_env::EnvArgs::try_parse_from(argv).expect("env flags");
         let scene = paprl_env::scene::SceneSpec::load(&args.scene).expect("scene");
-        let (listener, local) = paprl_core::server::bind("127.0.0.1:0", None).await.expect("bind");
+        let (listener, local) = paprl_core::server::bind(addr, None).await.expect("bind");
         let (tx, rx) = oneshot::channel();
         let task = tokio::spawn(paprl_env::run(listener, args, scene, async move {
             let _ = rx.await;
@@ -87,6 +98,50 @@ impl InProcessEnv {
             let _ = tokio::time::timeout(TIMEOUT, t).await.expect("env stops in time");
         }
     }
+}
+
+/// A server that answers the gRPC health check as a serving `paprl.v1.ObjectAgent` and nothing
+/// else: what `Join` asks of an endpoint, for tests of the environment's table that need no
+/// decisions. It sends no heartbeats, so its objects lapse unless the lease is long.
+pub struct HealthyEndpoint {
+    pub addr: String,
+    stop: Option<oneshot::Sender<()>>,
+    task: Option<JoinHandle<()>>,
+}
+
+impl HealthyEndpoint {
+    pub async fn start() -> HealthyEndpoint {
+        let (listener, local) = paprl_core::server::bind("127.0.0.1:0", None).await.expect("bind");
+        let (router, health) = paprl_core::server::router_with_standard_services("paprl.v1.ObjectAgent").await;
+        let (tx, rx) = oneshot::channel();
+        let task = tokio::spawn(async move {
+            let _ = paprl_core::server::serve(router, listener, health, "paprl.v1.ObjectAgent", async move {
+                let _ = rx.await;
+            })
+            .await;
+        });
+        let addr = local.to_string();
+        launch::wait_healthy(&addr, "paprl.v1.ObjectAgent", TIMEOUT).await.expect("stub healthy");
+        HealthyEndpoint { addr, stop: Some(tx), task: Some(task) }
+    }
+
+    pub async fn stop(mut self) {
+        if let Some(tx) = self.stop.take() {
+            let _ = tx.send(());
+        }
+        if let Some(t) = self.task.take() {
+            let _ = tokio::time::timeout(TIMEOUT, t).await.expect("stub stops in time");
+        }
+    }
+}
+
+/// `msg` with these metadata entries (a token, an object secret) attached.
+pub fn with_metadata<T>(msg: T, entries: &[(&'static str, &str)]) -> tonic::Request<T> {
+    let mut r = tonic::Request::new(msg);
+    for (k, v) in entries {
+        r.metadata_mut().insert(*k, v.parse().expect("metadata value"));
+    }
+    r
 }
 
 /// An agent server running in this process (it joins the env like the process would).
@@ -126,11 +181,23 @@ impl InProcessAgent {
     }
 }
 
-/// Runs `n` episodes through `RunEpisodes` and collects every result.
+/// The `--token` of the environments tests run as operators of (an environment without one
+/// ignores it).
+pub const OPERATOR_TOKEN: &str = "operator-token-of-the-tests";
+
+/// `msg` carrying [`OPERATOR_TOKEN`] as a bearer token.
+pub fn as_operator<T>(msg: T) -> tonic::Request<T> {
+    with_metadata(msg, &[("authorization", &format!("Bearer {OPERATOR_TOKEN}"))])
+}
+
+/// Runs `n` episodes through `RunEpisodes` (as the operator) and collects every result.
 pub async fn run_episodes(env: &mut EnvironmentClient<Channel>, n: u32) -> Vec<paprl_proto::v1::EpisodeResult> {
     use futures::StreamExt;
-    let mut s =
-        env.run_episodes(paprl_proto::v1::RunEpisodesRequest { episodes: n }).await.expect("RunEpisodes").into_inner();
+    let mut s = env
+        .run_episodes(as_operator(paprl_proto::v1::RunEpisodesRequest { episodes: n }))
+        .await
+        .expect("RunEpisodes")
+        .into_inner();
     let mut out = Vec::new();
     while let Some(r) = s.next().await {
         out.push(r.expect("episode result"));

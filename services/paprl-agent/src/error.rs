@@ -31,9 +31,12 @@ pub enum AgentError {
     /// The math library failed (a bug or resource exhaustion, never a request's content).
     #[error("tensor computation failed: {0}")]
     Tensor(#[from] candle_core::Error),
-    /// The class registry refused or could not be reached.
+    /// The class registry could not be reached (or did not answer in time): worth retrying.
     #[error("registry: {0}")]
     Registry(String),
+    /// The class registry answered and refused (bad upload, wrong token): retrying is futile.
+    #[error("registry refused: {0}")]
+    RegistryRefused(String),
     /// The process could not start, join or serve (the message says which and why).
     #[error("{0}")]
     Process(String),
@@ -63,6 +66,7 @@ impl From<AgentError> for Status {
             AgentError::InvalidArgument(m) => Status::invalid_argument(m),
             AgentError::FailedPrecondition(m) => Status::failed_precondition(m),
             AgentError::Registry(m) => Status::unavailable(m),
+            AgentError::RegistryRefused(m) => Status::failed_precondition(m),
             e @ (AgentError::Config(_) | AgentError::Model(_) | AgentError::Format(_)) => {
                 Status::invalid_argument(e.to_string())
             }

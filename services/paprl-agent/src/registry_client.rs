@@ -69,10 +69,18 @@ pub async fn publish_model(
             .map_err(|_| AgentError::Config("--token holds characters not allowed in gRPC metadata".into()))?;
         req.metadata_mut().insert("authorization", v);
     }
-    let r = client
-        .put_model(req)
-        .await
-        .map_err(|s| AgentError::Registry(format!("PutModel {}: {}: {}", record.kind, s.code(), s.message())))?;
+    let r = client.put_model(req).await.map_err(|s| {
+        let m = format!("PutModel {}: {}: {}", record.kind, s.code(), s.message());
+        // Codes a registry that is down, restarting or overloaded gives; any other is its answer.
+        if matches!(
+            s.code(),
+            Code::Unavailable | Code::DeadlineExceeded | Code::Unknown | Code::Cancelled | Code::Aborted
+        ) {
+            AgentError::Registry(m)
+        } else {
+            AgentError::RegistryRefused(m)
+        }
+    })?;
     Ok(r.into_inner().info.map_or(0, |i| i.version))
 }
 

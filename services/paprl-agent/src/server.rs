@@ -9,18 +9,21 @@ use std::time::Duration;
 
 use clap::Parser;
 use paprl_core::ClassName;
+use paprl_core::auth;
+use paprl_core::server::Secret;
 use paprl_core::server::ServerFlags;
 use paprl_proto::v1::environment_client::EnvironmentClient;
 use paprl_proto::v1::object_agent_server::ObjectAgentServer;
-use paprl_proto::v1::{JoinRequest, LeaveRequest, Vec2};
+use paprl_proto::v1::{HeartbeatRequest, JoinRequest, JoinResponse, LeaveRequest, Membership, Vec2};
 use tokio::net::TcpListener;
 use tokio_util::sync::CancellationToken;
+use tonic::transport::Channel;
 
 use crate::agent::{Agent, AgentHandle};
 use crate::error::AgentError;
 use crate::method::{Method, build_policy};
 use crate::policy::Policy;
-use crate::service::AgentService;
+use crate::service::{AgentService, SecretSlot};
 
 fn parse_class(s: &str) -> Result<ClassName, String> {
     s.parse().map_err(|e: paprl_core::CoreError| e.to_string())
@@ -92,6 +95,14 @@ pub struct AgentArgs {
     /// Bearer token for publishing to a registry started with --token.
     #[arg(long, env = "PAPRL_TOKEN", hide_env_values = true)]
     pub token: Option<paprl_core::server::Secret>,
+    /// Bearer token for joining an environment started with --token.
+    #[arg(long, env = "PAPRL_ENV_TOKEN", hide_env_values = true)]
+    pub env_token: Option<paprl_core::server::Secret>,
+    /// The object secret to join with (16..=128 printable characters). Without it every Join
+    /// draws a fresh one, which is what you want; fixing it is for tests and for calling this
+    /// agent's ObjectAgent by hand.
+    #[arg(long, env = "PAPRL_OBJECT_SECRET", hide_env_values = true)]
+    pub object_secret: Option<paprl_core::server::Secret>,
     /// Publish only after learning from this many episodes.
     #[arg(long, env = "PAPRL_PUBLISH_AFTER", default_value_t = 200)]
     pub publish_after: u64,
@@ -111,31 +122,60 @@ impl AgentArgs {
     }
 }
 
-async fn join_once(args: &AgentArgs, advertise: &str) -> Result<u64, tonic::Status> {
-    let mut client = EnvironmentClient::connect(paprl_core::server::to_uri(&args.env))
-        .await
-        .map_err(|e| tonic::Status::unavailable(e.to_string()))?;
-    let resp = client
-        .join(JoinRequest {
-            class_name: args.class.as_str().into(),
-            position: args.at.map(|(x, y)| Vec2 { x, y }),
-            endpoint: advertise.to_string(),
-            schema: Some(paprl_core::features::schema()),
-            method: args.method.as_str().into(),
-        })
-        .await?
-        .into_inner();
-    Ok(resp.object_id)
+/// A lazily connected channel to the environment: every call reconnects as needed, so the same
+/// channel serves across an environment's restart.
+fn env_channel(env: &str) -> Result<Channel, AgentError> {
+    let uri = paprl_core::server::to_uri(env);
+    Ok(tonic::transport::Endpoint::from_shared(uri)
+        .map_err(|e| AgentError::Config(format!("--env {env:?} is not a valid address ({e}); expected host:port")))?
+        .connect_timeout(Duration::from_secs(2))
+        .tcp_nodelay(true)
+        .connect_lazy())
+}
+
+fn with_token<T>(msg: T, token: Option<&Secret>, secret: Option<&Secret>) -> Result<tonic::Request<T>, tonic::Status> {
+    let mut r = tonic::Request::new(msg);
+    r.set_timeout(Duration::from_secs(10));
+    if let Some(t) = token {
+        auth::set_bearer(r.metadata_mut(), t)?;
+    }
+    if let Some(s) = secret {
+        auth::set_object_secret(r.metadata_mut(), s)?;
+    }
+    Ok(r)
+}
+
+async fn join_once(
+    args: &AgentArgs,
+    env: &Channel,
+    advertise: &str,
+    secret: &Secret,
+) -> Result<JoinResponse, tonic::Status> {
+    let req = JoinRequest {
+        class_name: args.class.as_str().into(),
+        position: args.at.map(|(x, y)| Vec2 { x, y }),
+        endpoint: advertise.to_string(),
+        schema: Some(paprl_core::features::schema()),
+        method: args.method.as_str().into(),
+        object_secret: secret.expose().to_string(),
+    };
+    Ok(EnvironmentClient::new(env.clone()).join(with_token(req, args.env_token.as_ref(), None)?).await?.into_inner())
 }
 
 /// Joins with exponential backoff while the environment is unreachable; a refusal is final.
-async fn join_with_backoff(args: &AgentArgs, advertise: &str, token: &CancellationToken) -> Result<u64, AgentError> {
+async fn join_with_backoff(
+    args: &AgentArgs,
+    env: &Channel,
+    advertise: &str,
+    secret: &Secret,
+    token: &CancellationToken,
+) -> Result<JoinResponse, AgentError> {
     let fail = |m: String| Err(AgentError::Process(m));
     let started = std::time::Instant::now();
     let mut delay = Duration::from_millis(100);
     loop {
-        match join_once(args, advertise).await {
-            Ok(id) => return Ok(id),
+        match join_once(args, env, advertise, secret).await {
+            Ok(joined) => return Ok(joined),
             Err(s)
                 if matches!(
                     s.code(),
@@ -157,15 +197,44 @@ async fn join_with_backoff(args: &AgentArgs, advertise: &str, token: &Cancellati
     }
 }
 
-async fn leave(env: &str, object_id: u64) {
+async fn leave(args: &AgentArgs, env: &Channel, object_id: u64, secret: &Secret) {
     let attempt = async {
-        let mut c = EnvironmentClient::connect(paprl_core::server::to_uri(env)).await.ok()?;
-        c.leave(LeaveRequest { object_id }).await.ok()
+        let r = with_token(LeaveRequest { object_id }, args.env_token.as_ref(), Some(secret)).ok()?;
+        EnvironmentClient::new(env.clone()).leave(r).await.ok()
     };
     match tokio::time::timeout(Duration::from_secs(2), attempt).await {
         Ok(Some(_)) => tracing::info!(object_id, "left the environment"),
         _ => tracing::warn!(object_id, "could not tell the environment this object leaves"),
     }
+}
+
+/// Why an object stopped being a member.
+enum Gone {
+    /// This environment removed it (the reason is the environment's).
+    Removed(String),
+    /// The environment no longer knows it: it restarted.
+    Restarted(String),
+}
+
+/// One heartbeat: `Ok(None)` while a member, `Ok(Some(..))` once not, `Err` when the
+/// environment did not answer.
+async fn heartbeat(env: &Channel, joined: &JoinResponse, secret: &Secret) -> Result<Option<Gone>, tonic::Status> {
+    let req = HeartbeatRequest { object_id: joined.object_id, env_instance: joined.env_instance.clone() };
+    let mut r = with_token(req, None, Some(secret))?;
+    r.set_timeout(Duration::from_millis(u64::from(joined.lease_ms).clamp(200, 2000)));
+    let resp = match EnvironmentClient::new(env.clone()).heartbeat(r).await {
+        Ok(r) => r.into_inner(),
+        // The environment holds another secret for this id: it is not our membership any more.
+        Err(s) if s.code() == tonic::Code::Unauthenticated => {
+            return Ok(Some(Gone::Restarted(s.message().to_string())));
+        }
+        Err(s) => return Err(s),
+    };
+    Ok(match resp.membership() {
+        Membership::Active | Membership::Unspecified => None,
+        Membership::Removed => Some(Gone::Removed(resp.reason)),
+        Membership::Unknown => Some(Gone::Restarted(resp.reason)),
+    })
 }
 
 /// Serves the agent on `listener`, joins, and runs until `shutdown` or removal.
@@ -207,6 +276,7 @@ pub async fn run(
     }
     let handle = AgentHandle::new(agent);
     let token = CancellationToken::new();
+    let secret_slot = SecretSlot::default();
     let registry = args.registry.as_ref().map(|addr| {
         Arc::new(crate::registry_client::Registry {
             addr: addr.clone(),
@@ -216,29 +286,15 @@ pub async fn run(
     });
     if let Some(r) = &registry {
         crate::registry_client::inherit(r.clone(), handle.clone(), args.class, token.clone()).await;
-        let (tx, mut rx) = tokio::sync::mpsc::unbounded_channel();
+        let (tx, rx) = tokio::sync::mpsc::unbounded_channel();
         handle.lock().publish_to(tx, args.publish_after, args.publish_every);
-        let (r, class, t) = (r.clone(), args.class, token.clone());
+        let (class, t) = (args.class, token.clone());
         let publisher_handle = handle.clone();
-        tokio::spawn(async move {
-            loop {
-                let p = tokio::select! {
-                    _ = t.cancelled() => return,
-                    p = rx.recv() => match p { Some(p) => p, None => return },
-                };
-                match r.publish(class, &p).await {
-                    Ok(v) => {
-                        tracing::info!(versions = ?v, trust_factor = p.trust_factor, episodes = p.episodes, "published class models")
-                    }
-                    Err(e) => tracing::warn!(error = %e, "publishing to the registry failed"),
-                }
-                publisher_handle.lock().publication_answered();
-            }
-        });
+        tokio::spawn(deliver_publications(r.clone(), class, rx, publisher_handle, t));
     }
     const SERVICE: &str = "paprl.v1.ObjectAgent";
     let (router, health) = paprl_core::server::router_with_standard_services(SERVICE).await;
-    let svc = ObjectAgentServer::new(AgentService::new(handle.clone(), advertise.clone()));
+    let svc = ObjectAgentServer::new(AgentService::new(handle.clone(), advertise.clone(), secret_slot.clone()));
     let t = token.clone();
     let server =
         tokio::spawn(paprl_core::server::serve(router.add_service(svc), listener, health, SERVICE, async move {
@@ -250,7 +306,7 @@ pub async fn run(
         t.cancel();
     });
 
-    let outcome = serve_membership(&args, &advertise, &handle, &token, registry.as_deref()).await;
+    let outcome = serve_membership(&args, &advertise, &handle, &token, registry.as_deref(), &secret_slot).await;
     token.cancel();
     signal.abort();
     server.await.map_err(|e| AgentError::Process(format!("the agent's server task failed: {e}")))??;
@@ -275,19 +331,31 @@ async fn serve_membership(
     handle: &Arc<AgentHandle>,
     token: &CancellationToken,
     registry: Option<&crate::registry_client::Registry>,
+    secret_slot: &SecretSlot,
 ) -> Result<(), AgentError> {
+    let env = env_channel(&args.env)?;
     let mut removed = handle.removed();
     loop {
-        let id = join_with_backoff(args, advertise, token).await?;
+        // The secret is in place before Join is sent: the environment may call Decide as soon as
+        // it has admitted the object, before its answer reaches this task.
+        let secret = args.object_secret.clone().unwrap_or_else(auth::new_secret);
+        secret_slot.set(Some(secret.clone()));
+        let joined = join_with_backoff(args, &env, advertise, &secret, token).await?;
+        let id = joined.object_id;
         handle.lock().set_object_id(id);
         if let Some(r) = registry {
             r.object_id.store(id, std::sync::atomic::Ordering::Relaxed);
         }
-        tracing::info!(object_id = id, class = %args.class, method = args.method.as_str(), env = %args.env, %advertise, "joined");
-        loop {
+        tracing::info!(object_id = id, class = %args.class, method = args.method.as_str(), env = %args.env, %advertise, lease_ms = joined.lease_ms, "joined");
+        // Three heartbeats per lease: one lost or late beat never lapses it.
+        let beats = joined.lease_ms > 0;
+        let mut beat = tokio::time::interval(Duration::from_millis((u64::from(joined.lease_ms) / 3).max(20)));
+        beat.set_missed_tick_behavior(tokio::time::MissedTickBehavior::Delay);
+        let mut unreachable_since: Option<std::time::Instant> = None;
+        let gone = loop {
             tokio::select! {
                 _ = token.cancelled() => {
-                    leave(&args.env, id).await;
+                    leave(args, &env, id, &secret).await;
                     return Ok(());
                 }
                 changed = removed.changed() => {
@@ -298,16 +366,103 @@ async fn serve_membership(
                     if let Some((rid, reason)) = notice
                         && rid == id
                     {
-                        tracing::info!(object_id = id, %reason, "the environment removed this object");
-                        break;
+                        break Gone::Removed(reason);
                     }
                 }
+                _ = beat.tick(), if beats => match heartbeat(&env, &joined, &secret).await {
+                    Ok(None) => {
+                        if let Some(t) = unreachable_since.take() {
+                            tracing::info!(object_id = id, after = ?t.elapsed(), "the environment answers heartbeats again");
+                        }
+                    }
+                    Ok(Some(g)) => break g,
+                    Err(s) => {
+                        if unreachable_since.is_none() {
+                            tracing::warn!(object_id = id, error = %format!("{}: {}", s.code(), s.message()), "heartbeat not answered; retrying (the object rejoins if the environment restarted)");
+                            unreachable_since = Some(std::time::Instant::now());
+                        }
+                    }
+                },
+            }
+        };
+        // Nothing the old membership's environment sends is this object's any more.
+        secret_slot.set(None);
+        match gone {
+            Gone::Removed(reason) => {
+                tracing::info!(object_id = id, %reason, "the environment removed this object");
+                if !args.rejoin {
+                    return Ok(());
+                }
+                tracing::info!("rejoining (--rejoin)");
+            }
+            Gone::Restarted(reason) => {
+                tracing::info!(object_id = id, %reason, "the environment no longer knows this object; joining again");
             }
         }
-        if !args.rejoin {
-            return Ok(());
+    }
+}
+
+/// First pause before retrying a publication the registry did not take, and the longest.
+const PUBLISH_RETRY_FIRST: Duration = Duration::from_millis(250);
+const PUBLISH_RETRY_MAX: Duration = Duration::from_secs(5);
+
+/// Hands the agent's publications to the registry. While the registry is unreachable the one
+/// owed publication is kept and retried with backoff, and a newer one replaces it (latest wins:
+/// it holds the newer models, so the queue is bounded at one); a refusal (bad upload, wrong
+/// token) is logged and dropped, since sending it again would be refused again.
+async fn deliver_publications(
+    registry: Arc<crate::registry_client::Registry>,
+    class: ClassName,
+    mut rx: tokio::sync::mpsc::UnboundedReceiver<crate::policy::Publication>,
+    handle: Arc<AgentHandle>,
+    token: CancellationToken,
+) {
+    let mut owed: Option<crate::policy::Publication> = None;
+    let mut delay = PUBLISH_RETRY_FIRST;
+    let mut failing_since: Option<std::time::Instant> = None;
+    loop {
+        if owed.is_none() {
+            owed = tokio::select! {
+                _ = token.cancelled() => return,
+                p = rx.recv() => match p { Some(p) => Some(p), None => return },
+            };
         }
-        tracing::info!("rejoining (--rejoin)");
+        while let Ok(newer) = rx.try_recv() {
+            handle.lock().publication_answered();
+            owed = Some(newer);
+        }
+        let Some(p) = owed.as_ref() else { continue };
+        match registry.publish(class, p).await {
+            Ok(v) => {
+                match failing_since.take() {
+                    Some(t) => {
+                        tracing::info!(versions = ?v, trust_factor = p.trust_factor, episodes = p.episodes, after = ?t.elapsed(), "the registry is back: delivered the owed publication")
+                    }
+                    None => {
+                        tracing::info!(versions = ?v, trust_factor = p.trust_factor, episodes = p.episodes, "published class models")
+                    }
+                }
+                owed = None;
+                delay = PUBLISH_RETRY_FIRST;
+                handle.lock().publication_answered();
+            }
+            Err(AgentError::Registry(e)) => {
+                if failing_since.is_none() {
+                    tracing::warn!(error = %e, "registry unreachable: keeping the publication, retrying with backoff (a newer one replaces it)");
+                    failing_since = Some(std::time::Instant::now());
+                }
+                tokio::select! {
+                    _ = token.cancelled() => return,
+                    _ = tokio::time::sleep(delay) => {}
+                }
+                delay = (delay * 2).min(PUBLISH_RETRY_MAX);
+            }
+            Err(e) => {
+                tracing::warn!(error = %e, "the registry refused the publication; dropping it");
+                owed = None;
+                handle.lock().publication_answered();
+            }
+        }
     }
 }
 

@@ -5,6 +5,7 @@
 //!
 //! Physics lives in `paprl-env`, learning in `paprl-agent`; this crate knows neither.
 
+pub mod auth;
 pub mod class;
 pub mod error;
 pub mod features;

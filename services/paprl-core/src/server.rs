@@ -102,13 +102,38 @@ pub fn incoming(listener: TcpListener) -> TcpListenerStream {
     TcpListenerStream::new(listener)
 }
 
+/// The router every PaPRL server serves: tonic's, with [`oversize_is_resource_exhausted`] on
+/// every response.
+pub type Router = tonic::transport::server::Router<
+    tower::layer::util::Stack<
+        tower::util::MapResponseLayer<fn(HttpResponse) -> HttpResponse>,
+        tower::layer::util::Identity,
+    >,
+>;
+type HttpResponse = http::Response<tonic::body::Body>;
+
+/// tonic refuses a request message past a service's `max_decoding_message_size` with
+/// OUT_OF_RANGE; gRPC's own servers (and the spec's status-code table) say RESOURCE_EXHAUSTED,
+/// which is what clients retry on differently and what our docs promise. This rewrites that one
+/// refusal's code (a trailers-only answer, so its status is in the headers) and names the flag.
+pub fn oversize_is_resource_exhausted(mut resp: HttpResponse) -> HttpResponse {
+    let h = resp.headers_mut();
+    let message = h.get("grpc-message").and_then(|m| m.to_str().ok()).unwrap_or_default();
+    if h.get("grpc-status").is_some_and(|v| v == "11") && message.contains("decoded%20message%20length%20too%20large") {
+        let rewritten = format!("{message}%20(the%20server's%20--max-message-bytes)");
+        if let Ok(v) = http::HeaderValue::from_str(&rewritten) {
+            h.insert("grpc-message", v);
+        }
+        h.insert("grpc-status", http::HeaderValue::from_static("8"));
+    }
+    resp
+}
+
 /// A tonic router that already serves health (SERVING for `service_name` and for the whole
 /// server) and reflection v1 + v1alpha over every `paprl.v1` and `grpc.health.v1` type, so that
 /// grpcurl, grpc_health_probe and Python's grpcio-reflection work unchanged. Add the
 /// service itself with `.add_service(..)`.
-pub async fn router_with_standard_services(
-    service_name: &str,
-) -> (tonic::transport::server::Router, tonic_health::server::HealthReporter) {
+pub async fn router_with_standard_services(service_name: &str) -> (Router, tonic_health::server::HealthReporter) {
     let (reporter, health) = tonic_health::server::health_reporter();
     reporter.set_service_status(service_name, tonic_health::ServingStatus::Serving).await;
     reporter.set_service_status("", tonic_health::ServingStatus::Serving).await;
@@ -124,8 +149,10 @@ pub async fn router_with_standard_services(
         .register_encoded_file_descriptor_set(tonic_health::pb::FILE_DESCRIPTOR_SET)
         .build_v1alpha()
         .expect("embedded descriptor set is valid");
+    let oversize: fn(HttpResponse) -> HttpResponse = oversize_is_resource_exhausted;
     let router = tonic::transport::Server::builder()
         .tcp_nodelay(true)
+        .layer(tower::util::MapResponseLayer::new(oversize))
         .add_service(health)
         .add_service(reflection_v1)
         .add_service(reflection_v1alpha);
@@ -136,7 +163,7 @@ pub async fn router_with_standard_services(
 /// `service_name` and the whole server) as soon as the drain starts, so a load balancer or probe
 /// stops sending new work while in-flight calls finish.
 pub async fn serve(
-    router: tonic::transport::server::Router,
+    router: Router,
     listener: TcpListener,
     health: tonic_health::server::HealthReporter,
     service_name: &'static str,
@@ -183,6 +210,107 @@ pub fn init_tracing() {
         .with_writer(std::io::stderr)
         .with_ansi(std::io::stderr().is_terminal())
         .try_init();
+}
+
+/// An address a server will dial, checked: `host:port`, or `http://host:port` /
+/// `https://host:port` (one trailing `/` allowed), the port in 1..=65535, the host a DNS name or
+/// an IP address (IPv6 in brackets).
+#[derive(Clone, Debug, PartialEq, Eq)]
+pub struct DialAddr {
+    pub https: bool,
+    pub host: String,
+    pub port: u16,
+}
+
+/// At most this many characters of a bad value are echoed back in an error message.
+pub const ECHO_MAX: usize = 64;
+
+/// `s` for an error message: quoted, and cut to [`ECHO_MAX`] characters when longer (a
+/// megabyte-long field must not come back as a megabyte-long message).
+pub fn echo(s: &str) -> String {
+    if s.chars().count() <= ECHO_MAX {
+        format!("{s:?}")
+    } else {
+        let head: String = s.chars().take(ECHO_MAX).collect();
+        format!("{head:?}… ({} bytes)", s.len())
+    }
+}
+
+impl DialAddr {
+    pub fn parse(s: &str) -> Result<DialAddr, String> {
+        let (https, rest) = match s.split_once("://") {
+            Some(("http", rest)) => (false, rest),
+            Some(("https", rest)) => (true, rest),
+            Some((scheme, _)) => {
+                return Err(format!(
+                    "scheme {} is not supported; expected host:port, http://host:port or https://host:port",
+                    echo(scheme)
+                ));
+            }
+            None => (false, s),
+        };
+        let rest = rest.strip_suffix('/').unwrap_or(rest);
+        if rest.contains(['/', '?', '#', '@', ' ']) {
+            return Err("expected host:port with no path, query or user".into());
+        }
+        let Some((host, port)) = rest.rsplit_once(':') else {
+            return Err("has no port; expected host:port".into());
+        };
+        let port = match port.parse::<u16>() {
+            Ok(p) if p > 0 => p,
+            _ => return Err(format!("port {} is not in 1..=65535", echo(port))),
+        };
+        let host_ok = if let Some(inner) = host.strip_prefix('[').and_then(|h| h.strip_suffix(']')) {
+            inner.parse::<std::net::Ipv6Addr>().is_ok()
+        } else {
+            !host.is_empty()
+                && host.len() <= 253
+                && host.bytes().all(|b| b.is_ascii_alphanumeric() || b == b'.' || b == b'-' || b == b'_')
+        };
+        if !host_ok {
+            return Err(format!("host {} is not a DNS name or an IP address", echo(host)));
+        }
+        Ok(DialAddr { https, host: host.to_string(), port })
+    }
+
+    /// The URI tonic dials.
+    pub fn uri(&self) -> String {
+        format!("{}://{}:{}", if self.https { "https" } else { "http" }, self.host, self.port)
+    }
+
+    /// Whether this names `own` (a server's bound address): the same port on a loopback, an
+    /// unspecified or that very IP, or on `localhost`.
+    pub fn is_own(&self, own: SocketAddr) -> bool {
+        if self.port != own.port() {
+            return false;
+        }
+        let host = self.host.trim_start_matches('[').trim_end_matches(']');
+        match host.parse::<std::net::IpAddr>() {
+            Ok(ip) => ip == own.ip() || ip.is_loopback() || ip.is_unspecified(),
+            Err(_) => host.eq_ignore_ascii_case("localhost"),
+        }
+    }
+}
+
+/// Asks `channel`'s gRPC health service whether `service` is SERVING, within `deadline`.
+pub async fn check_health(
+    channel: tonic::transport::Channel,
+    service: &str,
+    deadline: std::time::Duration,
+) -> Result<(), String> {
+    use tonic_health::pb::health_check_response::ServingStatus;
+    let mut client = tonic_health::pb::health_client::HealthClient::new(channel);
+    let req = tonic::Request::new(tonic_health::pb::HealthCheckRequest { service: service.to_string() });
+    let late = || format!("did not answer the health check within {} ms", deadline.as_millis());
+    match tokio::time::timeout(deadline, client.check(req)).await {
+        Err(_) => Err(late()),
+        Ok(Err(s)) if matches!(s.code(), tonic::Code::DeadlineExceeded | tonic::Code::Cancelled) => Err(late()),
+        Ok(Err(s)) => Err(format!("health check for {service} failed: {}: {}", s.code(), echo(s.message()))),
+        Ok(Ok(r)) => match r.into_inner().status() {
+            ServingStatus::Serving => Ok(()),
+            other => Err(format!("{service} is {}", other.as_str_name())),
+        },
+    }
 }
 
 /// Normalises an agent address to a URI tonic can dial (`host:port` → `http://host:port`).

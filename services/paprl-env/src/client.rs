@@ -5,6 +5,8 @@ use std::time::Duration;
 
 use async_trait::async_trait;
 use paprl_core::ObjectLink;
+use paprl_core::auth::set_object_secret;
+use paprl_core::server::{DialAddr, Secret};
 use paprl_proto::v1::object_agent_client::ObjectAgentClient;
 use paprl_proto::v1::{DecideRequest, DecideResponse, EndEpisodeRequest, RemovedRequest};
 use tonic::transport::{Channel, Endpoint};
@@ -14,17 +16,26 @@ use crate::error::EnvError;
 
 pub struct GrpcLink {
     endpoint: String,
+    channel: Channel,
     client: ObjectAgentClient<Channel>,
+    /// Sent as `x-paprl-object-secret` on every call, so the agent knows it is its environment.
+    secret: Secret,
     decide_timeout: Duration,
     end_episode_timeout: Duration,
 }
 
 impl GrpcLink {
-    /// A lazily connected client: a `Join` never waits on the agent, and a dead agent shows up
-    /// as failed decisions, which the world counts.
-    pub fn new(endpoint: &str, decide_timeout: Duration, end_episode_timeout: Duration) -> Result<GrpcLink, EnvError> {
-        let uri = paprl_core::server::to_uri(endpoint);
-        let ep = Endpoint::from_shared(uri.clone())
+    /// A lazily connected client: the environment checks it once at `Join`
+    /// ([`GrpcLink::check`]); after that a dead agent shows up as failed calls, which the world
+    /// counts.
+    pub fn new(
+        endpoint: &str,
+        addr: &DialAddr,
+        secret: Secret,
+        decide_timeout: Duration,
+        end_episode_timeout: Duration,
+    ) -> Result<GrpcLink, EnvError> {
+        let ep = Endpoint::from_shared(addr.uri())
             .map_err(|e| {
                 EnvError::InvalidArgument(format!(
                     "endpoint {endpoint:?} is not a valid address ({e}); expected host:port"
@@ -32,32 +43,47 @@ impl GrpcLink {
             })?
             .connect_timeout(Duration::from_secs(2))
             .tcp_nodelay(true);
+        let channel = ep.connect_lazy();
         Ok(GrpcLink {
             endpoint: endpoint.to_string(),
-            client: ObjectAgentClient::new(ep.connect_lazy()),
+            client: ObjectAgentClient::new(channel.clone()),
+            channel,
+            secret,
             decide_timeout,
             end_episode_timeout,
         })
+    }
+
+    /// The agent answers its health check as a serving `paprl.v1.ObjectAgent` within `deadline`.
+    pub async fn check(&self, deadline: Duration) -> Result<(), String> {
+        paprl_core::server::check_health(self.channel.clone(), "paprl.v1.ObjectAgent", deadline).await
+    }
+
+    fn request<T>(&self, msg: T, timeout: Duration) -> Result<Request<T>, Status> {
+        let mut r = Request::new(msg);
+        r.set_timeout(timeout);
+        set_object_secret(r.metadata_mut(), &self.secret)?;
+        Ok(r)
     }
 }
 
 #[async_trait]
 impl ObjectLink for GrpcLink {
     async fn decide(&self, req: DecideRequest) -> Result<DecideResponse, Status> {
-        let mut r = Request::new(req);
-        r.set_timeout(self.decide_timeout);
+        let r = self.request(req, self.decide_timeout)?;
         Ok(self.client.clone().decide(r).await?.into_inner())
     }
 
     async fn end_episode(&self, req: EndEpisodeRequest) -> Result<(), Status> {
-        let mut r = Request::new(req);
-        r.set_timeout(self.end_episode_timeout);
+        let r = self.request(req, self.end_episode_timeout)?;
         self.client.clone().end_episode(r).await.map(|_| ())
     }
 
     async fn removed(&self, object_id: u64, reason: &str) {
-        let mut r = Request::new(RemovedRequest { object_id, reason: reason.to_string() });
-        r.set_timeout(Duration::from_secs(2));
+        let Ok(r) = self.request(RemovedRequest { object_id, reason: reason.to_string() }, Duration::from_secs(2))
+        else {
+            return;
+        };
         if let Err(s) = self.client.clone().removed(r).await {
             tracing::debug!(object_id, error = %s, "Removed notice not delivered");
         }

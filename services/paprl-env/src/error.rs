@@ -15,6 +15,8 @@ pub enum EnvError {
     FailedPrecondition(String),
     #[error("{0}")]
     ResourceExhausted(String),
+    #[error("{0}")]
+    Unauthenticated(String),
     #[error("unknown scene {0:?}; built-in scenes: {names} (or the path of a TOML file)", names = BUILTIN_NAMES.join(", "))]
     UnknownScene(String),
     #[error("no such scene file {0} (built-in scenes: {names})", names = BUILTIN_NAMES.join(", "))]
@@ -39,6 +41,7 @@ impl From<EnvError> for Status {
             EnvError::NotFound(m) => Status::not_found(m),
             EnvError::FailedPrecondition(m) => Status::failed_precondition(m),
             EnvError::ResourceExhausted(m) => Status::resource_exhausted(m),
+            EnvError::Unauthenticated(m) => Status::unauthenticated(m),
             e @ (EnvError::UnknownScene(_)
             | EnvError::NoSuchSceneFile(_)
             | EnvError::SceneParse { .. }

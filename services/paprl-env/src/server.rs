@@ -14,7 +14,7 @@ use tokio_util::sync::CancellationToken;
 
 use crate::error::EnvError;
 use crate::scene::SceneSpec;
-use crate::service::EnvService;
+use crate::service::{Admission, EnvService};
 use crate::world::{World, WorldConfig};
 
 /// PaPRL environment server: the rapier2d scene and the episode loop.
@@ -54,9 +54,20 @@ pub struct EnvArgs {
     /// Results buffered per WatchEpisodes watcher before the oldest are dropped.
     #[arg(long, env = "PAPRL_WATCH_BUFFER", default_value_t = 1024)]
     pub watch_buffer: usize,
-    /// Largest gRPC message accepted, bytes.
+    /// Largest gRPC message accepted, bytes (larger: RESOURCE_EXHAUSTED).
     #[arg(long, env = "PAPRL_MAX_MESSAGE_BYTES", default_value_t = 4 << 20)]
     pub max_message_bytes: usize,
+    /// When set, Join, Leave and RunEpisodes need `authorization: Bearer <token>` (an object's
+    /// own agent may also Leave with its object secret).
+    #[arg(long, env = "PAPRL_ENV_TOKEN", hide_env_values = true)]
+    pub token: Option<paprl_core::server::Secret>,
+    /// Membership lease, milliseconds: an object whose agent sends no Heartbeat for this long is
+    /// removed (0: never).
+    #[arg(long, env = "PAPRL_LEASE_MS", default_value_t = 5000)]
+    pub lease_ms: u32,
+    /// How long a joining agent has to answer its gRPC health check, milliseconds.
+    #[arg(long, env = "PAPRL_JOIN_CHECK_TIMEOUT_MS", default_value_t = 2000, value_parser = clap::value_parser!(u64).range(1..))]
+    pub join_check_timeout_ms: u64,
     /// Serve the live viewer (a web page of the world and its episodes) on HOST:PORT; off when
     /// not given. Port 0 picks a free port (logged, and written to --http-port-file).
     #[arg(long, env = "PAPRL_HTTP", value_name = "HOST:PORT")]
@@ -103,11 +114,22 @@ pub async fn run(
     let token = CancellationToken::new();
     const SERVICE: &str = "paprl.v1.Environment";
     let (router, health) = paprl_core::server::router_with_standard_services(SERVICE).await;
-    let svc = EnvironmentServer::new(EnvService::new(world.clone(), args.autorun, token.clone()))
+    let lease = (args.lease_ms > 0).then(|| Duration::from_millis(args.lease_ms.into()));
+    let admission = Admission {
+        token: args.token.clone(),
+        lease,
+        join_check: Duration::from_millis(args.join_check_timeout_ms),
+        own_addr: listener.local_addr().map_err(|e| EnvError::Process(format!("the bound address: {e}")))?,
+        // Not from the seed: two runs with one seed are still two runs.
+        instance: paprl_core::auth::new_secret().expose()[..16].to_string(),
+    };
+    tracing::info!(instance = %admission.instance, lease_ms = args.lease_ms, token = args.token.is_some(), "admission");
+    let svc = EnvironmentServer::new(EnvService::new(world.clone(), args.autorun, token.clone(), admission))
         .max_decoding_message_size(args.max_message_bytes)
         .max_encoding_message_size(args.max_message_bytes);
     let autorun =
         args.autorun.then(|| tokio::spawn(autorun_loop(world.clone(), token.clone(), args.episode_interval_ms)));
+    let leases = lease.map(|l| tokio::spawn(lease_loop(world.clone(), token.clone(), l)));
     let viewer = match &args.http {
         Some(addr) => {
             let (l, local) = paprl_core::server::bind(addr, args.http_port_file.as_deref())
@@ -127,6 +149,9 @@ pub async fn run(
     if let Some(h) = autorun {
         let _ = h.await;
     }
+    if let Some(h) = leases {
+        let _ = h.await;
+    }
     if let Some(h) = viewer {
         let _ = h.await;
     }
@@ -134,6 +159,19 @@ pub async fn run(
     // Give the best-effort Removed notices a moment to leave.
     tokio::time::sleep(Duration::from_millis(200)).await;
     Ok(())
+}
+
+/// Removes the objects whose lease lapsed, checking five times per lease (at most every second),
+/// so an object goes at most a fifth of a lease after its lease ends.
+async fn lease_loop(world: Arc<World>, token: CancellationToken, lease: Duration) {
+    let every = (lease / 5).clamp(Duration::from_millis(20), Duration::from_secs(1));
+    loop {
+        tokio::select! {
+            _ = token.cancelled() => return,
+            _ = tokio::time::sleep(every) => {}
+        }
+        world.expire_leases();
+    }
 }
 
 async fn autorun_loop(world: Arc<World>, token: CancellationToken, interval_ms: u64) {

@@ -2,40 +2,68 @@
 //! allowed values, and leaves the world unchanged) and the mapping of the world's errors to
 //! status codes. The logic itself is in `world.rs`.
 
+use std::net::SocketAddr;
 use std::sync::Arc;
+use std::time::Duration;
 
 use futures::StreamExt;
 use paprl_core::ClassName;
+use paprl_core::auth::{self, require_bearer};
 use paprl_core::features;
-use paprl_core::server::BoxStream;
+use paprl_core::server::{BoxStream, DialAddr, Secret, echo};
 use paprl_proto::v1::environment_server::Environment;
 use paprl_proto::v1::*;
 use tokio_util::sync::CancellationToken;
 use tonic::{Request, Response, Status};
 
 use crate::client::GrpcLink;
-use crate::world::{JoinSpec, World};
+use crate::world::{JoinSpec, Membership as WorldMembership, World};
 
 /// Longest accepted `endpoint`, and `method`, in bytes.
 pub const MAX_ENDPOINT_LEN: usize = 256;
 pub const MAX_METHOD_LEN: usize = 32;
 
+/// How the service admits callers and objects; every field is a server flag.
+#[derive(Clone, Debug)]
+pub struct Admission {
+    /// `--token`: needed on Join, Leave (unless the object's own secret) and RunEpisodes.
+    pub token: Option<Secret>,
+    /// `--lease-ms` (`None`: 0, objects never lapse).
+    pub lease: Option<Duration>,
+    /// `--join-check-timeout-ms`: how long a joining agent has to answer its health check.
+    pub join_check: Duration,
+    /// The environment's own bound address; an object there would be the environment itself.
+    pub own_addr: SocketAddr,
+    /// This run of the process (JoinResponse.env_instance), drawn at start.
+    pub instance: String,
+}
+
 pub struct EnvService {
     world: Arc<World>,
     autorun: bool,
     shutdown: CancellationToken,
+    admission: Admission,
 }
 
 impl EnvService {
-    pub fn new(world: Arc<World>, autorun: bool, shutdown: CancellationToken) -> Self {
-        EnvService { world, autorun, shutdown }
+    pub fn new(world: Arc<World>, autorun: bool, shutdown: CancellationToken, admission: Admission) -> Self {
+        EnvService { world, autorun, shutdown, admission }
     }
 }
 
-/// Checks a `Join` and turns it into what the world needs.
-fn validate_join(req: &JoinRequest, world: &World) -> Result<JoinSpec, Status> {
+/// Longest accepted `class_name`, bytes (the classes' names are far shorter).
+const MAX_CLASS_LEN: usize = 64;
+
+/// Checks a `Join` and turns it into what the world needs, the agent's health check included.
+async fn validate_join(req: &JoinRequest, world: &World, admission: &Admission) -> Result<JoinSpec, Status> {
     if req.class_name.is_empty() {
         return Err(Status::invalid_argument("class_name is required; expected one of: rotating-wall, arc-wall"));
+    }
+    if req.class_name.len() > MAX_CLASS_LEN {
+        return Err(Status::invalid_argument(format!(
+            "class_name is {} bytes; expected one of: rotating-wall, arc-wall",
+            req.class_name.len()
+        )));
     }
     let class: ClassName = req
         .class_name
@@ -85,17 +113,44 @@ fn validate_join(req: &JoinRequest, world: &World) -> Result<JoinSpec, Status> {
             Some((p.x, p.y))
         }
     };
+    let addr = DialAddr::parse(&req.endpoint)
+        .map_err(|e| Status::invalid_argument(format!("endpoint {}: {e}", echo(&req.endpoint))))?;
+    if addr.is_own(admission.own_addr) {
+        return Err(Status::invalid_argument(format!(
+            "endpoint {}: that is this environment's own address; give the agent's ObjectAgent address",
+            echo(&req.endpoint)
+        )));
+    }
+    let secret = if req.object_secret.is_empty() {
+        auth::new_secret()
+    } else {
+        auth::validate_secret("object_secret", &req.object_secret)?;
+        req.object_secret.parse().unwrap_or_else(|e| match e {})
+    };
     let cfg = world.config();
-    let link = GrpcLink::new(&req.endpoint, cfg.decide_timeout, cfg.end_episode_timeout)?;
-    Ok(JoinSpec { class, position, method: req.method.clone(), link: Arc::new(link) })
+    let link = GrpcLink::new(&req.endpoint, &addr, secret.clone(), cfg.decide_timeout, cfg.end_episode_timeout)?;
+    // An object whose agent does not answer would take a slot and fail every call: refuse it now.
+    link.check(admission.join_check)
+        .await
+        .map_err(|e| Status::failed_precondition(format!("endpoint {}: the agent {e}", echo(&req.endpoint))))?;
+    Ok(JoinSpec {
+        class,
+        position,
+        method: req.method.clone(),
+        link: Arc::new(link),
+        secret: Some(secret),
+        lease: admission.lease,
+    })
 }
 
 #[tonic::async_trait]
 impl Environment for EnvService {
     async fn join(&self, request: Request<JoinRequest>) -> Result<Response<JoinResponse>, Status> {
+        require_bearer(request.metadata(), self.admission.token.as_ref(), "Join")?;
         let req = request.into_inner();
-        let spec = validate_join(&req, &self.world)?;
+        let spec = validate_join(&req, &self.world, &self.admission).await?;
         let class = spec.class;
+        let secret = spec.secret.clone();
         let j = self.world.join(spec)?;
         Ok(Response::new(JoinResponse {
             object_id: j.object_id,
@@ -104,16 +159,62 @@ impl Environment for EnvService {
             effective_from_episode: j.effective_from_episode,
             action_space: class.action_box().to_proto(),
             default_action: j.default_action,
+            object_secret: secret.map(|s| s.expose().to_string()).unwrap_or_default(),
+            lease_ms: self.lease_ms(),
+            env_instance: self.admission.instance.clone(),
         }))
     }
 
     async fn leave(&self, request: Request<LeaveRequest>) -> Result<Response<LeaveResponse>, Status> {
-        let id = request.into_inner().object_id;
+        let (md, _, req) = request.into_parts();
+        let id = req.object_id;
         if id == 0 {
             return Err(Status::invalid_argument("object_id is required (ids start at 1)"));
         }
+        // The operator (the env's token) or the object's own agent (its secret); nobody else.
+        let operator =
+            self.admission.token.is_some() && require_bearer(&md, self.admission.token.as_ref(), "Leave").is_ok();
+        if !operator && !self.world.secret_matches(id, auth::object_secret(&md))? {
+            return Err(Status::unauthenticated(format!(
+                "Leave of object {id} needs that object's secret ({} metadata){}",
+                auth::OBJECT_SECRET_HEADER,
+                if self.admission.token.is_some() {
+                    " or this environment's token (authorization: Bearer …)"
+                } else {
+                    "; start the environment with --token to let an operator remove objects"
+                }
+            )));
+        }
         self.world.leave(id)?;
         Ok(Response::new(LeaveResponse {}))
+    }
+
+    async fn heartbeat(&self, request: Request<HeartbeatRequest>) -> Result<Response<HeartbeatResponse>, Status> {
+        let (md, _, req) = request.into_parts();
+        if req.object_id == 0 {
+            return Err(Status::invalid_argument("object_id is required (ids start at 1)"));
+        }
+        let answer = |membership: Membership, reason: String| HeartbeatResponse {
+            membership: membership as i32,
+            reason,
+            lease_ms: self.lease_ms(),
+            env_instance: self.admission.instance.clone(),
+        };
+        if !req.env_instance.is_empty() && req.env_instance != self.admission.instance {
+            return Ok(Response::new(answer(
+                Membership::Unknown,
+                "this environment restarted since the object joined; join again".into(),
+            )));
+        }
+        let r = match self.world.heartbeat(req.object_id, auth::object_secret(&md))? {
+            WorldMembership::Active => answer(Membership::Active, String::new()),
+            WorldMembership::Removed(reason) => answer(Membership::Removed, reason),
+            WorldMembership::Unknown => answer(
+                Membership::Unknown,
+                format!("object_id {} was never in this environment (it restarted?); join again", req.object_id),
+            ),
+        };
+        Ok(Response::new(r))
     }
 
     async fn list_objects(&self, _: Request<ListObjectsRequest>) -> Result<Response<ListObjectsResponse>, Status> {
@@ -144,6 +245,7 @@ impl Environment for EnvService {
         &self,
         request: Request<RunEpisodesRequest>,
     ) -> Result<Response<Self::RunEpisodesStream>, Status> {
+        require_bearer(request.metadata(), self.admission.token.as_ref(), "RunEpisodes")?;
         let n = request.into_inner().episodes;
         let max = self.world.config().max_episodes_per_call;
         if n == 0 || n > max {
@@ -196,6 +298,12 @@ impl Environment for EnvService {
         let batched = tokio_stream::StreamExt::chunks_timeout(stream, WATCH_BATCH, WATCH_BATCH_WAIT)
             .flat_map(futures::stream::iter);
         Ok(Response::new(Box::pin(batched)))
+    }
+}
+
+impl EnvService {
+    fn lease_ms(&self) -> u32 {
+        self.admission.lease.map_or(0, |l| l.as_millis().min(u32::MAX as u128) as u32)
     }
 }
 

@@ -5,8 +5,9 @@
 
 use std::collections::BTreeMap;
 use std::sync::{Arc, Mutex};
-use std::time::Duration;
+use std::time::{Duration, Instant};
 
+use paprl_core::server::Secret;
 use paprl_core::{ClassName, ObjectLink};
 use paprl_proto::v1::{DecideRequest, EndEpisodeRequest, EpisodeResult, ObjectInfo, ObjectOutcome, SlotInfo, Vec2};
 use rapier2d::prelude::PhysicsPipeline;
@@ -85,6 +86,13 @@ struct Entry {
     slot: usize,
     method: String,
     link: Arc<dyn ObjectLink>,
+    /// What the object's own agent presents on Heartbeat and Leave (`None` in-process).
+    secret: Option<Secret>,
+    /// The membership lease (`None`: the object never lapses, as in-process).
+    lease: Option<Duration>,
+    last_heartbeat: Instant,
+    /// Why a `Leaving` object goes (left, lease lapsed).
+    leave_reason: String,
     phase: Phase,
     decisions: u64,
     failures: u64,
@@ -97,6 +105,29 @@ struct State {
     objects: BTreeMap<u64, Entry>,
     next_id: u64,
     next_episode: u64,
+    /// Why recently removed objects were removed, for their agents' heartbeats (bounded: the
+    /// oldest are forgotten; an id below `next_id` that is not here was removed long ago).
+    removed: BTreeMap<u64, String>,
+}
+
+/// Removal reasons kept for heartbeats.
+const REMEMBERED_REMOVALS: usize = 4096;
+
+impl State {
+    fn remember_removal(&mut self, id: u64, reason: &str) {
+        self.removed.insert(id, reason.to_string());
+        while self.removed.len() > REMEMBERED_REMOVALS {
+            self.removed.pop_first();
+        }
+    }
+}
+
+/// What a heartbeat learns about an object's membership.
+#[derive(Clone, Debug, PartialEq)]
+pub enum Membership {
+    Active,
+    Removed(String),
+    Unknown,
 }
 
 /// Physics workspace and the template of the current membership; owned by whoever runs
@@ -112,6 +143,22 @@ pub struct JoinSpec {
     pub position: Option<(f64, f64)>,
     pub method: String,
     pub link: Arc<dyn ObjectLink>,
+    /// The object's secret, for its Heartbeat and Leave (`None` in-process).
+    pub secret: Option<Secret>,
+    /// The membership lease (`None` in-process: a direct call cannot lapse).
+    pub lease: Option<Duration>,
+}
+
+impl JoinSpec {
+    /// An object whose agent lives in this process: no secret, no lease.
+    pub fn in_process(
+        class: ClassName,
+        position: Option<(f64, f64)>,
+        method: String,
+        link: Arc<dyn ObjectLink>,
+    ) -> Self {
+        JoinSpec { class, position, method, link, secret: None, lease: None }
+    }
 }
 
 /// What a successful `join` returns.
@@ -154,6 +201,13 @@ pub struct World {
 /// A removal to announce to an agent, outside the state lock.
 type Notice = (Arc<dyn ObjectLink>, u64, String);
 
+/// Takes an object out of the table, remembering why (for its heartbeats).
+fn take_out(st: &mut State, id: u64, reason: String) -> Option<Notice> {
+    let e = st.objects.remove(&id)?;
+    st.remember_removal(id, &reason);
+    Some((e.link, id, reason))
+}
+
 fn notify_removed(notices: Vec<Notice>) {
     for (link, id, reason) in notices {
         tracing::info!(object_id = id, %reason, "object removed");
@@ -170,7 +224,12 @@ impl World {
         Arc::new(World {
             scene,
             cfg,
-            state: Mutex::new(State { objects: BTreeMap::new(), next_id: 1, next_episode: 0 }),
+            state: Mutex::new(State {
+                objects: BTreeMap::new(),
+                next_id: 1,
+                next_episode: 0,
+                removed: BTreeMap::new(),
+            }),
             runner: Arc::new(tokio::sync::Mutex::new(Runner { pipeline: PhysicsPipeline::new(), cache: None })),
             watch,
             membership: tokio::sync::Notify::new(),
@@ -253,6 +312,10 @@ impl World {
                     slot,
                     method: spec.method,
                     link: spec.link,
+                    secret: spec.secret,
+                    lease: spec.lease,
+                    last_heartbeat: Instant::now(),
+                    leave_reason: "left".into(),
                     phase: Phase::Joining,
                     decisions: 0,
                     failures: 0,
@@ -278,26 +341,96 @@ impl World {
 
     /// Removes an object at the next episode boundary.
     pub fn leave(&self, object_id: u64) -> Result<(), EnvError> {
+        self.remove_at_boundary(object_id, "left")
+    }
+
+    /// Takes an object out at the next episode boundary (at once if it never took part), telling
+    /// its agent `reason`.
+    fn remove_at_boundary(&self, object_id: u64, reason: &str) -> Result<(), EnvError> {
         {
             let mut st = self.state();
             let Some(e) = st.objects.get_mut(&object_id) else {
                 return Err(EnvError::NotFound(format!("object_id {object_id} is not in this world")));
             };
-            e.phase = match e.phase {
+            match e.phase {
                 // It never took part: nothing to wait for.
                 Phase::Joining => {
-                    let e = st.objects.remove(&object_id).expect("present");
+                    let notice = take_out(&mut st, object_id, reason.to_string());
                     drop(st);
-                    notify_removed(vec![(e.link, object_id, "left".into())]);
+                    notify_removed(notice.into_iter().collect());
                     self.membership.notify_waiters();
                     return Ok(());
                 }
-                Phase::Active | Phase::Leaving => Phase::Leaving,
-            };
+                Phase::Active => {
+                    e.phase = Phase::Leaving;
+                    e.leave_reason = reason.to_string();
+                }
+                Phase::Leaving => {}
+            }
         }
         self.boundary_if_idle();
         self.membership.notify_waiters();
         Ok(())
+    }
+
+    /// Whether `presented` is the secret object `object_id` joined with (`NotFound` when it is
+    /// not in the world). An object joined in-process has none and matches nothing.
+    pub fn secret_matches(&self, object_id: u64, presented: Option<&str>) -> Result<bool, EnvError> {
+        let st = self.state();
+        let Some(e) = st.objects.get(&object_id) else {
+            return Err(EnvError::NotFound(format!("object_id {object_id} is not in this world")));
+        };
+        Ok(match (&e.secret, presented) {
+            (Some(s), Some(p)) => paprl_core::auth::constant_time_eq(p, s.expose()),
+            _ => false,
+        })
+    }
+
+    /// An object's agent renews its lease. A removed object learns why; an id this world never
+    /// gave out (the environment restarted since) is `Unknown`. A member must present its secret.
+    pub fn heartbeat(&self, object_id: u64, presented: Option<&str>) -> Result<Membership, EnvError> {
+        let mut st = self.state();
+        if let Some(e) = st.objects.get_mut(&object_id) {
+            let ok = match (&e.secret, presented) {
+                (Some(s), Some(p)) => paprl_core::auth::constant_time_eq(p, s.expose()),
+                _ => false,
+            };
+            if !ok {
+                return Err(EnvError::Unauthenticated(format!(
+                    "Heartbeat for object {object_id} needs that object's secret as {} metadata",
+                    paprl_core::auth::OBJECT_SECRET_HEADER
+                )));
+            }
+            e.last_heartbeat = Instant::now();
+            // A leaving object is a member until the boundary: it still gets the EndEpisode of
+            // the episode it is in, and hears of its removal once that is over.
+            return Ok(Membership::Active);
+        }
+        if let Some(reason) = st.removed.get(&object_id) {
+            return Ok(Membership::Removed(reason.clone()));
+        }
+        if object_id > 0 && object_id < st.next_id {
+            return Ok(Membership::Removed("removed".into()));
+        }
+        Ok(Membership::Unknown)
+    }
+
+    /// Removes every object whose lease lapsed (no heartbeat for its lease); returns their ids.
+    pub fn expire_leases(&self) -> Vec<u64> {
+        let now = Instant::now();
+        let lapsed: Vec<(u64, Duration)> = self
+            .state()
+            .objects
+            .values()
+            .filter(|e| e.phase != Phase::Leaving)
+            .filter_map(|e| e.lease.filter(|&l| now.duration_since(e.last_heartbeat) > l).map(|l| (e.id, l)))
+            .collect();
+        for (id, lease) in &lapsed {
+            let reason = format!("lease lapsed: no heartbeat for {} ms (--lease-ms)", lease.as_millis());
+            tracing::warn!(object_id = id, %reason, "removing the object");
+            let _ = self.remove_at_boundary(*id, &reason);
+        }
+        lapsed.into_iter().map(|(id, _)| id).collect()
     }
 
     /// When no episode is running, now is a boundary: apply pending joins and leaves at once.
@@ -312,12 +445,11 @@ impl World {
     }
 
     fn apply_boundary(st: &mut State) -> Vec<Notice> {
-        let leaving: Vec<u64> = st.objects.values().filter(|e| e.phase == Phase::Leaving).map(|e| e.id).collect();
+        let leaving: Vec<(u64, String)> =
+            st.objects.values().filter(|e| e.phase == Phase::Leaving).map(|e| (e.id, e.leave_reason.clone())).collect();
         let mut notices = Vec::new();
-        for id in leaving {
-            if let Some(e) = st.objects.remove(&id) {
-                notices.push((e.link, id, "left".to_string()));
-            }
+        for (id, reason) in leaving {
+            notices.extend(take_out(st, id, reason));
         }
         for e in st.objects.values_mut() {
             if e.phase == Phase::Joining {
@@ -426,7 +558,8 @@ impl World {
     pub fn remove_all(&self, reason: &str) {
         let notices: Vec<Notice> = {
             let mut st = self.state();
-            std::mem::take(&mut st.objects).into_values().map(|e| (e.link, e.id, reason.to_string())).collect()
+            let ids: Vec<u64> = st.objects.keys().copied().collect();
+            ids.into_iter().filter_map(|id| take_out(&mut st, id, reason.to_string())).collect()
         };
         notify_removed(notices);
     }
@@ -594,16 +727,12 @@ impl World {
                     e.consecutive_failures = 0;
                 }
                 if e.consecutive_failures >= self.cfg.max_consecutive_failures {
-                    let e = st.objects.remove(&out.object_id).expect("present");
-                    removed.push(e.id);
-                    notices.push((
-                        e.link,
-                        e.id,
-                        format!(
-                            "{} consecutive failed calls (--max-failures {})",
-                            e.consecutive_failures, self.cfg.max_consecutive_failures
-                        ),
-                    ));
+                    let reason = format!(
+                        "{} consecutive failed calls (--max-failures {})",
+                        e.consecutive_failures, self.cfg.max_consecutive_failures
+                    );
+                    removed.push(out.object_id);
+                    notices.extend(take_out(&mut st, out.object_id, reason));
                 }
             }
             notices
@@ -681,7 +810,7 @@ mod tests {
     }
 
     fn spec(class: ClassName, link: Arc<Stub>) -> JoinSpec {
-        JoinSpec { class, position: None, method: "stub".into(), link }
+        JoinSpec::in_process(class, None, "stub".into(), link)
     }
 
     #[tokio::test]

@@ -38,6 +38,13 @@ fn status(what: &str) -> impl FnOnce(tonic::Status) -> LabError + '_ {
     move |s| LabError::Process(format!("{what}: {}: {}", s.code(), s.message()))
 }
 
+/// `msg` carrying the environment's token (the driver is its operator).
+fn with_token<T>(msg: T, token: &paprl_core::server::Secret) -> Result<tonic::Request<T>, LabError> {
+    let mut r = tonic::Request::new(msg);
+    paprl_core::auth::set_bearer(r.metadata_mut(), token).map_err(status("token"))?;
+    Ok(r)
+}
+
 struct Object {
     object_id: u64,
     service: Service,
@@ -106,6 +113,8 @@ pub async fn run_distributed(
                 publish_model(&mut c, None, &record, tensors).await?;
             }
         }
+        // The driver is the operator: only it may run episodes or make objects leave.
+        let env_token = paprl_core::auth::new_secret();
         let env_args: Vec<String> = [
             "env",
             "--scene",
@@ -118,11 +127,16 @@ pub async fn run_distributed(
             NO_DEADLINE_MS,
             "--max-episodes-per-call",
             &preset.episodes.to_string(),
+            // A lease that lapsed on a loaded machine would change the run: none.
+            "--lease-ms",
+            "0",
         ]
         .iter()
         .map(|s| s.to_string())
         .collect();
-        let env = launch::spawn(exe, dir, "env", &env_args).await?;
+        // In the children's environment, not on their command lines.
+        let token_var = [("PAPRL_ENV_TOKEN".to_string(), env_token.expose().to_string())];
+        let env = launch::spawn_with_vars(exe, dir, "env", &env_args, &token_var).await?;
         launch::wait_healthy(&env.addr, "paprl.v1.Environment", START_TIMEOUT).await?;
         let env_addr = env.addr.clone();
         services.push(env);
@@ -154,7 +168,7 @@ pub async fn run_distributed(
                 }
                 args.extend(preset.learn.to_args());
                 let name = format!("agent-{slot}-{}", next_id);
-                let service = launch::spawn(exe, dir, &name, &args).await?;
+                let service = launch::spawn_with_vars(exe, dir, &name, &args, &token_var).await?;
                 launch::wait_healthy(&service.addr, "paprl.v1.ObjectAgent", START_TIMEOUT).await?;
                 let mut client = agent_client(&service.addr).await?;
                 // Listed by the env, and its own id known to the agent, before the next step.
@@ -189,7 +203,7 @@ pub async fn run_distributed(
         for end in boundaries {
             if end > done {
                 let mut stream = envc
-                    .run_episodes(RunEpisodesRequest { episodes: (end - done) as u32 })
+                    .run_episodes(with_token(RunEpisodesRequest { episodes: (end - done) as u32 }, &env_token)?)
                     .await
                     .map_err(status("RunEpisodes"))?
                     .into_inner();
@@ -206,7 +220,9 @@ pub async fn run_distributed(
             for change in preset.schedule.iter().filter(|c| c.after == end) {
                 for slot in &change.leave {
                     if let Some(mut o) = objects.remove(slot) {
-                        envc.leave(LeaveRequest { object_id: o.object_id }).await.map_err(status("Leave"))?;
+                        envc.leave(with_token(LeaveRequest { object_id: o.object_id }, &env_token)?)
+                            .await
+                            .map_err(status("Leave"))?;
                         // The agent is told, publishes what it learned on leaving, and exits.
                         let exited = tokio::time::timeout(SETTLE_TIMEOUT, o.service.child.wait()).await;
                         if !matches!(exited, Ok(Ok(_))) {

@@ -108,12 +108,12 @@ pub async fn run_in_process(
         let (tx, rx) = tokio::sync::mpsc::unbounded_channel();
         agent.publish_to(tx, preset.publish_every, preset.publish_every);
         let handle = AgentHandle::new(agent);
-        let j = world.join(JoinSpec {
-            class: s.class,
-            position: Some((s.x, s.y)),
-            method: method.agent_method().as_str().into(),
-            link: Arc::new(LocalLink { handle: handle.clone() }),
-        })?;
+        let j = world.join(JoinSpec::in_process(
+            s.class,
+            Some((s.x, s.y)),
+            method.agent_method().as_str().into(),
+            Arc::new(LocalLink { handle: handle.clone() }),
+        ))?;
         handle.lock().set_object_id(j.object_id);
         Ok(Member { object_id: j.object_id, class: s.class, handle, publications: rx })
     };

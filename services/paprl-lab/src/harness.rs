@@ -27,12 +27,12 @@ pub fn join_in_process(
     policy: Box<dyn Policy>,
 ) -> Result<Arc<AgentHandle>, LabError> {
     let handle = AgentHandle::new(Agent::new(slot.class, policy));
-    let j = world.join(JoinSpec {
-        class: slot.class,
-        position: Some((slot.x, slot.y)),
-        method: method.into(),
-        link: Arc::new(LocalLink { handle: handle.clone() }),
-    })?;
+    let j = world.join(JoinSpec::in_process(
+        slot.class,
+        Some((slot.x, slot.y)),
+        method.into(),
+        Arc::new(LocalLink { handle: handle.clone() }),
+    ))?;
     handle.lock().set_object_id(j.object_id);
     Ok(handle)
 }

@@ -29,12 +29,18 @@ fn serve_command(exe: &Path, args: &[String], keep: &[&str]) -> std::process::Co
 }
 
 /// Starts `exe serve <args…>` in a process group of its own (the terminal's ctrl-c does not
-/// reach it), its stderr in `log`, and leaves it running; `PAPRL_TOKEN` is passed on so a token
-/// need not appear on its command line.
-pub fn spawn_detached(exe: &Path, args: &[String], log: &Path) -> Result<std::process::Child, LabError> {
+/// reach it), its stderr in `log`, and leaves it running; `PAPRL_TOKEN` and `PAPRL_ENV_TOKEN`
+/// are passed on, and `vars` set, so that a token need not appear on its command line.
+pub fn spawn_detached(
+    exe: &Path,
+    args: &[String],
+    vars: &[(String, String)],
+    log: &Path,
+) -> Result<std::process::Child, LabError> {
     use std::os::unix::process::CommandExt;
     let log_file = std::fs::File::create(log).map_err(LabError::io(format!("creating {}", log.display())))?;
-    let mut cmd = serve_command(exe, args, &["PAPRL_TOKEN"]);
+    let mut cmd = serve_command(exe, args, &["PAPRL_TOKEN", "PAPRL_ENV_TOKEN"]);
+    cmd.envs(vars.iter().map(|(k, v)| (k, v)));
     cmd.stderr(log_file).process_group(0);
     cmd.spawn().map_err(LabError::io(format!("starting {} serve {}", exe.display(), args.join(" "))))
 }
@@ -56,11 +62,23 @@ pub struct Service {
 /// `dir/<name>.log`, and waits for its address (bounded by [`START_TIMEOUT`]). The child is
 /// killed if the [`Service`] is dropped.
 pub async fn spawn(exe: &Path, dir: &Path, name: &str, args: &[String]) -> Result<Service, LabError> {
+    spawn_with_vars(exe, dir, name, args, &[]).await
+}
+
+/// [`spawn`] with these environment variables set (a token, so it is on no command line).
+pub async fn spawn_with_vars(
+    exe: &Path,
+    dir: &Path,
+    name: &str,
+    args: &[String],
+    vars: &[(String, String)],
+) -> Result<Service, LabError> {
     let port_file = dir.join(format!("{name}.port"));
     let log = dir.join(format!("{name}.log"));
     let _ = std::fs::remove_file(&port_file);
     let log_file = std::fs::File::create(&log).map_err(LabError::io(format!("creating {}", log.display())))?;
     let mut std_cmd = serve_command(exe, args, &[]);
+    std_cmd.envs(vars.iter().map(|(k, v)| (k, v)));
     std_cmd.arg("--listen").arg("127.0.0.1:0").arg("--port-file").arg(&port_file).stderr(log_file);
     let mut cmd = Command::from(std_cmd);
     cmd.kill_on_drop(true);

@@ -213,13 +213,17 @@ async fn agent(b: AgentBench) -> anyhow::Result<()> {
     let (tx, rx) = std::sync::mpsc::channel();
     let (stop_tx, stop_rx) = tokio::sync::oneshot::channel::<()>();
     let server_handle = handle.clone();
+    // The secret the environment would send, so the timed calls pay for its check too.
+    let secret = paprl_core::auth::new_secret();
+    let slot = paprl_agent::service::SecretSlot::default();
+    slot.set(Some(secret.clone()));
     let server = std::thread::spawn(move || -> anyhow::Result<()> {
         let rt = tokio::runtime::Builder::new_multi_thread().worker_threads(1).enable_all().build()?;
         rt.block_on(async move {
             let (listener, addr) = paprl_core::server::bind("127.0.0.1:0", None).await?;
             let _ = tx.send(addr);
             let svc = paprl_proto::v1::object_agent_server::ObjectAgentServer::new(
-                paprl_agent::service::AgentService::new(server_handle, addr.to_string()),
+                paprl_agent::service::AgentService::new(server_handle, addr.to_string(), slot),
             );
             tonic::transport::Server::builder()
                 .tcp_nodelay(true)
@@ -255,6 +259,8 @@ async fn agent(b: AgentBench) -> anyhow::Result<()> {
             let req = DecideRequest { object_id: 0, episode, pre_state: pre_state(&mut rng) };
             episode += 1;
             let t0 = Instant::now();
+            let mut req = tonic::Request::new(req);
+            paprl_core::auth::set_object_secret(req.metadata_mut(), &secret)?;
             client.decide(req).await?;
             if !warm_up {
                 remote.push(t0.elapsed().as_secs_f64());

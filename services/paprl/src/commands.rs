@@ -23,6 +23,21 @@ pub struct EnvAddr {
     /// The environment server.
     #[arg(long, env = "PAPRL_ENV", default_value = "127.0.0.1:50051")]
     pub env: String,
+    /// The environment's --token, for `run` and `leave` (and the agents `join` starts).
+    #[arg(long, env = "PAPRL_ENV_TOKEN", hide_env_values = true)]
+    pub env_token: Option<paprl_core::server::Secret>,
+}
+
+impl EnvAddr {
+    /// `msg` as a request carrying the environment's token, if one was given.
+    pub fn request<T>(&self, msg: T) -> anyhow::Result<tonic::Request<T>> {
+        let mut r = tonic::Request::new(msg);
+        if let Some(t) = &self.env_token {
+            paprl_core::auth::set_bearer(r.metadata_mut(), t)
+                .map_err(|s| anyhow::anyhow!("--env-token: {}", s.message()))?;
+        }
+        Ok(r)
+    }
 }
 
 pub async fn connect(env: &str) -> anyhow::Result<EnvironmentClient<Channel>> {
@@ -36,7 +51,9 @@ pub fn explain(what: &str, s: tonic::Status) -> anyhow::Error {
     use tonic::Code;
     let hint = match s.code() {
         Code::Unavailable => " (the server went away or cannot be reached; is it still running?)",
-        Code::Unauthenticated => " (pass the server's token with --token or PAPRL_TOKEN)",
+        Code::Unauthenticated => {
+            " (pass the server's token: --env-token / PAPRL_ENV_TOKEN for an environment, --token / PAPRL_TOKEN for a registry)"
+        }
         Code::DeadlineExceeded => " (the server did not answer in time)",
         _ => "",
     };
@@ -112,7 +129,7 @@ pub struct RunArgs {
 
 pub async fn run_episodes(a: RunArgs) -> anyhow::Result<()> {
     let mut c = connect(&a.env.env).await?;
-    let summary = stream_episodes(&mut c, a.episodes, a.csv.as_deref()).await?;
+    let summary = stream_episodes(&mut c, &a.env, a.episodes, a.csv.as_deref()).await?;
     print!("{}", summary.table(100));
     Ok(())
 }
@@ -120,6 +137,7 @@ pub async fn run_episodes(a: RunArgs) -> anyhow::Result<()> {
 /// Runs `episodes` through RunEpisodes with a progress bar; ctrl-c stops after the current one.
 pub async fn stream_episodes(
     c: &mut EnvironmentClient<Channel>,
+    env: &EnvAddr,
     episodes: u32,
     csv: Option<&std::path::Path>,
 ) -> anyhow::Result<Summary> {
@@ -132,7 +150,7 @@ pub async fn stream_episodes(
         None => None,
     };
     let mut stream = c
-        .run_episodes(RunEpisodesRequest { episodes })
+        .run_episodes(env.request(RunEpisodesRequest { episodes })?)
         .await
         .map_err(|s| explain(&format!("the environment refused to run {episodes} episodes"), s))?
         .into_inner();
@@ -171,7 +189,7 @@ pub struct LeaveArgs {
 
 pub async fn leave(a: LeaveArgs) -> anyhow::Result<()> {
     let mut c = connect(&a.env.env).await?;
-    c.leave(LeaveRequest { object_id: a.object_id })
+    c.leave(a.env.request(LeaveRequest { object_id: a.object_id })?)
         .await
         .map_err(|s| explain(&format!("object {} cannot leave", a.object_id), s))?;
     println!("object {} leaves at the next episode boundary", a.object_id);
@@ -337,7 +355,12 @@ pub async fn join(a: JoinArgs) -> anyhow::Result<()> {
     if let Some(d) = &a.state_dir {
         args.extend(["--state-dir".into(), d.display().to_string()]);
     }
-    let mut child = paprl_lab::launch::spawn_detached(&std::env::current_exe()?, &args, &log)?;
+    // A token given as a flag reaches the agent as its variable (never on its command line).
+    let mut vars = Vec::new();
+    if let Some(t) = &a.env.env_token {
+        vars.push(("PAPRL_ENV_TOKEN".to_string(), t.expose().to_string()));
+    }
+    let mut child = paprl_lab::launch::spawn_detached(&std::env::current_exe()?, &args, &vars, &log)?;
     // The agent's own join timeout, plus a margin for it to start.
     let deadline = Instant::now() + JOIN_TIMEOUT + std::time::Duration::from_secs(5);
     loop {

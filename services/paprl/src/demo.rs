@@ -197,6 +197,7 @@ async fn drive(
     let initial: Vec<usize> = if n >= 2 { (0..n - 1).collect() } else { vec![0] };
     let seed_of = |i: u64| agent_seed(a.seed, i as usize);
     let mut client = crate::commands::connect(&env_addr).await?;
+    let env = crate::commands::EnvAddr { env: env_addr.clone(), env_token: None };
     let mut agent_index = Vec::new();
     for &i in &initial {
         let s = start_agent(
@@ -219,7 +220,7 @@ async fn drive(
     );
     let t1 = Instant::now();
     let first_half = a.episodes / 2;
-    let mut summary = crate::commands::stream_episodes(&mut client, first_half, None).await?;
+    let mut summary = crate::commands::stream_episodes(&mut client, &env, first_half, None).await?;
 
     if n < 2 {
         // Replace: the first object leaves (publishing what it learned), a newcomer takes its slot.
@@ -262,7 +263,7 @@ async fn drive(
             tokio::time::sleep(Duration::from_millis(20)).await;
         }
     };
-    let rest = crate::commands::stream_episodes(&mut client, a.episodes - first_half, None).await?;
+    let rest = crate::commands::stream_episodes(&mut client, &env, a.episodes - first_half, None).await?;
     summary.results.extend(rest.results);
     let secs = t1.elapsed().as_secs_f64();
     println!(

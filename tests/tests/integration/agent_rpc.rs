@@ -5,6 +5,19 @@ use paprl_proto::v1::*;
 use paprl_tests::*;
 use tonic::Code;
 
+const SECRET: &str = "the-secret-of-this-test-object";
+
+/// Adds the object's secret, as the environment does on every call.
+#[derive(Clone)]
+struct AsTheEnv;
+
+impl tonic::service::Interceptor for AsTheEnv {
+    fn call(&mut self, mut r: tonic::Request<()>) -> Result<tonic::Request<()>, tonic::Status> {
+        r.metadata_mut().insert("x-paprl-object-secret", SECRET.parse().expect("ascii"));
+        Ok(r)
+    }
+}
+
 #[tokio::test(flavor = "multi_thread", worker_threads = 2)]
 async fn bad_decide_and_end_episode_are_refused() {
     let env = InProcessEnv::start(&["--scene", "single-rotating"]).await;
@@ -17,11 +30,28 @@ async fn bad_decide_and_end_episode_are_refused() {
         "fixed",
         "--action",
         "0.5,0.6,-0.1",
+        // Fixed, so this test can act as the environment; agents draw one per Join otherwise.
+        "--object-secret",
+        SECRET,
     ])
     .await;
     let mut e = env.client().await;
     let id = wait_objects(&mut e, 1).await[0];
-    let mut a = agent.client().await;
+    let mut plain = agent.client().await;
+    let channel =
+        tonic::transport::Endpoint::from_shared(format!("http://{}", agent.addr)).unwrap().connect().await.unwrap();
+    let mut a = object_agent_client::ObjectAgentClient::with_interceptor(channel, AsTheEnv);
+    // Nobody but the environment (which has the object's secret) can make the object act.
+    for secret in [None, Some("not-the-secret-of-this-object")] {
+        let entries: Vec<(&'static str, &str)> = secret.map(|s| ("x-paprl-object-secret", s)).into_iter().collect();
+        let d =
+            plain.decide(with_metadata(DecideRequest { object_id: 1, episode: 0, pre_state: vec![0.0; 9] }, &entries));
+        assert_eq!(d.await.unwrap_err().code(), Code::Unauthenticated);
+        let e = plain.end_episode(with_metadata(EndEpisodeRequest::default(), &entries)).await.unwrap_err();
+        assert_eq!(e.code(), Code::Unauthenticated);
+        let r = plain.removed(with_metadata(RemovedRequest { object_id: 1, reason: "forged".into() }, &entries));
+        assert_eq!(r.await.unwrap_err().code(), Code::Unauthenticated);
+    }
     // The agent records its id when the Join answer reaches it, just after the env lists it.
     let before = eventually("the agent knows its id", TIMEOUT, || {
         let mut a = a.clone();
@@ -29,6 +59,7 @@ async fn bad_decide_and_end_episode_are_refused() {
     })
     .await;
     assert_eq!(before.method, "fixed");
+    assert_eq!((before.decisions, before.episodes_ended), (0, 0), "a forged call was taken");
 
     let code = |r: Result<tonic::Response<DecideResponse>, tonic::Status>| r.unwrap_err();
     let s = code(a.decide(DecideRequest { object_id: id, episode: 0, pre_state: vec![0.0; 4] }).await);

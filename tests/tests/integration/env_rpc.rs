@@ -14,6 +14,7 @@ fn join_req(class: &str, endpoint: &str) -> JoinRequest {
         endpoint: endpoint.into(),
         schema: Some(paprl_core::features::schema()),
         method: "random".into(),
+        object_secret: String::new(),
     }
 }
 
@@ -29,37 +30,116 @@ fn expect(r: Result<impl std::fmt::Debug, tonic::Status>, code: Code, needle: &s
 
 #[tokio::test(flavor = "multi_thread", worker_threads = 2)]
 async fn bad_requests_are_refused_precisely_and_change_nothing() {
-    let env =
-        InProcessEnv::start(&["--scene", "two-rotating", "--max-objects", "3", "--max-episodes-per-call", "50"]).await;
+    let env = InProcessEnv::start(&[
+        "--scene",
+        "two-rotating",
+        "--max-objects",
+        "3",
+        "--max-episodes-per-call",
+        "50",
+        "--join-check-timeout-ms",
+        "500",
+    ])
+    .await;
     let mut c = env.client().await;
+    // Joins need an endpoint that answers the agent's health check.
+    let stub = HealthyEndpoint::start().await;
+    let ep = stub.addr.as_str();
     // One legitimate object so "unchanged" means something.
-    let ok = c.join(join_req("rotating-wall", "127.0.0.1:1")).await.unwrap().into_inner();
+    let ok = c.join(join_req("rotating-wall", ep)).await.unwrap().into_inner();
     assert_eq!(ok.object_id, 1);
+    assert_eq!(ok.object_secret.len(), 64, "a secret is drawn when the agent gives none");
+    assert!(ok.lease_ms > 0 && !ok.env_instance.is_empty());
     let before = objects(&mut c).await;
 
     expect(c.join(JoinRequest::default()).await, Code::InvalidArgument, "class_name is required");
-    expect(c.join(join_req("wall", "127.0.0.1:1")).await, Code::InvalidArgument, "class_name: unknown class \"wall\"");
+    expect(c.join(join_req("wall", ep)).await, Code::InvalidArgument, "class_name: unknown class \"wall\"");
+    let huge = "w".repeat(1 << 20);
+    let s = c.join(join_req(&huge, ep)).await.unwrap_err();
+    assert!(
+        s.code() == Code::InvalidArgument && s.message().len() < 200,
+        "the message echoes a megabyte: {} bytes",
+        s.message().len()
+    );
     expect(c.join(join_req("rotating-wall", "")).await, Code::InvalidArgument, "endpoint is required");
     expect(c.join(join_req("rotating-wall", &"x".repeat(300))).await, Code::InvalidArgument, "endpoint is 300 bytes");
     expect(c.join(join_req("rotating-wall", "not a uri")).await, Code::InvalidArgument, "endpoint");
-    let mut r = join_req("rotating-wall", "127.0.0.1:1");
+    expect(
+        c.join(join_req("rotating-wall", "ftp://x:1")).await,
+        Code::InvalidArgument,
+        "scheme \"ftp\" is not supported",
+    );
+    expect(
+        c.join(join_req("rotating-wall", "localhost:99999")).await,
+        Code::InvalidArgument,
+        "port \"99999\" is not in 1..=65535",
+    );
+    expect(c.join(join_req("rotating-wall", "localhost")).await, Code::InvalidArgument, "has no port");
+    expect(c.join(join_req("rotating-wall", &env.addr)).await, Code::InvalidArgument, "this environment's own address");
+    let own_port = env.addr.rsplit_once(':').unwrap().1;
+    expect(
+        c.join(join_req("rotating-wall", &format!("localhost:{own_port}"))).await,
+        Code::InvalidArgument,
+        "own address",
+    );
+    // Refuses connections; accepts TCP and never answers; answers gRPC but is no agent.
+    let (_held, refused) = reserve_port();
+    expect(c.join(join_req("rotating-wall", &refused)).await, Code::FailedPrecondition, "the agent");
+    let silent = tokio::net::TcpListener::bind("127.0.0.1:0").await.unwrap();
+    let silent_addr = silent.local_addr().unwrap().to_string();
+    expect(
+        c.join(join_req("rotating-wall", &silent_addr)).await,
+        Code::FailedPrecondition,
+        "did not answer the health check within 500 ms",
+    );
+    let reg = InProcessRegistry::start(&["--store", tempfile::tempdir().unwrap().path().to_str().unwrap()]).await;
+    expect(c.join(join_req("rotating-wall", &reg.addr)).await, Code::FailedPrecondition, "paprl.v1.ObjectAgent");
+    reg.stop().await;
+    let mut r = join_req("rotating-wall", ep);
+    r.object_secret = "short".into();
+    expect(c.join(r).await, Code::InvalidArgument, "object_secret is 5 bytes; allowed 16..=128");
+    let mut r = join_req("rotating-wall", ep);
     r.schema = None;
     expect(c.join(r).await, Code::InvalidArgument, "schema is required");
-    let mut r = join_req("rotating-wall", "127.0.0.1:1");
+    let mut r = join_req("rotating-wall", ep);
     r.schema.as_mut().unwrap().state_dim = 7;
     expect(c.join(r).await, Code::InvalidArgument, "schema.state_dim = 7; this environment requires 9");
-    let mut r = join_req("rotating-wall", "127.0.0.1:1");
+    let mut r = join_req("rotating-wall", ep);
     r.position = Some(Vec2 { x: f64::NAN, y: 1.0 });
     expect(c.join(r).await, Code::InvalidArgument, "must be finite");
-    let mut r = join_req("rotating-wall", "127.0.0.1:1");
+    let mut r = join_req("rotating-wall", ep);
     r.position = Some(Vec2 { x: 3.0, y: 3.0 });
     expect(c.join(r).await, Code::InvalidArgument, "no rotating-wall slot within 0.25 m of (3, 3)");
-    let mut r = join_req("rotating-wall", "127.0.0.1:1");
+    let mut r = join_req("rotating-wall", ep);
     r.position = Some(Vec2 { x: 7.0, y: 14.0 });
     expect(c.join(r).await, Code::FailedPrecondition, "is taken");
-    expect(c.join(join_req("arc-wall", "127.0.0.1:1")).await, Code::FailedPrecondition, "has no arc-wall slot");
+    expect(c.join(join_req("arc-wall", ep)).await, Code::FailedPrecondition, "has no arc-wall slot");
+    // A request past --max-message-bytes (4 MiB by default).
+    let mut r = join_req("rotating-wall", ep);
+    r.method = "m".repeat(5 << 20);
+    expect(c.join(r).await, Code::ResourceExhausted, "--max-message-bytes");
     expect(c.leave(LeaveRequest { object_id: 0 }).await, Code::InvalidArgument, "object_id is required");
     expect(c.leave(LeaveRequest { object_id: 42 }).await, Code::NotFound, "object_id 42");
+    // Only the object's own agent (or an operator with the env's token) makes it leave.
+    expect(c.leave(LeaveRequest { object_id: 1 }).await, Code::Unauthenticated, "needs that object's secret");
+    let forged = with_metadata(LeaveRequest { object_id: 1 }, &[("x-paprl-object-secret", &"f".repeat(64))]);
+    expect(c.leave(forged).await, Code::Unauthenticated, "needs that object's secret");
+    expect(
+        c.heartbeat(HeartbeatRequest { object_id: 0, env_instance: String::new() }).await,
+        Code::InvalidArgument,
+        "object_id is required",
+    );
+    expect(
+        c.heartbeat(HeartbeatRequest { object_id: 1, env_instance: String::new() }).await,
+        Code::Unauthenticated,
+        "needs that object's secret",
+    );
+    let unknown =
+        c.heartbeat(HeartbeatRequest { object_id: 99, env_instance: String::new() }).await.unwrap().into_inner();
+    assert_eq!(unknown.membership(), Membership::Unknown);
+    let restarted =
+        c.heartbeat(HeartbeatRequest { object_id: 1, env_instance: "another-run".into() }).await.unwrap().into_inner();
+    assert_eq!(restarted.membership(), Membership::Unknown, "{restarted:?}");
     expect(
         c.run_episodes(RunEpisodesRequest { episodes: 0 }).await,
         Code::InvalidArgument,
@@ -70,20 +150,40 @@ async fn bad_requests_are_refused_precisely_and_change_nothing() {
     assert_eq!(objects(&mut c).await, before, "a refused request changed the object table");
     let scene = c.get_scene(GetSceneRequest {}).await.unwrap().into_inner();
     assert_eq!(scene.next_episode, 0, "a refused RunEpisodes ran episodes");
+    assert_serving(&env.addr, "paprl.v1.Environment").await;
 
-    // Fill the last slot, then the limits: no slot left, then too many objects.
-    c.join(join_req("rotating-wall", "127.0.0.1:1")).await.unwrap();
-    expect(
-        c.join(join_req("rotating-wall", "127.0.0.1:1")).await,
-        Code::FailedPrecondition,
-        "every rotating-wall slot",
-    );
+    // The object's own secret renews its lease and makes it leave.
+    let secret = ok.object_secret.as_str();
+    let beat = c
+        .heartbeat(with_metadata(
+            HeartbeatRequest { object_id: 1, env_instance: ok.env_instance.clone() },
+            &[("x-paprl-object-secret", secret)],
+        ))
+        .await
+        .unwrap()
+        .into_inner();
+    assert_eq!(beat.membership(), Membership::Active);
+    c.leave(with_metadata(LeaveRequest { object_id: 1 }, &[("x-paprl-object-secret", secret)])).await.unwrap();
+    assert!(objects(&mut c).await.is_empty(), "an object that never took part leaves at once");
+    let gone = c.heartbeat(HeartbeatRequest { object_id: 1, env_instance: String::new() }).await.unwrap().into_inner();
+    assert!(gone.membership() == Membership::Removed && gone.reason == "left", "{gone:?}");
+
+    // Fill both slots, then the limits: no slot left, then too many objects.
+    c.join(join_req("rotating-wall", ep)).await.unwrap();
+    c.join(join_req("rotating-wall", ep)).await.unwrap();
+    expect(c.join(join_req("rotating-wall", ep)).await, Code::FailedPrecondition, "every rotating-wall slot");
     let env2 = InProcessEnv::start(&["--scene", "two-rotating", "--max-objects", "1"]).await;
     let mut c2 = env2.client().await;
-    c2.join(join_req("rotating-wall", "127.0.0.1:1")).await.unwrap();
-    expect(c2.join(join_req("rotating-wall", "127.0.0.1:1")).await, Code::ResourceExhausted, "--max-objects");
+    c2.join(join_req("rotating-wall", ep)).await.unwrap();
+    expect(c2.join(join_req("rotating-wall", ep)).await, Code::ResourceExhausted, "--max-objects");
     env2.stop().await;
+    stub.stop().await;
     env.stop().await;
+}
+
+/// The server answers its health check as SERVING.
+async fn assert_serving(addr: &str, service: &str) {
+    launch::wait_healthy(addr, service, std::time::Duration::from_secs(5)).await.expect("still SERVING");
 }
 
 #[tokio::test(flavor = "multi_thread", worker_threads = 2)]

@@ -16,6 +16,8 @@ async fn start_env(dir: &Path, extra: &[&str]) -> Service {
     // deadline missed under load would change the counts (a killed agent is refused at once).
     let mut args = vec!["env".to_string(), "--scene".into(), "two-rotating".into(), "--seed".into(), "5".into()];
     args.extend(["--decide-timeout-ms".into(), GENEROUS_DECIDE_MS.into()]);
+    // These tests are the world's operator: Leave and RunEpisodes carry its token.
+    args.extend(["--token".into(), OPERATOR_TOKEN.into()]);
     args.extend(extra.iter().map(|s| s.to_string()));
     let env = launch::spawn(Path::new(EXE), dir, "env", &args).await.expect("env starts");
     launch::wait_healthy(&env.addr, "paprl.v1.Environment", TIMEOUT).await.expect("env healthy");
@@ -35,6 +37,8 @@ async fn start_agent(dir: &Path, name: &str, env: &str, at: &str, seed: u64) -> 
         "random",
         "--seed",
         &seed.to_string(),
+        "--env-token",
+        OPERATOR_TOKEN,
     ]
     .iter()
     .map(|s| s.to_string())
@@ -55,9 +59,12 @@ struct World {
 
 async fn two_agent_world(dir: &Path, env_flags: &[&str]) -> World {
     let env = start_env(dir, env_flags).await;
-    let a1 = start_agent(dir, "a1", &env.addr, "7,14", 1).await;
-    let a2 = start_agent(dir, "a2", &env.addr, "12,8", 2).await;
     let mut c = connect_env(&env.addr).await;
+    // One at a time, so that a1 is object 1 and a2 object 2 (a Join waits on the agent's health
+    // check, so two joins in flight may finish in either order).
+    let a1 = start_agent(dir, "a1", &env.addr, "7,14", 1).await;
+    wait_objects(&mut c, 1).await;
+    let a2 = start_agent(dir, "a2", &env.addr, "12,8", 2).await;
     let ids = wait_objects(&mut c, 2).await;
     World { env, a1, a2, c, ids }
 }
@@ -68,7 +75,14 @@ async fn describe(addr: &str) -> DescribeResponse {
 }
 
 async fn wait_exit(s: &mut Service) -> std::process::ExitStatus {
-    tokio::time::timeout(TIMEOUT, s.child.wait()).await.expect("process exits in time").unwrap()
+    match tokio::time::timeout(TIMEOUT, s.child.wait()).await {
+        Ok(status) => status.unwrap(),
+        Err(_) => panic!(
+            "{} did not exit within {TIMEOUT:?}; its log:\n{}",
+            s.name,
+            std::fs::read_to_string(&s.log).unwrap_or_default()
+        ),
+    }
 }
 
 #[tokio::test(flavor = "multi_thread", worker_threads = 2)]
@@ -119,7 +133,7 @@ async fn join_and_leave_between_episodes() {
     assert!(run_episodes(&mut c, 10).await.iter().all(|r| ids_in(r) == ids));
 
     // Leave: the object is gone from the next episode, and its agent is told and exits.
-    c.leave(LeaveRequest { object_id: ids[0] }).await.unwrap();
+    c.leave(as_operator(LeaveRequest { object_id: ids[0] })).await.unwrap();
     let after = run_episodes(&mut c, 10).await;
     assert!(after.iter().all(|r| ids_in(r) == vec![ids[1]]), "left object still in episodes");
     assert!(wait_exit(&mut a1).await.success(), "agent 1 did not exit cleanly after removal");
@@ -141,7 +155,7 @@ async fn join_and_leave_between_episodes() {
 async fn an_agent_killed_mid_run_does_not_stop_the_world() {
     let dir = tempfile::tempdir().unwrap();
     let World { mut env, mut a1, mut a2, mut c, ids } = two_agent_world(dir.path(), &["--max-failures", "2"]).await;
-    let mut s = c.run_episodes(RunEpisodesRequest { episodes: 150 }).await.unwrap().into_inner();
+    let mut s = c.run_episodes(as_operator(RunEpisodesRequest { episodes: 150 })).await.unwrap().into_inner();
     let mut results = Vec::new();
     while let Some(r) = tokio::time::timeout(TIMEOUT, s.next()).await.expect("the world stalled") {
         results.push(r.unwrap());
@@ -177,7 +191,7 @@ async fn join_and_leave_while_run_episodes_is_streaming() {
     let mut a1 = start_agent(dir.path(), "a1", &env.addr, "7,14", 1).await;
     let first = wait_objects(&mut c, 1).await[0];
     // Long enough for both changes whatever the timing; the stream is cancelled once they show.
-    let mut stream = c.run_episodes(RunEpisodesRequest { episodes: 20_000 }).await.unwrap().into_inner();
+    let mut stream = c.run_episodes(as_operator(RunEpisodesRequest { episodes: 20_000 })).await.unwrap().into_inner();
     let mut results: Vec<EpisodeResult> = Vec::new();
     let mut join_cmd = None;
     let mut joined: Option<(u64, i32)> = None;
@@ -190,7 +204,8 @@ async fn join_and_leave_while_run_episodes_is_streaming() {
             // `paprl join` starts a detached agent process and returns once it is listed; it runs
             // while this loop keeps reading the stream.
             let mut cmd = tokio::process::Command::new(EXE);
-            cmd.args(["join", "--env", &env.addr, "--class", "rotating-wall", "--method", "random", "--log-dir"])
+            cmd.args(["join", "--env", &env.addr, "--env-token", OPERATOR_TOKEN])
+                .args(["--class", "rotating-wall", "--method", "random", "--log-dir"])
                 .arg(dir.path());
             join_cmd = Some(tokio::spawn(async move { cmd.output().await }));
         }
@@ -207,7 +222,7 @@ async fn join_and_leave_while_run_episodes_is_streaming() {
             && left_at.is_none()
             && ids.contains(&id)
         {
-            c.leave(LeaveRequest { object_id: first }).await.unwrap();
+            c.leave(as_operator(LeaveRequest { object_id: first })).await.unwrap();
             left_at = Some(results.len());
         }
         if left_at.is_some_and(|at| results.len() >= at + 50) {
@@ -226,7 +241,7 @@ async fn join_and_leave_while_run_episodes_is_streaming() {
     assert!(sets[leave_at..].iter().all(|s| *s == vec![new_id]));
     assert!(wait_exit(&mut a1).await.success(), "the agent that left did not exit");
     // The detached agent leaves when asked, too.
-    c.leave(LeaveRequest { object_id: new_id }).await.unwrap();
+    c.leave(as_operator(LeaveRequest { object_id: new_id })).await.unwrap();
     eventually("the joined agent's process to exit", TIMEOUT, || async move {
         nix::sys::signal::kill(nix::unistd::Pid::from_raw(pid), None).is_err().then_some(())
     })
