@@ -98,6 +98,15 @@ impl InProcessEnv {
             let _ = tokio::time::timeout(TIMEOUT, t).await.expect("env stops in time");
         }
     }
+
+    /// Ends the environment as a crash would: no drain, no notice to anyone; its port and
+    /// connections close.
+    pub async fn abort(mut self) {
+        if let Some(t) = self.task.take() {
+            t.abort();
+            let _ = tokio::time::timeout(TIMEOUT, t).await.expect("env ends in time");
+        }
+    }
 }
 
 /// A server that answers the gRPC health check as a serving `paprl.v1.ObjectAgent` and nothing

@@ -10,7 +10,7 @@ use std::sync::{Arc, Mutex};
 use async_trait::async_trait;
 use paprl_core::features::{ACTION_DIM, POST_STATE_DIM, STATE_DIM, check_vector};
 use paprl_core::{ClassName, ObjectLink};
-use paprl_proto::v1::{DecideRequest, DecideResponse, DescribeResponse, EndEpisodeRequest};
+use paprl_proto::v1::{DecideRequest, DecideResponse, DescribeResponse, EndEpisodeRequest, RemovedRequest};
 use tonic::Status;
 
 use crate::error::AgentError;
@@ -300,7 +300,7 @@ impl Agent {
 /// An agent shared by its transports, with the channel that reports its removal.
 pub struct AgentHandle {
     agent: Mutex<Agent>,
-    removed: tokio::sync::watch::Sender<Option<(u64, String)>>,
+    removed: tokio::sync::watch::Sender<Option<RemovedRequest>>,
 }
 
 impl AgentHandle {
@@ -315,12 +315,12 @@ impl AgentHandle {
         self.agent.lock().unwrap_or_else(|p| p.into_inner())
     }
 
-    pub fn notify_removed(&self, object_id: u64, reason: String) {
-        self.removed.send_replace(Some((object_id, reason)));
+    pub fn notify_removed(&self, notice: RemovedRequest) {
+        self.removed.send_replace(Some(notice));
     }
 
     /// Fires when the environment says this object was removed.
-    pub fn removed(&self) -> tokio::sync::watch::Receiver<Option<(u64, String)>> {
+    pub fn removed(&self) -> tokio::sync::watch::Receiver<Option<RemovedRequest>> {
         self.removed.subscribe()
     }
 }
@@ -340,8 +340,8 @@ impl ObjectLink for LocalLink {
         Ok(self.handle.lock().end_episode(&req)?)
     }
 
-    async fn removed(&self, object_id: u64, reason: &str) {
-        self.handle.notify_removed(object_id, reason.to_string());
+    async fn removed(&self, notice: RemovedRequest) {
+        self.handle.notify_removed(notice);
     }
 
     fn endpoint(&self) -> String {

@@ -363,10 +363,10 @@ async fn serve_membership(
                         return Ok(());
                     }
                     let notice = removed.borrow_and_update().clone();
-                    if let Some((rid, reason)) = notice
-                        && rid == id
+                    if let Some(n) = notice
+                        && n.object_id == id
                     {
-                        break Gone::Removed(reason);
+                        break if n.environment_stopping { Gone::Restarted(n.reason) } else { Gone::Removed(n.reason) };
                     }
                 }
                 _ = beat.tick(), if beats => match heartbeat(&env, &joined, &secret).await {

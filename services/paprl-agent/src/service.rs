@@ -79,7 +79,7 @@ impl ObjectAgent for AgentService {
                 req.object_id
             )));
         }
-        self.handle.notify_removed(req.object_id, req.reason);
+        self.handle.notify_removed(req);
         Ok(Response::new(RemovedResponse {}))
     }
 }

@@ -4,7 +4,7 @@
 //! in-process experiment produce the same numbers as the distributed system.
 
 use async_trait::async_trait;
-use paprl_proto::v1::{DecideRequest, DecideResponse, EndEpisodeRequest};
+use paprl_proto::v1::{DecideRequest, DecideResponse, EndEpisodeRequest, RemovedRequest};
 use tonic::Status;
 
 #[async_trait]
@@ -14,7 +14,7 @@ pub trait ObjectLink: Send + Sync + 'static {
     /// Delivers the outcome of an episode the object acted in.
     async fn end_episode(&self, req: EndEpisodeRequest) -> Result<(), Status>;
     /// Best-effort notice that the environment removed the object.
-    async fn removed(&self, object_id: u64, reason: &str);
+    async fn removed(&self, notice: RemovedRequest);
     /// Where the agent lives, for logs and listings.
     fn endpoint(&self) -> String;
 }

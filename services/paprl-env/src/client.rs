@@ -79,9 +79,9 @@ impl ObjectLink for GrpcLink {
         self.client.clone().end_episode(r).await.map(|_| ())
     }
 
-    async fn removed(&self, object_id: u64, reason: &str) {
-        let Ok(r) = self.request(RemovedRequest { object_id, reason: reason.to_string() }, Duration::from_secs(2))
-        else {
+    async fn removed(&self, notice: RemovedRequest) {
+        let object_id = notice.object_id;
+        let Ok(r) = self.request(notice, Duration::from_secs(2)) else {
             return;
         };
         if let Err(s) = self.client.clone().removed(r).await {

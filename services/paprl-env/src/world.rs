@@ -9,7 +9,9 @@ use std::time::{Duration, Instant};
 
 use paprl_core::server::Secret;
 use paprl_core::{ClassName, ObjectLink};
-use paprl_proto::v1::{DecideRequest, EndEpisodeRequest, EpisodeResult, ObjectInfo, ObjectOutcome, SlotInfo, Vec2};
+use paprl_proto::v1::{
+    DecideRequest, EndEpisodeRequest, EpisodeResult, ObjectInfo, ObjectOutcome, RemovedRequest, SlotInfo, Vec2,
+};
 use rapier2d::prelude::PhysicsPipeline;
 use tokio::sync::broadcast;
 
@@ -198,22 +200,28 @@ pub struct World {
     membership: tokio::sync::Notify,
 }
 
+/// A call the transport ended at its own deadline (the gRPC timeout the link sets equals ours).
+fn is_timeout(s: &tonic::Status) -> bool {
+    s.code() == tonic::Code::DeadlineExceeded
+        || (s.code() == tonic::Code::Cancelled && s.message().contains("Timeout expired"))
+}
+
 /// A removal to announce to an agent, outside the state lock.
-type Notice = (Arc<dyn ObjectLink>, u64, String);
+type Notice = (Arc<dyn ObjectLink>, RemovedRequest);
 
 /// Takes an object out of the table, remembering why (for its heartbeats).
 fn take_out(st: &mut State, id: u64, reason: String) -> Option<Notice> {
     let e = st.objects.remove(&id)?;
     st.remember_removal(id, &reason);
-    Some((e.link, id, reason))
+    Some((e.link, RemovedRequest { object_id: id, reason, environment_stopping: false }))
 }
 
 fn notify_removed(notices: Vec<Notice>) {
-    for (link, id, reason) in notices {
-        tracing::info!(object_id = id, %reason, "object removed");
+    for (link, notice) in notices {
+        tracing::info!(object_id = notice.object_id, reason = %notice.reason, "object removed");
         // Best effort: a gone agent must not hold anything up.
         tokio::spawn(async move {
-            let _ = tokio::time::timeout(Duration::from_secs(2), link.removed(id, &reason)).await;
+            let _ = tokio::time::timeout(Duration::from_secs(2), link.removed(notice)).await;
         });
     }
 }
@@ -554,14 +562,17 @@ impl World {
         self.runner.clone().lock_owned().await
     }
 
-    /// Removes every object (at shutdown), telling each agent.
+    /// Removes every object because the environment stops, telling each agent so (it waits
+    /// for the environment to come back and joins again).
     pub fn remove_all(&self, reason: &str) {
         let notices: Vec<Notice> = {
             let mut st = self.state();
             let ids: Vec<u64> = st.objects.keys().copied().collect();
             ids.into_iter().filter_map(|id| take_out(&mut st, id, reason.to_string())).collect()
         };
-        notify_removed(notices);
+        let stopping =
+            notices.into_iter().map(|(l, n)| (l, RemovedRequest { environment_stopping: true, ..n })).collect();
+        notify_removed(stopping);
     }
 
     /// Runs one episode: applies the boundary, runs the wait-and-see loop, delivers every
@@ -642,6 +653,9 @@ impl World {
         let req = DecideRequest { object_id: p.id, episode, pre_state: pre_state.to_vec() };
         let answer = match tokio::time::timeout(self.cfg.decide_timeout, p.link.decide(req)).await {
             Err(_) => Err(format!("Decide missed its deadline of {:?}", self.cfg.decide_timeout)),
+            Ok(Err(status)) if is_timeout(&status) => {
+                Err(format!("Decide missed its deadline of {:?}", self.cfg.decide_timeout))
+            }
             Ok(Err(status)) => Err(format!("Decide failed: {}: {}", status.code(), status.message())),
             Ok(Ok(resp)) => match p.class.action_box().validate(p.class, &resp.action) {
                 Ok(()) => Ok(resp),
@@ -691,6 +705,7 @@ impl World {
             async move {
                 match tokio::time::timeout(deadline, link.end_episode(req)).await {
                     Err(_) => Err(format!("EndEpisode missed its deadline of {deadline:?}")),
+                    Ok(Err(s)) if is_timeout(&s) => Err(format!("EndEpisode missed its deadline of {deadline:?}")),
                     Ok(Err(s)) => Err(format!("EndEpisode failed: {}: {}", s.code(), s.message())),
                     Ok(Ok(())) => Ok(()),
                 }
@@ -796,8 +811,8 @@ mod tests {
             self.ends.fetch_add(1, Ordering::SeqCst);
             if self.fail_end { Err(Status::unavailable("stub gone")) } else { Ok(()) }
         }
-        async fn removed(&self, _object_id: u64, reason: &str) {
-            *self.removed.lock().unwrap() = Some(reason.to_string());
+        async fn removed(&self, notice: RemovedRequest) {
+            *self.removed.lock().unwrap() = Some(notice.reason);
         }
         fn endpoint(&self) -> String {
             "stub".into()

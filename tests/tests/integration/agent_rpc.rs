@@ -49,7 +49,10 @@ async fn bad_decide_and_end_episode_are_refused() {
         assert_eq!(d.await.unwrap_err().code(), Code::Unauthenticated);
         let e = plain.end_episode(with_metadata(EndEpisodeRequest::default(), &entries)).await.unwrap_err();
         assert_eq!(e.code(), Code::Unauthenticated);
-        let r = plain.removed(with_metadata(RemovedRequest { object_id: 1, reason: "forged".into() }, &entries));
+        let r = plain.removed(with_metadata(
+            RemovedRequest { object_id: 1, reason: "forged".into(), ..Default::default() },
+            &entries,
+        ));
         assert_eq!(r.await.unwrap_err().code(), Code::Unauthenticated);
     }
     // The agent records its id when the Join answer reaches it, just after the env lists it.
@@ -104,7 +107,8 @@ async fn bad_decide_and_end_episode_are_refused() {
     );
     let after = a.describe(DescribeRequest {}).await.unwrap().into_inner();
     assert_eq!(after.episodes_ended, 1);
-    let s = a.removed(RemovedRequest { object_id: id + 1, reason: "x".into() }).await.unwrap_err();
+    let s =
+        a.removed(RemovedRequest { object_id: id + 1, reason: "x".into(), ..Default::default() }).await.unwrap_err();
     assert_eq!(s.code(), Code::FailedPrecondition);
     agent.stop().await;
     env.stop().await;

@@ -11,5 +11,6 @@ mod learning;
 mod processes;
 mod registry;
 mod registry_s3;
+mod reliability;
 mod stock_clients;
 mod viewer;
