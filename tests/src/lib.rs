@@ -199,6 +199,11 @@ pub fn as_operator<T>(msg: T) -> tonic::Request<T> {
     with_metadata(msg, &[("authorization", &format!("Bearer {OPERATOR_TOKEN}"))])
 }
 
+/// A client of the environment at `addr`.
+pub async fn connect_env(addr: &str) -> EnvironmentClient<Channel> {
+    EnvironmentClient::connect(format!("http://{addr}")).await.expect("connect env")
+}
+
 /// Runs `n` episodes through `RunEpisodes` (as the operator) and collects every result.
 pub async fn run_episodes(env: &mut EnvironmentClient<Channel>, n: u32) -> Vec<paprl_proto::v1::EpisodeResult> {
     use futures::StreamExt;

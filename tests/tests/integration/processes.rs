@@ -118,10 +118,6 @@ async fn every_acting_object_gets_exactly_one_end_episode_per_episode() {
     assert!(env.stop().await, "env did not exit on SIGTERM");
 }
 
-async fn connect_env(addr: &str) -> environment_client::EnvironmentClient<tonic::transport::Channel> {
-    environment_client::EnvironmentClient::connect(format!("http://{addr}")).await.unwrap()
-}
-
 fn ids_in(r: &EpisodeResult) -> Vec<u64> {
     r.objects.iter().map(|o| o.object_id).collect()
 }

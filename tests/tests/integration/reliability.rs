@@ -264,3 +264,114 @@ async fn publications_made_while_the_registry_is_down_land_when_it_is_back() {
     reg.stop().await;
     env.stop().await;
 }
+
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn tokens_guard_the_world_and_no_secret_reaches_a_log() {
+    const ENV_TOKEN: &str = "env-token-3f9a1c7e5b2d";
+    const REG_TOKEN: &str = "registry-token-8e4b2a6c0d1f";
+    const OBJECT_SECRET: &str = "object-secret-5c7e9a1b3d2f";
+    let dir = tempfile::tempdir().unwrap();
+    let store = dir.path().join("store");
+    let var = |k: &str, v: &str| (k.to_string(), v.to_string());
+    // Debug logging everywhere: the most any log line could say.
+    let debug = var("RUST_LOG", "debug");
+    let exe = Path::new(EXE);
+    let reg_args: Vec<String> =
+        ["registry", "--store", store.to_str().unwrap()].iter().map(|s| s.to_string()).collect();
+    let reg = launch::spawn_with_vars(
+        exe,
+        dir.path(),
+        "registry",
+        &reg_args,
+        &[debug.clone(), var("PAPRL_TOKEN", REG_TOKEN)],
+    )
+    .await
+    .unwrap();
+    let env_args: Vec<String> =
+        ["env", "--scene", "single-rotating", "--seed", "4", "--decide-timeout-ms", GENEROUS_DECIDE_MS]
+            .iter()
+            .map(|s| s.to_string())
+            .collect();
+    let env =
+        launch::spawn_with_vars(exe, dir.path(), "env", &env_args, &[debug.clone(), var("PAPRL_ENV_TOKEN", ENV_TOKEN)])
+            .await
+            .unwrap();
+    launch::wait_healthy(&env.addr, "paprl.v1.Environment", TIMEOUT).await.unwrap();
+    launch::wait_healthy(&reg.addr, "paprl.v1.ClassRegistry", TIMEOUT).await.unwrap();
+    let mut c = connect_env(&env.addr).await;
+
+    // Without the env's token nobody joins, runs episodes or makes an object leave.
+    let stub = HealthyEndpoint::start().await;
+    let join = JoinRequest {
+        class_name: "rotating-wall".into(),
+        endpoint: stub.addr.clone(),
+        schema: Some(paprl_core::features::schema()),
+        ..Default::default()
+    };
+    assert_eq!(c.join(join.clone()).await.unwrap_err().code(), tonic::Code::Unauthenticated);
+    let wrong = [("authorization", "Bearer not-the-token")];
+    assert_eq!(c.join(with_metadata(join, &wrong)).await.unwrap_err().code(), tonic::Code::Unauthenticated);
+    let run = RunEpisodesRequest { episodes: 1 };
+    assert_eq!(c.run_episodes(run).await.unwrap_err().code(), tonic::Code::Unauthenticated);
+    stub.stop().await;
+    assert!(c.list_objects(ListObjectsRequest {}).await.unwrap().into_inner().objects.is_empty());
+
+    let mut agent_args = spawn_args(&env.addr, "rotating-wall", "8,11", 1);
+    agent_args[8] = "pap".into();
+    agent_args.extend(["--registry".into(), reg.addr.clone(), "--publish-after".into(), "20".into()]);
+    agent_args.extend(["--publish-every".into(), "20".into(), "--candidates".into(), "500".into()]);
+    let vars = [
+        debug,
+        var("PAPRL_ENV_TOKEN", ENV_TOKEN),
+        var("PAPRL_TOKEN", REG_TOKEN),
+        var("PAPRL_OBJECT_SECRET", OBJECT_SECRET),
+    ];
+    let mut agent = launch::spawn_with_vars(exe, dir.path(), "agent", &agent_args, &vars).await.unwrap();
+    let id = wait_members(&mut c, 1).await[0].object_id;
+    let bearer = format!("Bearer {ENV_TOKEN}");
+    let mut s = c
+        .run_episodes(with_metadata(RunEpisodesRequest { episodes: 60 }, &[("authorization", &bearer)]))
+        .await
+        .unwrap()
+        .into_inner();
+    let mut n = 0;
+    while let Some(r) = futures::StreamExt::next(&mut s).await {
+        r.unwrap();
+        n += 1;
+    }
+    assert_eq!(n, 60);
+    // Published with the registry's token (a write without it is refused elsewhere).
+    eventually("a publication", TIMEOUT, || {
+        let r = reg.addr.clone();
+        async move { latest_reward(&r).await }
+    })
+    .await;
+    // The operator makes the object leave with the env's token; its agent exits.
+    c.leave(with_metadata(LeaveRequest { object_id: id }, &[("authorization", &bearer)])).await.unwrap();
+    run_episodes_with(&mut c, &bearer).await;
+    let exited = tokio::time::timeout(TIMEOUT, agent.child.wait()).await;
+    assert!(matches!(exited, Ok(Ok(s)) if s.success()), "{exited:?}");
+    let mut services = vec![reg, env];
+    launch::stop_all(&mut services).await;
+
+    let mut lines = 0;
+    for name in ["registry", "env", "agent"] {
+        let log = std::fs::read_to_string(dir.path().join(format!("{name}.log"))).unwrap();
+        lines += log.lines().count();
+        for secret in [ENV_TOKEN, REG_TOKEN, OBJECT_SECRET] {
+            assert!(!log.contains(secret), "{name}.log shows a secret:\n{log}");
+        }
+        assert!(!log.contains("Bearer "), "{name}.log shows an authorization header");
+    }
+    assert!(lines > 50, "the logs hold too little to prove anything ({lines} lines)");
+}
+
+/// One episode, as the operator (a boundary, so a pending leave takes effect).
+async fn run_episodes_with(c: &mut environment_client::EnvironmentClient<tonic::transport::Channel>, bearer: &str) {
+    let mut s = c
+        .run_episodes(with_metadata(RunEpisodesRequest { episodes: 1 }, &[("authorization", bearer)]))
+        .await
+        .unwrap()
+        .into_inner();
+    while futures::StreamExt::next(&mut s).await.is_some() {}
+}
