@@ -162,7 +162,7 @@ async fn a_frozen_agent_is_removed_fast_and_learns_it_when_thawed() {
     let scene = c.get_scene(GetSceneRequest {}).await.unwrap().into_inner();
     let mut agents = Vec::new();
     for (i, s) in scene.slots.iter().enumerate() {
-        let p = s.position.clone().unwrap();
+        let p = s.position.unwrap();
         let args = spawn_args(&env.addr, &s.class_name, &format!("{},{}", p.x, p.y), i as u64);
         let a = launch::spawn(Path::new(EXE), dir.path(), &format!("agent-{i}"), &args).await.unwrap();
         agents.push(a);
