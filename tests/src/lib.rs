@@ -76,13 +76,14 @@ impl InProcessEnv {
         argv.extend_from_slice(flags);
         let args = paprl_env::EnvArgs::try_parse_from(argv).expect("env flags");
         let scene = paprl_env::scene::SceneSpec::load(&args.scene).expect("scene");
+        let tls = args.server.tls.clone();
         let (listener, local) = paprl_core::server::bind(addr, None).await.expect("bind");
         let (tx, rx) = oneshot::channel();
         let task = tokio::spawn(paprl_env::run(listener, args, scene, async move {
             let _ = rx.await;
         }));
         let addr = local.to_string();
-        launch::wait_healthy(&addr, "paprl.v1.Environment", TIMEOUT).await.expect("env healthy");
+        launch::wait_healthy_tls(&addr, "paprl.v1.Environment", TIMEOUT, &tls).await.expect("env healthy");
         InProcessEnv { addr, stop: Some(tx), task: Some(task) }
     }
 
@@ -166,13 +167,14 @@ impl InProcessAgent {
         let mut argv = vec!["paprl-agent"];
         argv.extend_from_slice(flags);
         let args = paprl_agent::AgentArgs::try_parse_from(argv).expect("agent flags");
+        let tls = args.server.tls.clone();
         let (listener, local) = paprl_core::server::bind("127.0.0.1:0", None).await.expect("bind");
         let (tx, rx) = oneshot::channel();
         let task = tokio::spawn(paprl_agent::run(listener, args, async move {
             let _ = rx.await;
         }));
         let addr = local.to_string();
-        launch::wait_healthy(&addr, "paprl.v1.ObjectAgent", TIMEOUT).await.expect("agent healthy");
+        launch::wait_healthy_tls(&addr, "paprl.v1.ObjectAgent", TIMEOUT, &tls).await.expect("agent healthy");
         InProcessAgent { addr, stop: Some(tx), task: Some(task) }
     }
 
@@ -244,6 +246,7 @@ impl InProcessRegistry {
         let mut argv = vec!["paprl-registry"];
         argv.extend_from_slice(flags);
         let args = paprl_registry::RegistryArgs::try_parse_from(argv).expect("registry flags");
+        let tls = args.server.tls.clone();
         let listener = match listener {
             Some(l) => l,
             None => paprl_core::server::bind("127.0.0.1:0", None).await.expect("bind").0,
@@ -255,7 +258,7 @@ impl InProcessRegistry {
         }));
         // A registry that fails to start (its store unreadable) ends its task: say why.
         tokio::select! {
-            healthy = launch::wait_healthy(&addr, "paprl.v1.ClassRegistry", TIMEOUT) => healthy.expect("registry healthy"),
+            healthy = launch::wait_healthy_tls(&addr, "paprl.v1.ClassRegistry", TIMEOUT, &tls) => healthy.expect("registry healthy"),
             ended = &mut task => panic!("the registry stopped before serving: {ended:?}"),
         }
         InProcessRegistry { addr, stop: Some(tx), task: Some(task) }

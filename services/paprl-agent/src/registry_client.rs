@@ -23,10 +23,19 @@ pub const REGISTRY_TIMEOUT: Duration = Duration::from_secs(3);
 /// Pause between background attempts while the registry is unreachable.
 pub const RETRY_EVERY: Duration = Duration::from_secs(2);
 
-/// A connection to the registry at `addr`.
+/// A connection to the registry at `addr` (plaintext).
 pub async fn connect(addr: &str) -> Result<ClassRegistryClient<Channel>, AgentError> {
-    let ep = tonic::transport::Endpoint::from_shared(paprl_core::server::to_uri(addr))
-        .map_err(|e| AgentError::Registry(format!("{addr} is not a valid address ({e}); expected host:port")))?
+    connect_with(addr, &paprl_core::tls::TlsFlags::default()).await
+}
+
+/// A connection to the registry at `addr`, over TLS when `tls` has a CA.
+pub async fn connect_with(
+    addr: &str,
+    tls: &paprl_core::tls::TlsFlags,
+) -> Result<ClassRegistryClient<Channel>, AgentError> {
+    let ep = tls
+        .endpoint(addr)
+        .map_err(|e| AgentError::Config(format!("--registry: {e}")))?
         .connect_timeout(REGISTRY_TIMEOUT)
         .timeout(REGISTRY_TIMEOUT);
     Ok(ClassRegistryClient::new(ep.connect().await.map_err(|e| AgentError::Registry(format!("{addr}: {e}")))?))
@@ -87,6 +96,7 @@ pub async fn publish_model(
 pub struct Registry {
     pub addr: String,
     pub token: Option<paprl_core::server::Secret>,
+    pub tls: paprl_core::tls::TlsFlags,
     pub object_id: std::sync::atomic::AtomicU64,
 }
 
@@ -96,7 +106,7 @@ pub type Fetched = Option<(u64, HashMap<String, NamedTensor>)>;
 impl Registry {
     /// The latest class model of every kind (`None` for a kind the class has none of yet).
     pub async fn fetch(&self, class: ClassName) -> Result<Vec<(ModelKind, Fetched)>, AgentError> {
-        let mut c = connect(&self.addr).await?;
+        let mut c = connect_with(&self.addr, &self.tls).await?;
         let mut out = Vec::new();
         for kind in ModelKind::ALL {
             let req = GetModelRequest { class_name: class.as_str().into(), kind: kind.as_str().into(), version: 0 };
@@ -118,7 +128,7 @@ impl Registry {
 
     /// Publishes a reward and a transition model; returns their versions.
     pub async fn publish(&self, class: ClassName, p: &Publication) -> Result<Vec<u64>, AgentError> {
-        let mut c = connect(&self.addr).await?;
+        let mut c = connect_with(&self.addr, &self.tls).await?;
         let mut versions = Vec::new();
         for (kind, tensors, loss) in
             [(ModelKind::Reward, &p.reward, p.loss_reward), (ModelKind::Transition, &p.transition, p.loss_transition)]

@@ -124,10 +124,10 @@ impl AgentArgs {
 
 /// A lazily connected channel to the environment: every call reconnects as needed, so the same
 /// channel serves across an environment's restart.
-fn env_channel(env: &str) -> Result<Channel, AgentError> {
-    let uri = paprl_core::server::to_uri(env);
-    Ok(tonic::transport::Endpoint::from_shared(uri)
-        .map_err(|e| AgentError::Config(format!("--env {env:?} is not a valid address ({e}); expected host:port")))?
+fn env_channel(env: &str, tls: &paprl_core::tls::TlsFlags) -> Result<Channel, AgentError> {
+    Ok(tls
+        .endpoint(env)
+        .map_err(|e| AgentError::Config(format!("--env: {e}")))?
         .connect_timeout(Duration::from_secs(2))
         .tcp_nodelay(true)
         .connect_lazy())
@@ -281,6 +281,7 @@ pub async fn run(
         Arc::new(crate::registry_client::Registry {
             addr: addr.clone(),
             token: args.token.clone(),
+            tls: args.server.tls.clone(),
             object_id: std::sync::atomic::AtomicU64::new(0),
         })
     });
@@ -293,7 +294,8 @@ pub async fn run(
         tokio::spawn(deliver_publications(r.clone(), class, rx, publisher_handle, t));
     }
     const SERVICE: &str = "paprl.v1.ObjectAgent";
-    let (router, health) = paprl_core::server::router_with_standard_services(SERVICE).await;
+    let (router, health) =
+        paprl_core::server::router_with_tls(SERVICE, &args.server.tls).await.map_err(AgentError::Process)?;
     let svc = ObjectAgentServer::new(AgentService::new(handle.clone(), advertise.clone(), secret_slot.clone()));
     let t = token.clone();
     let server =
@@ -333,7 +335,7 @@ async fn serve_membership(
     registry: Option<&crate::registry_client::Registry>,
     secret_slot: &SecretSlot,
 ) -> Result<(), AgentError> {
-    let env = env_channel(&args.env)?;
+    let env = env_channel(&args.env, &args.server.tls)?;
     let mut removed = handle.removed();
     loop {
         // The secret is in place before Join is sent: the environment may call Decide as soon as

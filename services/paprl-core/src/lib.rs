@@ -13,6 +13,7 @@ pub mod link;
 pub mod model_file;
 pub mod seed;
 pub mod server;
+pub mod tls;
 
 pub use class::{ActionBox, ClassName};
 pub use error::CoreError;

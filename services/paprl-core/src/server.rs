@@ -24,12 +24,15 @@ pub struct ServerFlags {
     /// The one seed of the process: every random draw derives from it.
     #[arg(long, env = "PAPRL_SEED", default_value_t = 0)]
     pub seed: u64,
+    /// `--tls-cert`, `--tls-key`, `--tls-ca`, `--tls-require-client-cert`.
+    #[command(flatten)]
+    pub tls: crate::tls::TlsFlags,
 }
 
 impl ServerFlags {
     /// Flags for a server started in code (tests, in-process harnesses): port 0 on loopback.
     pub fn ephemeral(seed: u64) -> Self {
-        ServerFlags { listen: Some("127.0.0.1:0".into()), port_file: None, seed }
+        ServerFlags { listen: Some("127.0.0.1:0".into()), port_file: None, seed, tls: Default::default() }
     }
 
     /// The listen address (each binary's clap default fills it; loopback port 0 otherwise).
@@ -134,6 +137,19 @@ pub fn oversize_is_resource_exhausted(mut resp: HttpResponse) -> HttpResponse {
 /// grpcurl, grpc_health_probe and Python's grpcio-reflection work unchanged. Add the
 /// service itself with `.add_service(..)`.
 pub async fn router_with_standard_services(service_name: &str) -> (Router, tonic_health::server::HealthReporter) {
+    match router_with_tls(service_name, &crate::tls::TlsFlags::default()).await {
+        Ok(r) => r,
+        // Without TLS flags there is nothing that can fail.
+        Err(e) => unreachable!("plaintext router: {e}"),
+    }
+}
+
+/// [`router_with_standard_services`] serving TLS as `tls` says (plaintext without a certificate).
+/// Fails when a certificate, key or CA file cannot be read or used; the message names the flag.
+pub async fn router_with_tls(
+    service_name: &str,
+    tls: &crate::tls::TlsFlags,
+) -> Result<(Router, tonic_health::server::HealthReporter), String> {
     let (reporter, health) = tonic_health::server::health_reporter();
     reporter.set_service_status(service_name, tonic_health::ServingStatus::Serving).await;
     reporter.set_service_status("", tonic_health::ServingStatus::Serving).await;
@@ -150,13 +166,17 @@ pub async fn router_with_standard_services(service_name: &str) -> (Router, tonic
         .build_v1alpha()
         .expect("embedded descriptor set is valid");
     let oversize: fn(HttpResponse) -> HttpResponse = oversize_is_resource_exhausted;
-    let router = tonic::transport::Server::builder()
+    let mut builder = tonic::transport::Server::builder();
+    if let Some(cfg) = tls.server_config()? {
+        builder = builder.tls_config(cfg).map_err(|e| format!("TLS (--tls-cert, --tls-key, --tls-ca): {e}"))?;
+    }
+    let router = builder
         .tcp_nodelay(true)
         .layer(tower::util::MapResponseLayer::new(oversize))
         .add_service(health)
         .add_service(reflection_v1)
         .add_service(reflection_v1alpha);
-    (router, reporter)
+    Ok((router, reporter))
 }
 
 /// Serves `router` on `listener` until `shutdown` resolves. Health turns NOT_SERVING (for

@@ -9,7 +9,7 @@ use paprl_core::auth::set_object_secret;
 use paprl_core::server::{DialAddr, Secret};
 use paprl_proto::v1::object_agent_client::ObjectAgentClient;
 use paprl_proto::v1::{DecideRequest, DecideResponse, EndEpisodeRequest, RemovedRequest};
-use tonic::transport::{Channel, Endpoint};
+use tonic::transport::Channel;
 use tonic::{Request, Status};
 
 use crate::error::EnvError;
@@ -31,16 +31,14 @@ impl GrpcLink {
     pub fn new(
         endpoint: &str,
         addr: &DialAddr,
+        tls: &paprl_core::tls::TlsFlags,
         secret: Secret,
         decide_timeout: Duration,
         end_episode_timeout: Duration,
     ) -> Result<GrpcLink, EnvError> {
-        let ep = Endpoint::from_shared(addr.uri())
-            .map_err(|e| {
-                EnvError::InvalidArgument(format!(
-                    "endpoint {endpoint:?} is not a valid address ({e}); expected host:port"
-                ))
-            })?
+        let ep = tls
+            .endpoint(&addr.uri())
+            .map_err(|e| EnvError::InvalidArgument(format!("endpoint {}: {e}", paprl_core::server::echo(endpoint))))?
             .connect_timeout(Duration::from_secs(2))
             .tcp_nodelay(true);
         let channel = ep.connect_lazy();

@@ -36,6 +36,9 @@ pub struct Admission {
     pub own_addr: SocketAddr,
     /// This run of the process (JoinResponse.env_instance), drawn at start.
     pub instance: String,
+    /// How the environment dials agents (TLS verified against `--tls-ca`, presenting its own
+    /// certificate to agents that require one).
+    pub tls: paprl_core::tls::TlsFlags,
 }
 
 pub struct EnvService {
@@ -128,7 +131,14 @@ async fn validate_join(req: &JoinRequest, world: &World, admission: &Admission) 
         req.object_secret.parse().unwrap_or_else(|e| match e {})
     };
     let cfg = world.config();
-    let link = GrpcLink::new(&req.endpoint, &addr, secret.clone(), cfg.decide_timeout, cfg.end_episode_timeout)?;
+    let link = GrpcLink::new(
+        &req.endpoint,
+        &addr,
+        &admission.tls,
+        secret.clone(),
+        cfg.decide_timeout,
+        cfg.end_episode_timeout,
+    )?;
     // An object whose agent does not answer would take a slot and fail every call: refuse it now.
     link.check(admission.join_check)
         .await

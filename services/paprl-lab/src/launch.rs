@@ -109,11 +109,21 @@ pub async fn spawn_with_vars(
 
 /// Waits until `addr` answers the standard health check with SERVING for `service`.
 pub async fn wait_healthy(addr: &str, service: &str, timeout: Duration) -> Result<(), LabError> {
+    wait_healthy_tls(addr, service, timeout, &Default::default()).await
+}
+
+/// [`wait_healthy`] over TLS when `tls` has a CA (presenting its certificate when it has one).
+pub async fn wait_healthy_tls(
+    addr: &str,
+    service: &str,
+    timeout: Duration,
+    tls: &paprl_core::tls::TlsFlags,
+) -> Result<(), LabError> {
     let started = Instant::now();
-    let uri = paprl_core::server::to_uri(addr);
+    let endpoint = tls.endpoint(addr).map_err(LabError::Process)?;
     loop {
         let probe = async {
-            let ch = tonic::transport::Endpoint::from_shared(uri.clone()).ok()?.connect().await.ok()?;
+            let ch = endpoint.clone().connect().await.ok()?;
             let mut c = HealthClient::new(ch);
             let r = c.check(HealthCheckRequest { service: service.into() }).await.ok()?;
             Some(r.into_inner().status == ServingStatus::Serving as i32)

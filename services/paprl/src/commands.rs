@@ -26,9 +26,30 @@ pub struct EnvAddr {
     /// The environment's --token, for `run` and `leave` (and the agents `join` starts).
     #[arg(long, env = "PAPRL_ENV_TOKEN", hide_env_values = true)]
     pub env_token: Option<paprl_core::server::Secret>,
+    /// `--tls-ca` to reach an environment serving TLS (`--tls-cert`/`--tls-key` when it
+    /// requires client certificates).
+    #[command(flatten)]
+    pub tls: paprl_core::tls::TlsFlags,
 }
 
 impl EnvAddr {
+    /// Plaintext, no token: what the command line's own harnesses use.
+    pub fn plain(env: &str) -> EnvAddr {
+        EnvAddr { env: env.to_string(), env_token: None, tls: Default::default() }
+    }
+
+    /// A client of the environment, over TLS when `--tls-ca` is given.
+    pub async fn connect(&self) -> anyhow::Result<EnvironmentClient<Channel>> {
+        let env = &self.env;
+        let ep = self.tls.endpoint(env).map_err(|e| anyhow::anyhow!("--env: {e}"))?;
+        let ch = ep.connect().await.map_err(|e| {
+            anyhow::anyhow!(
+                "cannot reach the environment at {env} ({e}); is paprl-env running there? (--env HOST:PORT)"
+            )
+        })?;
+        Ok(EnvironmentClient::new(ch))
+    }
+
     /// `msg` as a request carrying the environment's token, if one was given.
     pub fn request<T>(&self, msg: T) -> anyhow::Result<tonic::Request<T>> {
         let mut r = tonic::Request::new(msg);
@@ -61,7 +82,7 @@ pub fn explain(what: &str, s: tonic::Status) -> anyhow::Error {
 }
 
 pub async fn objects(a: EnvAddr) -> anyhow::Result<()> {
-    let mut c = connect(&a.env).await?;
+    let mut c = a.connect().await?;
     let objs =
         c.list_objects(ListObjectsRequest {}).await.map_err(|s| explain("listing objects", s))?.into_inner().objects;
     println!(
@@ -98,7 +119,7 @@ pub struct WatchArgs {
 }
 
 pub async fn watch(a: WatchArgs) -> anyhow::Result<()> {
-    let mut c = connect(&a.env.env).await?;
+    let mut c = a.env.connect().await?;
     let mut stream =
         c.watch_episodes(WatchEpisodesRequest {}).await.map_err(|s| explain("watching episodes", s))?.into_inner();
     let mut seen = 0;
@@ -128,7 +149,7 @@ pub struct RunArgs {
 }
 
 pub async fn run_episodes(a: RunArgs) -> anyhow::Result<()> {
-    let mut c = connect(&a.env.env).await?;
+    let mut c = a.env.connect().await?;
     let summary = stream_episodes(&mut c, &a.env, a.episodes, a.csv.as_deref()).await?;
     print!("{}", summary.table(100));
     Ok(())
@@ -188,7 +209,7 @@ pub struct LeaveArgs {
 }
 
 pub async fn leave(a: LeaveArgs) -> anyhow::Result<()> {
-    let mut c = connect(&a.env.env).await?;
+    let mut c = a.env.connect().await?;
     c.leave(a.env.request(LeaveRequest { object_id: a.object_id })?)
         .await
         .map_err(|s| explain(&format!("object {} cannot leave", a.object_id), s))?;
@@ -333,7 +354,7 @@ pub struct JoinArgs {
 /// Starts `paprl serve agent` detached (its own process group, so the terminal's ctrl-c does not
 /// reach it), waits until the environment lists it, and reports its id and pid.
 pub async fn join(a: JoinArgs) -> anyhow::Result<()> {
-    let mut c = connect(&a.env.env).await?;
+    let mut c = a.env.connect().await?;
     let list = async |c: &mut EnvironmentClient<Channel>| -> anyhow::Result<Vec<paprl_proto::v1::ObjectInfo>> {
         Ok(c.list_objects(ListObjectsRequest {}).await.map_err(|s| explain("listing objects", s))?.into_inner().objects)
     };

@@ -197,7 +197,7 @@ async fn drive(
     let initial: Vec<usize> = if n >= 2 { (0..n - 1).collect() } else { vec![0] };
     let seed_of = |i: u64| agent_seed(a.seed, i as usize);
     let mut client = crate::commands::connect(&env_addr).await?;
-    let env = crate::commands::EnvAddr { env: env_addr.clone(), env_token: None };
+    let env = crate::commands::EnvAddr::plain(&env_addr);
     let mut agent_index = Vec::new();
     for &i in &initial {
         let s = start_agent(

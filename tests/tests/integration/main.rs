@@ -13,4 +13,5 @@ mod registry;
 mod registry_s3;
 mod reliability;
 mod stock_clients;
+mod tls;
 mod viewer;
