@@ -5,9 +5,10 @@ use crate::class::ClassName;
 
 #[derive(Debug, thiserror::Error, PartialEq)]
 pub enum CoreError {
-    #[error("unknown class {0:?}; expected one of: rotating-wall, arc-wall")]
+    // A bad value is echoed at most 64 characters long (a megabyte-long name must not come back).
+    #[error("unknown class {}; expected one of: rotating-wall, arc-wall", crate::server::echo(.0))]
     UnknownClass(String),
-    #[error("kind = {0:?}; expected \"reward\" or \"transition\"")]
+    #[error("kind = {}; expected \"reward\" or \"transition\"", crate::server::echo(.0))]
     UnknownKind(String),
     #[error("action has {got} values; {class} expects {expected} ({names})")]
     ActionLength { class: ClassName, got: usize, expected: usize, names: String },

@@ -307,6 +307,87 @@ pub fn builtin(name: &str) -> Option<SceneSpec> {
 #[cfg(test)]
 mod tests {
     use super::*;
+    use proptest::prelude::*;
+
+    /// The byte ranges of the numeric literals in a TOML text (digits with sign, point, exponent).
+    fn numbers(text: &str) -> Vec<(usize, usize)> {
+        let b = text.as_bytes();
+        let mut out = Vec::new();
+        let mut i = 0;
+        while i < b.len() {
+            let starts =
+                (b[i].is_ascii_digit() || b[i] == b'-') && (i == 0 || matches!(b[i - 1], b' ' | b'[' | b'=' | b','));
+            if starts {
+                let j = (i + 1..b.len())
+                    .find(|&j| !(b[j].is_ascii_digit() || matches!(b[j], b'.' | b'e' | b'E' | b'-' | b'+')))
+                    .unwrap_or(b.len());
+                out.push((i, j));
+                i = j;
+            } else {
+                i += 1;
+            }
+        }
+        out
+    }
+
+    /// Values a hostile or careless scene file may hold, as TOML literals.
+    fn literal() -> impl Strategy<Value = String> {
+        prop_oneof![
+            (-50.0f64..50.0).prop_map(|v| format!("{v:?}")),
+            Just("nan".to_string()),
+            Just("inf".to_string()),
+            Just("-inf".to_string()),
+            Just("1e308".to_string()),
+            Just("-1e308".to_string()),
+            Just("0".to_string()),
+            Just("1e-300".to_string()),
+            (0u64..1_000_000).prop_map(|v| v.to_string()),
+        ]
+    }
+
+    proptest! {
+        #![proptest_config(ProptestConfig { cases: 500, failure_persistence: None, ..ProptestConfig::default() })]
+
+        /// Whatever text arrives, parsing answers (Ok or Err) and never panics.
+        #[test]
+        fn any_text_parses_or_is_refused(text in "\\PC{0,400}") {
+            let _ = SceneSpec::from_toml(&text).map(|s| s.validate());
+        }
+
+        /// A built-in scene with some numbers replaced: either refused by `validate`, or a world
+        /// that builds and runs an episode to its end without panicking.
+        #[test]
+        fn a_validated_scene_always_simulates(
+            scene in prop::sample::select(BUILTIN_NAMES.to_vec()),
+            picks in prop::collection::vec((any::<prop::sample::Index>(), literal()), 1..6),
+            seed in 0u64..1000,
+        ) {
+            let text = builtin(scene).unwrap().to_toml();
+            let spans = numbers(&text);
+            let mut replaced: std::collections::BTreeMap<usize, (usize, String)> = Default::default();
+            for (ix, lit) in picks {
+                let (a, z) = spans[ix.index(spans.len())];
+                replaced.insert(a, (z, lit));
+            }
+            let mut mutated = String::new();
+            let mut at = 0;
+            for (a, (z, lit)) in replaced {
+                mutated.push_str(&text[at..a]);
+                mutated.push_str(&lit);
+                at = z;
+            }
+            mutated.push_str(&text[at..]);
+            if let Ok(spec) = SceneSpec::from_toml(&mutated)
+                && spec.validate().is_ok()
+            {
+                let all: Vec<usize> = (0..spec.slots.len()).collect();
+                let template = crate::template::Template::new(&spec, &all);
+                let draw = crate::ball::BallDraw::for_episode(&spec, seed, 0);
+                let outcome = crate::oracle::replay(&template, &draw, &vec![None; all.len()]);
+                prop_assert!(outcome.reward.is_finite() && (0.0..=1.0).contains(&outcome.reward));
+            }
+        }
+    }
 
     #[test]
     fn builtins_are_valid_and_round_trip_through_toml() {

@@ -201,6 +201,15 @@ impl ClassRegistry for RegistryService {
             .into());
         }
         check_class_kind(&info.class_name, &info.kind)?;
+        // Every stored model must fit the answer GetModel gives, metadata and weights together.
+        if info.metadata_json.len() > validate::MAX_METADATA_BYTES {
+            return Err(RegistryError::ResourceExhausted(format!(
+                "info.metadata_json is {} bytes; at most {}",
+                info.metadata_json.len(),
+                validate::MAX_METADATA_BYTES
+            ))
+            .into());
+        }
         if info.version != 0 {
             return Err(RegistryError::InvalidArgument(format!(
                 "info.version = {}; the registry assigns versions, send 0",

@@ -7,6 +7,9 @@ use safetensors::tensor::{Dtype, SafeTensors};
 
 use crate::error::RegistryError;
 
+/// Longest `metadata_json` a model may carry (ours are a few hundred bytes).
+pub const MAX_METADATA_BYTES: usize = 16 * 1024;
+
 fn invalid(m: String) -> RegistryError {
     RegistryError::InvalidArgument(m)
 }
@@ -57,4 +60,84 @@ pub fn validate(class: &str, kind: &str, metadata_json: &str, weights: &[u8]) ->
         return Err(invalid(format!("weights: missing tensors {missing:?}")));
     }
     Ok(())
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use paprl_core::{ModelKind, ModelMetadata};
+    use proptest::prelude::*;
+    use safetensors::tensor::TensorView;
+
+    /// A model file of `kind` at width `hidden` whose values come from `value(i)`.
+    fn model(kind: ModelKind, hidden: usize, mut value: impl FnMut(usize) -> f32) -> Vec<u8> {
+        let shapes = kind.expected_tensors(hidden);
+        let mut i = 0;
+        let data: Vec<(String, Vec<usize>, Vec<u8>)> = shapes
+            .into_iter()
+            .map(|(name, shape)| {
+                let n: usize = shape.iter().product();
+                let bytes = (0..n)
+                    .flat_map(|_| {
+                        i += 1;
+                        value(i).to_le_bytes()
+                    })
+                    .collect();
+                (name, shape, bytes)
+            })
+            .collect();
+        let views: Vec<(String, TensorView<'_>)> =
+            data.iter().map(|(n, s, b)| (n.clone(), TensorView::new(Dtype::F32, s.clone(), b).unwrap())).collect();
+        safetensors::serialize(views, None).unwrap()
+    }
+
+    fn special() -> impl Strategy<Value = f32> {
+        prop_oneof![
+            8 => -3.0f32..3.0,
+            1 => Just(f32::NAN),
+            1 => Just(f32::INFINITY),
+            1 => Just(0.0f32),
+            1 => Just(-1.0f32),
+        ]
+    }
+
+    proptest! {
+        #![proptest_config(ProptestConfig { cases: 300, failure_persistence: None, ..ProptestConfig::default() })]
+
+        /// Any bytes and any metadata: an answer, never a panic.
+        #[test]
+        fn any_upload_is_answered(
+            weights in prop::collection::vec(any::<u8>(), 0..2048),
+            meta in "\\PC{0,200}",
+            kind in prop::sample::select(vec!["reward", "transition", "", "other"]),
+        ) {
+            let _ = validate("rotating-wall", kind, &meta, &weights);
+        }
+
+        /// A well-formed file whose values may be non-finite or whose normaliser may hold a
+        /// deviation of 0 or less: accepted exactly when every value is finite and every
+        /// deviation positive, and the refusal names a tensor.
+        #[test]
+        fn values_decide_acceptance(
+            kind in prop::sample::select(ModelKind::ALL.to_vec()),
+            hidden in 1usize..6,
+            poison in prop::collection::vec((1usize..120, special()), 0..4),
+        ) {
+            let file = model(kind, hidden, |i| poison.iter().find(|(at, _)| *at == i).map_or(0.5, |(_, v)| *v));
+            let meta = ModelMetadata::new(hidden).to_json();
+            let st = SafeTensors::deserialize(&file).unwrap();
+            let ok_values = st.tensors().iter().all(|(name, v)| {
+                v.data().chunks_exact(4).map(|c| f32::from_le_bytes([c[0], c[1], c[2], c[3]])).all(|x| {
+                    x.is_finite() && (!name.ends_with("_std") || x > 0.0)
+                })
+            });
+            match validate("arc-wall", kind.as_str(), &meta, &file) {
+                Ok(()) => prop_assert!(ok_values),
+                Err(e) => {
+                    prop_assert!(!ok_values, "a sound file was refused: {e}");
+                    prop_assert!(e.to_string().contains("tensor"), "{e}");
+                }
+            }
+        }
+    }
 }

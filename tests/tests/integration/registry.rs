@@ -159,6 +159,14 @@ async fn versions_round_trip_and_bad_uploads_change_nothing() {
     let mut bad_meta = put("arc-wall", "reward", reward_model(3, 16));
     bad_meta.info.as_mut().unwrap().metadata_json = "{}".into();
     expect(c.put_model(bad_meta).await, Code::InvalidArgument, "metadata_json");
+    // Metadata megabytes long (whose model GetModel could not return), a megabyte-long class
+    // name (whose refusal must not echo it back).
+    let mut long_meta = put("arc-wall", "reward", reward_model(3, 16));
+    long_meta.info.as_mut().unwrap().metadata_json =
+        format!("{{\"hidden\": 16, \"pad\": \"{}\"}}", "x".repeat(2 << 20));
+    expect(c.put_model(long_meta).await, Code::ResourceExhausted, "info.metadata_json is 2097");
+    let s = c.put_model(put(&"c".repeat(1 << 20), "reward", reward_model(3, 16))).await.unwrap_err();
+    assert!(s.code() == Code::InvalidArgument && s.message().len() < 200, "{} bytes echoed", s.message().len());
     let mut versioned = put("arc-wall", "reward", reward_model(3, 16));
     versioned.info.as_mut().unwrap().version = 9;
     expect(c.put_model(versioned).await, Code::InvalidArgument, "the registry assigns versions");
