@@ -137,6 +137,21 @@ compose restart registry > /dev/null
 wait_for 90 "the registry to be healthy again" healthy registry
 versions_kept "$saved" "$(models)" "volume"
 
+step "restart the env (SIGTERM): it tells the agents it is stopping; they rejoin when it is back"
+compose restart env > /dev/null
+wait_for 90 "the env to be healthy again" healthy env
+wait_for 60 "both rotating walls to rejoin the restarted env" class_count_is rotating-wall 2
+before=$(episodes)
+wait_for 60 "episodes after the restart" more_episodes_than "$((before + 5))"
+
+step "docker kill the env and start it again: agents see by heartbeat that it restarted, and rejoin"
+docker kill "$(container_of env)" > /dev/null
+compose start env > /dev/null
+wait_for 90 "the env to be healthy again" healthy env
+wait_for 60 "both rotating walls to rejoin the env that crashed" class_count_is rotating-wall 2
+before=$(episodes)
+wait_for 60 "episodes after the crash" more_episodes_than "$((before + 5))"
+
 step "the registry on S3 (deploy/docker-compose.s3.yml)"
 if python3 -c 'import moto.server, boto3' 2> /dev/null; then
     gateway="$(docker network inspect "${project}_default" -f '{{(index .IPAM.Config 0).Gateway}}')"
