@@ -15,6 +15,12 @@ pub const BALL_RADIUS_M: f64 = 0.3;
 pub const WALL_THICKNESS_M: f64 = 0.05;
 pub const ARC_SEGMENTS: u32 = 16;
 pub const BASKET_HEIGHT_M: f64 = 1.5;
+/// Largest spawn speed (each axis) and spin a scene may ask for.
+pub const MAX_SPAWN_SPEED: f64 = 100.0;
+pub const MAX_SPAWN_SPIN: f64 = 1000.0;
+/// Largest world side, metres.
+pub const MAX_WORLD_SIZE_M: f64 = 1000.0;
+
 /// How close a `Join` position must be to a slot's centre to take that slot.
 pub const SLOT_MATCH_TOLERANCE_M: f64 = 0.25;
 
@@ -185,6 +191,11 @@ impl SceneSpec {
         };
         pos("width", self.width)?;
         pos("height", self.height)?;
+        for (field, v) in [("width", self.width), ("height", self.height)] {
+            if v > MAX_WORLD_SIZE_M {
+                return Err(bad(field, format!("{v} is above {MAX_WORLD_SIZE_M} m")));
+            }
+        }
         pos("ball_radius", self.ball_radius)?;
         pos("wall_thickness", self.wall_thickness)?;
         if !(self.gravity.is_finite() && self.gravity < 0.0) {
@@ -218,9 +229,18 @@ impl SceneSpec {
         let s = &self.spawn;
         range("spawn.x", s.x, &|v| inside_x(v))?;
         range("spawn.y", s.y, &|v| inside_y(v))?;
-        range("spawn.vx", s.vx, &|v| v.is_finite())?;
-        range("spawn.vy", s.vy, &|v| v.is_finite())?;
-        range("spawn.omega", s.omega, &|v| v.is_finite())?;
+        // Bounded, not merely finite: a draw from [-1e308, 1e308] overflows the sampler (found by
+        // the property test below), and no ball in a world of metres moves that fast.
+        let limited = |field: &str, r: [f64; 2], max: f64, unit: &str| {
+            if r.iter().all(|v| v.is_finite() && v.abs() <= max) && r[0] <= r[1] {
+                Ok(())
+            } else {
+                Err(bad(field, format!("[{}, {}] must be ordered and within [-{max}, {max}] {unit}", r[0], r[1])))
+            }
+        };
+        limited("spawn.vx", s.vx, MAX_SPAWN_SPEED, "m/s")?;
+        limited("spawn.vy", s.vy, MAX_SPAWN_SPEED, "m/s")?;
+        limited("spawn.omega", s.omega, MAX_SPAWN_SPIN, "rad/s")?;
         for (i, seg) in self.statics.iter().enumerate() {
             if !seg.a.iter().chain(&seg.b).all(|v| v.is_finite()) {
                 return Err(bad(&format!("statics[{i}]"), "coordinates must be finite".into()));
@@ -346,7 +366,14 @@ mod tests {
     }
 
     proptest! {
-        #![proptest_config(ProptestConfig { cases: 500, failure_persistence: None, ..ProptestConfig::default() })]
+        #![proptest_config(ProptestConfig {
+            cases: 2000,
+            // The same cases every run: CI stays deterministic (a wider random search is a
+            // PROPTEST_CASES-sized run by hand with this line removed).
+            rng_seed: proptest::test_runner::RngSeed::Fixed(1),
+            failure_persistence: None,
+            ..ProptestConfig::default()
+        })]
 
         /// Whatever text arrives, parsing answers (Ok or Err) and never panics.
         #[test]
@@ -425,6 +452,14 @@ mod tests {
         let mut s = builtin("single-arc").unwrap();
         s.basket.x1 = 30.0;
         assert!(s.validate().unwrap_err().to_string().contains("basket.x0/x1"));
+        // Found by the property test: finite but huge spawn speeds overflowed the sampler.
+        let mut s = builtin("single-arc").unwrap();
+        s.spawn.vx = [-1e308, 1e308];
+        let e = s.validate().unwrap_err().to_string();
+        assert!(e.contains("spawn.vx") && e.contains("within [-100, 100] m/s"), "{e}");
+        let mut s = builtin("single-arc").unwrap();
+        s.width = 1e308;
+        assert!(s.validate().unwrap_err().to_string().contains("above 1000 m"));
         let mut s = builtin("single-arc").unwrap();
         s.slots[0].default = Some(vec![0.5, 0.5, 90.0]);
         let e = s.validate().unwrap_err().to_string();

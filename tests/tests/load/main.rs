@@ -49,8 +49,19 @@ fn rss_mib() -> f64 {
 async fn start_agent(env: &str, slot: &SlotSpec, seed: usize) -> InProcessAgent {
     let at = format!("{},{}", slot.x, slot.y);
     let seed = seed.to_string();
-    InProcessAgent::start(&["--env", env, "--class", "rotating-wall", "--at", &at, "--method", "random", "--seed", &seed])
-        .await
+    InProcessAgent::start(&[
+        "--env",
+        env,
+        "--class",
+        "rotating-wall",
+        "--at",
+        &at,
+        "--method",
+        "random",
+        "--seed",
+        &seed,
+    ])
+    .await
 }
 
 #[tokio::test(flavor = "multi_thread", worker_threads = 2)]
@@ -83,7 +94,9 @@ async fn a_hundred_agents_a_thousand_episodes_with_churn_and_idle_watchers() {
         watchers.push(w.watch_episodes(WatchEpisodesRequest {}).await.unwrap().into_inner());
     }
     let watched = rate(&mut c).await;
-    println!("load: {OBJECTS} objects, episodes/s {alone:.0} with no watcher, {watched:.0} with {WATCHERS} that never read");
+    println!(
+        "load: {OBJECTS} objects, episodes/s {alone:.0} with no watcher, {watched:.0} with {WATCHERS} that never read"
+    );
 
     // acted[object id] over every result since the counts below start (the 200 timed episodes
     // are counted by the agents too, so they are read back first).
