@@ -104,15 +104,28 @@ pub struct Registry {
 pub type Fetched = Option<(u64, HashMap<String, NamedTensor>)>;
 
 impl Registry {
-    /// The latest class model of every kind (`None` for a kind the class has none of yet).
+    /// The latest class model of every kind (`None` for a kind the class has none of yet): the
+    /// latest reward model, and the transition model published with it when it names one
+    /// ([`ModelMetadata::transition_version`]), else the latest transition model.
     pub async fn fetch(&self, class: ClassName) -> Result<Vec<(ModelKind, Fetched)>, AgentError> {
         let mut c = connect_with(&self.addr, &self.tls).await?;
         let mut out = Vec::new();
+        let mut partner = 0;
+        // ALL is reward first, so the reward model says which transition model goes with it.
         for kind in ModelKind::ALL {
-            let req = GetModelRequest { class_name: class.as_str().into(), kind: kind.as_str().into(), version: 0 };
+            let version = if kind == ModelKind::Transition { partner } else { 0 };
+            let req = GetModelRequest { class_name: class.as_str().into(), kind: kind.as_str().into(), version };
             let fetched = match c.get_model(req).await {
                 Ok(r) => {
                     let r = r.into_inner();
+                    if kind == ModelKind::Reward {
+                        partner = r
+                            .info
+                            .as_ref()
+                            .and_then(|i| ModelMetadata::parse(&i.metadata_json).ok())
+                            .and_then(|m| m.transition_version)
+                            .unwrap_or(0);
+                    }
                     let version = r.info.map_or(0, |i| i.version);
                     let file = crate::checkpoint::decode(&r.weights)
                         .map_err(|e| AgentError::Registry(format!("{kind} v{version}: {e}")))?;
@@ -126,23 +139,32 @@ impl Registry {
         Ok(out)
     }
 
-    /// Publishes a reward and a transition model; returns their versions.
+    /// Publishes a transition and then a reward model that names it (one pair: an heir that
+    /// sees the reward model inherits exactly this transition model with it); returns the
+    /// versions, reward first. A retry after a failure in between publishes both again; the
+    /// transition model left without a partner is never inherited as one.
     pub async fn publish(&self, class: ClassName, p: &Publication) -> Result<Vec<u64>, AgentError> {
         let mut c = connect_with(&self.addr, &self.tls).await?;
         let mut versions = Vec::new();
         for (kind, tensors, loss) in
-            [(ModelKind::Reward, &p.reward, p.loss_reward), (ModelKind::Transition, &p.transition, p.loss_transition)]
+            [(ModelKind::Transition, &p.transition, p.loss_transition), (ModelKind::Reward, &p.reward, p.loss_reward)]
         {
+            let transition_version = (kind == ModelKind::Reward).then(|| versions.first().copied()).flatten();
             let record = ModelRecord {
                 class,
                 kind,
-                metadata: ModelMetadata { episodes: Some(p.episodes), ..ModelMetadata::new(p.hidden) },
+                metadata: ModelMetadata {
+                    episodes: Some(p.episodes),
+                    transition_version,
+                    ..ModelMetadata::new(p.hidden)
+                },
                 producer_object_id: self.object_id.load(std::sync::atomic::Ordering::Relaxed),
                 trust_factor: p.trust_factor,
                 loss,
             };
             versions.push(publish_model(&mut c, self.token.as_ref().map(|t| t.expose()), &record, tensors).await?);
         }
+        versions.reverse();
         Ok(versions)
     }
 }

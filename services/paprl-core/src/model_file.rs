@@ -143,6 +143,11 @@ pub struct ModelMetadata {
     /// Wall length or arc radius of the object it was trained on, metres (offline training).
     #[serde(default, skip_serializing_if = "Option::is_none")]
     pub size: Option<f64>,
+    /// On a reward model published together with a transition model: that transition model's
+    /// version. The pair is stored transition first, so a reward model that names its partner
+    /// can always be inherited with exactly it (never with a newer or older transition model).
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub transition_version: Option<u64>,
 }
 
 impl ModelMetadata {

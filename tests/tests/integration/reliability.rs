@@ -260,6 +260,13 @@ async fn publications_made_while_the_registry_is_down_land_when_it_is_back() {
     let info = latest_reward(&reg.addr).await.expect("a reward model");
     let meta = paprl_core::ModelMetadata::parse(&info.metadata_json).unwrap();
     assert_eq!(meta.episodes, Some(120), "the delivered models are the newest: {}", info.metadata_json);
+    // One pair: the reward model names the transition model stored with it, from the same
+    // publication.
+    let partner = meta.transition_version.expect("the reward model names its transition model");
+    let mut rc = class_registry_client::ClassRegistryClient::connect(format!("http://{}", reg.addr)).await.unwrap();
+    let req = GetModelRequest { class_name: "rotating-wall".into(), kind: "transition".into(), version: partner };
+    let t = rc.get_model(req).await.unwrap().into_inner().info.unwrap();
+    assert_eq!(paprl_core::ModelMetadata::parse(&t.metadata_json).unwrap().episodes, Some(120));
     agent.stop().await;
     reg.stop().await;
     env.stop().await;
