@@ -105,6 +105,46 @@ async fn a_hundred_agents_a_thousand_episodes_with_churn_and_idle_watchers() {
         let d = a.client().await.describe(DescribeRequest {}).await.unwrap().into_inner();
         acted.insert(d.object_id, d.episodes_ended);
     }
+    // A probe agent in the same process, under the same load, that never joins (its env address
+    // refuses connections): its Decide round trips while the world runs are the figure to print.
+    let (held, dead) = reserve_port();
+    const PROBE_SECRET: &str = "probe-secret-of-the-load-test";
+    let probe = InProcessAgent::start(&[
+        "--env",
+        &dead,
+        "--class",
+        "rotating-wall",
+        "--method",
+        "random",
+        "--object-secret",
+        PROBE_SECRET,
+    ])
+    .await;
+    let stop_probe = tokio_util::sync::CancellationToken::new();
+    let probing = {
+        let mut client = probe.client().await;
+        let stop = stop_probe.clone();
+        tokio::spawn(async move {
+            let mut times = Vec::new();
+            let mut episode = 0;
+            while !stop.is_cancelled() && times.len() < 100_000 {
+                let req = with_metadata(
+                    DecideRequest {
+                        object_id: 0,
+                        episode,
+                        pre_state: vec![0.5, -0.2, 1.0, -3.0, 0.0, -1.2, 0.7, 0.7, 0.2],
+                    },
+                    &[("x-paprl-object-secret", PROBE_SECRET)],
+                );
+                let t = std::time::Instant::now();
+                client.decide(req).await.expect("probe Decide");
+                times.push(t.elapsed().as_secs_f64() * 1e3);
+                episode += 1;
+                tokio::time::sleep(std::time::Duration::from_millis(5)).await;
+            }
+            times
+        })
+    };
     let mut ran = 0;
     let mut churned = 0;
     while ran < EPISODES {
@@ -136,6 +176,19 @@ async fn a_hundred_agents_a_thousand_episodes_with_churn_and_idle_watchers() {
         let d = a.client().await.describe(DescribeRequest {}).await.unwrap().into_inner();
         assert_eq!(d.episodes_ended, acted.get(&d.object_id).copied().unwrap_or(0), "object {}", d.object_id);
     }
+    stop_probe.cancel();
+    let mut times = probing.await.unwrap();
+    times.sort_by(f64::total_cmp);
+    let pct = |q: f64| times[((times.len() - 1) as f64 * q) as usize];
+    println!(
+        "load: Decide round trip under it (a random agent, {} calls): p50 {:.2} ms, p99 {:.2} ms, max {:.2} ms",
+        times.len(),
+        pct(0.5),
+        pct(0.99),
+        pct(1.0)
+    );
+    probe.stop().await;
+    drop(held);
     let peak_rss = rss_mib();
     assert!(acted.len() > 10, "too few objects ever acted to prove anything: {}", acted.len());
 
