@@ -15,3 +15,4 @@ mod reliability;
 mod stock_clients;
 mod tls;
 mod viewer;
+mod wire;
