@@ -25,15 +25,15 @@ pub const RETRY_EVERY: Duration = Duration::from_secs(2);
 
 /// A connection to the registry at `addr` (plaintext).
 pub async fn connect(addr: &str) -> Result<ClassRegistryClient<Channel>, AgentError> {
-    connect_with(addr, &paprl_core::tls::TlsFlags::default()).await
+    connect_with(addr, &paprl_core::tls::Dialer::default()).await
 }
 
-/// A connection to the registry at `addr`, over TLS when `tls` has a CA.
+/// A connection to the registry at `addr`, over TLS when `dialer` has a CA.
 pub async fn connect_with(
     addr: &str,
-    tls: &paprl_core::tls::TlsFlags,
+    dialer: &paprl_core::tls::Dialer,
 ) -> Result<ClassRegistryClient<Channel>, AgentError> {
-    let ep = tls
+    let ep = dialer
         .endpoint(addr)
         .map_err(|e| AgentError::Config(format!("--registry: {e}")))?
         .connect_timeout(REGISTRY_TIMEOUT)
@@ -96,7 +96,8 @@ pub async fn publish_model(
 pub struct Registry {
     pub addr: String,
     pub token: Option<paprl_core::server::Secret>,
-    pub tls: paprl_core::tls::TlsFlags,
+    /// How to reach it (TLS files read once, at start).
+    pub dialer: paprl_core::tls::Dialer,
     pub object_id: std::sync::atomic::AtomicU64,
 }
 
@@ -108,7 +109,7 @@ impl Registry {
     /// latest reward model, and the transition model published with it when it names one
     /// ([`ModelMetadata::transition_version`]), else the latest transition model.
     pub async fn fetch(&self, class: ClassName) -> Result<Vec<(ModelKind, Fetched)>, AgentError> {
-        let mut c = connect_with(&self.addr, &self.tls).await?;
+        let mut c = connect_with(&self.addr, &self.dialer).await?;
         let mut out = Vec::new();
         let mut partner = 0;
         // ALL is reward first, so the reward model says which transition model goes with it.
@@ -144,7 +145,7 @@ impl Registry {
     /// versions, reward first. A retry after a failure in between publishes both again; the
     /// transition model left without a partner is never inherited as one.
     pub async fn publish(&self, class: ClassName, p: &Publication) -> Result<Vec<u64>, AgentError> {
-        let mut c = connect_with(&self.addr, &self.tls).await?;
+        let mut c = connect_with(&self.addr, &self.dialer).await?;
         let mut versions = Vec::new();
         for (kind, tensors, loss) in
             [(ModelKind::Transition, &p.transition, p.loss_transition), (ModelKind::Reward, &p.reward, p.loss_reward)]

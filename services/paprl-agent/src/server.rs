@@ -277,11 +277,12 @@ pub async fn run(
     let handle = AgentHandle::new(agent);
     let token = CancellationToken::new();
     let secret_slot = SecretSlot::default();
+    let dialer = args.server.tls.dialer().map_err(AgentError::Config)?;
     let registry = args.registry.as_ref().map(|addr| {
         Arc::new(crate::registry_client::Registry {
             addr: addr.clone(),
             token: args.token.clone(),
-            tls: args.server.tls.clone(),
+            dialer: dialer.clone(),
             object_id: std::sync::atomic::AtomicU64::new(0),
         })
     });

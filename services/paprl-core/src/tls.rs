@@ -32,11 +32,6 @@ fn read(flag: &str, path: &Path) -> Result<Vec<u8>, String> {
 }
 
 impl TlsFlags {
-    /// Whether this process dials over TLS.
-    pub fn dials_tls(&self) -> bool {
-        self.tls_ca.is_some()
-    }
-
     fn identity(&self) -> Result<Option<Identity>, String> {
         match (&self.tls_cert, &self.tls_key) {
             (Some(c), Some(k)) => Ok(Some(Identity::from_pem(read("--tls-cert", c)?, read("--tls-key", k)?))),
@@ -66,18 +61,37 @@ impl TlsFlags {
         Ok(Some(cfg))
     }
 
+    /// What this process dials with, its files read once (a process that dials often, like the
+    /// environment at every Join, keeps one).
+    pub fn dialer(&self) -> Result<Dialer, String> {
+        Ok(Dialer { tls: self.client_config()? })
+    }
+
+    /// An endpoint for `addr`; see [`Dialer::endpoint`]. Reads the files each time.
+    pub fn endpoint(&self, addr: &str) -> Result<Endpoint, String> {
+        self.dialer()?.endpoint(addr)
+    }
+}
+
+/// A process's client side of TLS, ready to dial (plaintext when it has no CA).
+#[derive(Clone, Debug, Default)]
+pub struct Dialer {
+    tls: Option<ClientTlsConfig>,
+}
+
+impl Dialer {
     /// An endpoint for `addr` (`host:port` or a URI): `https://` and verified against --tls-ca
     /// when this process dials TLS, `http://` otherwise.
     pub fn endpoint(&self, addr: &str) -> Result<Endpoint, String> {
-        let uri = match (self.dials_tls(), addr.split_once("://")) {
+        let uri = match (self.tls.is_some(), addr.split_once("://")) {
             (true, None) => format!("https://{addr}"),
             (true, Some(("http", rest))) => format!("https://{rest}"),
             _ => crate::server::to_uri(addr),
         };
         let ep = Endpoint::from_shared(uri)
             .map_err(|e| format!("{addr:?} is not a valid address ({e}); expected host:port"))?;
-        match self.client_config()? {
-            Some(cfg) => ep.tls_config(cfg).map_err(|e| format!("TLS for {addr}: {e}")),
+        match &self.tls {
+            Some(cfg) => ep.tls_config(cfg.clone()).map_err(|e| format!("TLS for {addr}: {e}")),
             None => Ok(ep),
         }
     }

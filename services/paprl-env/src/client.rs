@@ -31,12 +31,12 @@ impl GrpcLink {
     pub fn new(
         endpoint: &str,
         addr: &DialAddr,
-        tls: &paprl_core::tls::TlsFlags,
+        dialer: &paprl_core::tls::Dialer,
         secret: Secret,
         decide_timeout: Duration,
         end_episode_timeout: Duration,
     ) -> Result<GrpcLink, EnvError> {
-        let ep = tls
+        let ep = dialer
             .endpoint(&addr.uri())
             .map_err(|e| EnvError::InvalidArgument(format!("endpoint {}: {e}", paprl_core::server::echo(endpoint))))?
             .connect_timeout(Duration::from_secs(2))

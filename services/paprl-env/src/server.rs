@@ -115,8 +115,6 @@ pub async fn run(
     const SERVICE: &str = "paprl.v1.Environment";
     let (router, health) =
         paprl_core::server::router_with_tls(SERVICE, &args.server.tls).await.map_err(EnvError::Process)?;
-    // The files the env dials agents with are read at each Join; a bad one fails here, not there.
-    args.server.tls.client_config().map_err(EnvError::Process)?;
     let lease = (args.lease_ms > 0).then(|| Duration::from_millis(args.lease_ms.into()));
     let admission = Admission {
         token: args.token.clone(),
@@ -125,7 +123,8 @@ pub async fn run(
         own_addr: listener.local_addr().map_err(|e| EnvError::Process(format!("the bound address: {e}")))?,
         // Not from the seed: two runs with one seed are still two runs.
         instance: paprl_core::auth::new_secret().expose()[..16].to_string(),
-        tls: args.server.tls.clone(),
+        // Read once, so a bad file fails here, not at a Join.
+        dialer: args.server.tls.dialer().map_err(EnvError::Process)?,
     };
     tracing::info!(instance = %admission.instance, lease_ms = args.lease_ms, token = args.token.is_some(), "admission");
     let svc = EnvironmentServer::new(EnvService::new(world.clone(), args.autorun, token.clone(), admission))

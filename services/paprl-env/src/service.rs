@@ -37,8 +37,8 @@ pub struct Admission {
     /// This run of the process (JoinResponse.env_instance), drawn at start.
     pub instance: String,
     /// How the environment dials agents (TLS verified against `--tls-ca`, presenting its own
-    /// certificate to agents that require one).
-    pub tls: paprl_core::tls::TlsFlags,
+    /// certificate to agents that require one), its files read once at start.
+    pub dialer: paprl_core::tls::Dialer,
 }
 
 pub struct EnvService {
@@ -134,7 +134,7 @@ async fn validate_join(req: &JoinRequest, world: &World, admission: &Admission) 
     let link = GrpcLink::new(
         &req.endpoint,
         &addr,
-        &admission.tls,
+        &admission.dialer,
         secret.clone(),
         cfg.decide_timeout,
         cfg.end_episode_timeout,
