@@ -103,6 +103,16 @@ struct Entry {
     trust_factor: f64,
 }
 
+impl Entry {
+    /// Whether `presented` is this object's secret (one joined in-process has none: never).
+    fn presents_secret(&self, presented: Option<&str>) -> bool {
+        match (&self.secret, presented) {
+            (Some(s), Some(p)) => paprl_core::auth::constant_time_eq(p, s.expose()),
+            _ => false,
+        }
+    }
+}
+
 struct State {
     objects: BTreeMap<u64, Entry>,
     next_id: u64,
@@ -388,10 +398,7 @@ impl World {
         let Some(e) = st.objects.get(&object_id) else {
             return Err(EnvError::NotFound(format!("object_id {object_id} is not in this world")));
         };
-        Ok(match (&e.secret, presented) {
-            (Some(s), Some(p)) => paprl_core::auth::constant_time_eq(p, s.expose()),
-            _ => false,
-        })
+        Ok(e.presents_secret(presented))
     }
 
     /// An object's agent renews its lease. A removed object learns why; an id this world never
@@ -399,11 +406,7 @@ impl World {
     pub fn heartbeat(&self, object_id: u64, presented: Option<&str>) -> Result<Membership, EnvError> {
         let mut st = self.state();
         if let Some(e) = st.objects.get_mut(&object_id) {
-            let ok = match (&e.secret, presented) {
-                (Some(s), Some(p)) => paprl_core::auth::constant_time_eq(p, s.expose()),
-                _ => false,
-            };
-            if !ok {
+            if !e.presents_secret(presented) {
                 return Err(EnvError::Unauthenticated(format!(
                     "Heartbeat for object {object_id} needs that object's secret as {} metadata",
                     paprl_core::auth::OBJECT_SECRET_HEADER
