@@ -159,13 +159,25 @@ async fn join_once(
         method: args.method.as_str().into(),
         object_secret: secret.expose().to_string(),
     };
-    Ok(EnvironmentClient::new(env.clone()).join(with_token(req, args.env_token.as_ref(), None)?).await?.into_inner())
+    let mut client = EnvironmentClient::new(env.clone());
+    let call = client.join(with_token(req, args.env_token.as_ref(), None)?);
+    // The deadline is enforced here: `grpc-timeout` only asks the server to keep it, and a call
+    // queued on a connection that died mid-restart would otherwise wait forever.
+    match tokio::time::timeout(JOIN_DEADLINE, call).await {
+        Ok(r) => Ok(r?.into_inner()),
+        Err(_) => Err(tonic::Status::deadline_exceeded(format!("no answer to Join within {JOIN_DEADLINE:?}"))),
+    }
 }
 
+/// How long one `Join` may take, the environment's health check of this agent included.
+const JOIN_DEADLINE: Duration = Duration::from_secs(10);
+
 /// Joins with exponential backoff while the environment is unreachable; a refusal is final.
+/// After a failed attempt the channel is replaced by a fresh one, so that no attempt inherits a
+/// connection that broke while the environment restarted.
 async fn join_with_backoff(
     args: &AgentArgs,
-    env: &Channel,
+    env: &mut Channel,
     advertise: &str,
     secret: &Secret,
     token: &CancellationToken,
@@ -176,13 +188,18 @@ async fn join_with_backoff(
     loop {
         match join_once(args, env, advertise, secret).await {
             Ok(joined) => return Ok(joined),
+            // Transport failures, not the environment's answer (it never answers these itself).
             Err(s)
                 if matches!(
                     s.code(),
-                    tonic::Code::Unavailable | tonic::Code::DeadlineExceeded | tonic::Code::Unknown
+                    tonic::Code::Unavailable
+                        | tonic::Code::DeadlineExceeded
+                        | tonic::Code::Unknown
+                        | tonic::Code::Cancelled
                 ) =>
             {
-                tracing::info!(env = %args.env, error = %s.message(), retry_in = ?delay, "environment not reachable yet");
+                tracing::info!(env = %args.env, error = %format!("{}: {}", s.code(), s.message()), retry_in = ?delay, "environment not reachable yet");
+                *env = env_channel(&args.env, &args.server.tls)?;
             }
             Err(s) => return fail(format!("the environment refused Join: {}: {}", s.code(), s.message())),
         }
@@ -221,8 +238,13 @@ enum Gone {
 async fn heartbeat(env: &Channel, joined: &JoinResponse, secret: &Secret) -> Result<Option<Gone>, tonic::Status> {
     let req = HeartbeatRequest { object_id: joined.object_id, env_instance: joined.env_instance.clone() };
     let mut r = with_token(req, None, Some(secret))?;
-    r.set_timeout(Duration::from_millis(u64::from(joined.lease_ms).clamp(200, 2000)));
-    let resp = match EnvironmentClient::new(env.clone()).heartbeat(r).await {
+    let deadline = Duration::from_millis(u64::from(joined.lease_ms).clamp(200, 2000));
+    r.set_timeout(deadline);
+    let mut client = EnvironmentClient::new(env.clone());
+    let answer = tokio::time::timeout(deadline, client.heartbeat(r))
+        .await
+        .unwrap_or_else(|_| Err(tonic::Status::deadline_exceeded("heartbeat not answered in time")));
+    let resp = match answer {
         Ok(r) => r.into_inner(),
         // The environment holds another secret for this id: it is not our membership any more.
         Err(s) if s.code() == tonic::Code::Unauthenticated => {
@@ -336,14 +358,14 @@ async fn serve_membership(
     registry: Option<&crate::registry_client::Registry>,
     secret_slot: &SecretSlot,
 ) -> Result<(), AgentError> {
-    let env = env_channel(&args.env, &args.server.tls)?;
+    let mut env = env_channel(&args.env, &args.server.tls)?;
     let mut removed = handle.removed();
     loop {
         // The secret is in place before Join is sent: the environment may call Decide as soon as
         // it has admitted the object, before its answer reaches this task.
         let secret = args.object_secret.clone().unwrap_or_else(auth::new_secret);
         secret_slot.set(Some(secret.clone()));
-        let joined = join_with_backoff(args, &env, advertise, &secret, token).await?;
+        let joined = join_with_backoff(args, &mut env, advertise, &secret, token).await?;
         let id = joined.object_id;
         handle.lock().set_object_id(id);
         if let Some(r) = registry {
@@ -384,12 +406,17 @@ async fn serve_membership(
                             tracing::warn!(object_id = id, error = %format!("{}: {}", s.code(), s.message()), "heartbeat not answered; retrying (the object rejoins if the environment restarted)");
                             unreachable_since = Some(std::time::Instant::now());
                         }
+                        // The next beat goes out on a fresh connection, not one that may have died.
+                        env = env_channel(&args.env, &args.server.tls)?;
                     }
                 },
             }
         };
         // Nothing the old membership's environment sends is this object's any more.
         secret_slot.set(None);
+        // Nor is its connection: one that broke while the environment stopped can leave a call
+        // queued on it forever (tonic's channel does not always notice; hyperium/tonic#1254).
+        env = env_channel(&args.env, &args.server.tls)?;
         match gone {
             Gone::Removed(reason) => {
                 tracing::info!(object_id = id, %reason, "the environment removed this object");

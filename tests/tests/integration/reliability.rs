@@ -41,12 +41,17 @@ async fn wait_members(
     .await
 }
 
-// Ignored: it failed 2 of 6 runs at the end of the session that wrote it (30 s without both
-// agents rejoined, cause not yet found; the container stack test's env restart and kill steps
-// pass). Run it with `cargo test --release -p paprl-tests -- --ignored agents_rejoin`.
-#[ignore = "flaky: 2 of 6 runs timed out waiting for both agents to rejoin; under investigation"]
+// It once timed out in 2 of 6 runs of the whole suite: an agent's Join after the graceful stop
+// sat forever on a connection that died with the old environment (tonic's channel does not always
+// notice; hyperium/tonic#1254). Agents now take a fresh channel after every lost membership and
+// failed attempt and enforce their own deadlines. With `RUST_LOG=info` a failure prints the
+// agents' and the environment's log lines.
 #[tokio::test(flavor = "multi_thread", worker_threads = 2)]
 async fn agents_rejoin_an_environment_that_restarted_stopped_or_killed() {
+    let _ = tracing_subscriber::fmt()
+        .with_env_filter(tracing_subscriber::EnvFilter::from_default_env())
+        .with_test_writer()
+        .try_init();
     let (held, addr) = reserve_port();
     drop(held);
     let flags = ["--scene", "two-rotating", "--lease-ms", "1500"];
