@@ -21,6 +21,7 @@ pub mod simulator;
 pub mod template;
 pub mod trigger;
 pub mod viewer;
+pub mod watch;
 pub mod world;
 
 pub use error::EnvError;

@@ -130,6 +130,7 @@ pub async fn run(
     let svc = EnvironmentServer::new(EnvService::new(world.clone(), args.autorun, token.clone(), admission))
         .max_decoding_message_size(args.max_message_bytes)
         .max_encoding_message_size(args.max_message_bytes);
+    let svc = crate::watch::WithWatch::new(svc, world.clone(), token.clone(), args.max_message_bytes);
     let autorun =
         args.autorun.then(|| tokio::spawn(autorun_loop(world.clone(), token.clone(), args.episode_interval_ms)));
     let leases = lease.map(|l| tokio::spawn(lease_loop(world.clone(), token.clone(), l)));

@@ -299,14 +299,10 @@ impl Environment for EnvService {
         &self,
         _: Request<WatchEpisodesRequest>,
     ) -> Result<Response<Self::WatchEpisodesStream>, Status> {
-        let stream = futures::StreamExt::map(self.world.watch(self.shutdown.clone()), |(p, dropped)| {
-            Ok(WatchEpisodesResponse { result: Some(p.result.clone()), dropped })
-        });
-        // Results that arrive close together leave in one HTTP/2 DATA frame: one small frame per
-        // result would make a watcher's own HTTP/2 library (h2's small-frame flood guard) close
-        // the connection of a watcher that falls a few hundred results behind.
-        let batched = tokio_stream::StreamExt::chunks_timeout(stream, WATCH_BATCH, WATCH_BATCH_WAIT)
-            .flat_map(futures::stream::iter);
+        // The server answers this path in `watch.rs` (each result encoded once for every watcher);
+        // this is the same stream for callers of the trait itself.
+        let batched = crate::watch::batched(&self.world, self.shutdown.clone())
+            .map(|(p, dropped)| Ok(WatchEpisodesResponse { result: Some(p.result.clone()), dropped }));
         Ok(Response::new(Box::pin(batched)))
     }
 }
@@ -316,7 +312,3 @@ impl EnvService {
         self.admission.lease.map_or(0, |l| l.as_millis().min(u32::MAX as u128) as u32)
     }
 }
-
-/// Most results sent together to a watcher, and how long the first of them may wait.
-pub const WATCH_BATCH: usize = 64;
-pub const WATCH_BATCH_WAIT: std::time::Duration = std::time::Duration::from_millis(20);

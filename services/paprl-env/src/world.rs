@@ -199,6 +199,19 @@ pub struct Published {
     pub result: EpisodeResult,
     pub frames: Option<Frames>,
     pub slots: Vec<u32>,
+    /// `result` encoded, made by the first watcher that sends it and shared by all.
+    encoded: std::sync::OnceLock<bytes::Bytes>,
+}
+
+impl Published {
+    pub fn new(result: EpisodeResult, frames: Option<Frames>, slots: Vec<u32>) -> Published {
+        Published { result, frames, slots, encoded: std::sync::OnceLock::new() }
+    }
+
+    /// The result's protobuf encoding (computed once; a clone is a reference count).
+    pub fn encoded_result(&self) -> bytes::Bytes {
+        self.encoded.get_or_init(|| prost::Message::encode_to_vec(&self.result).into()).clone()
+    }
 }
 
 pub struct World {
@@ -619,7 +632,7 @@ impl World {
         tracing::debug!(episode, reward = result.reward, in_basket = result.in_basket, "episode finished");
         // No watcher is fine.
         let slots = participants.iter().map(|p| p.slot as u32).collect();
-        let _ = self.watch.send(Arc::new(Published { result: result.clone(), frames: ep.take_frames(), slots }));
+        let _ = self.watch.send(Arc::new(Published::new(result.clone(), ep.take_frames(), slots)));
         result
     }
 

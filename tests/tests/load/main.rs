@@ -17,6 +17,8 @@ const EPISODES: u32 = 1000;
 const CHURN_EVERY: u32 = 50;
 const CHURN: usize = 5;
 const WATCHERS: usize = 300;
+/// Episodes in each timed batch of the throughput figures.
+const RATE_EPISODES: u32 = 300;
 
 /// `single-rotating` with 99 more rotating-wall slots on a grid above the spawn region.
 fn scene_file(dir: &std::path::Path) -> String {
@@ -81,22 +83,22 @@ async fn a_hundred_agents_a_thousand_episodes_with_churn_and_idle_watchers() {
         seed += 1;
     }
     wait_objects(&mut c, OBJECTS).await;
+    // Batches long enough (a few seconds each) that the machine's own noise averages out.
     let rate = async |c: &mut environment_client::EnvironmentClient<tonic::transport::Channel>| {
         let t = std::time::Instant::now();
-        let n = run_episodes(c, 100).await.len();
-        n as f64 / t.elapsed().as_secs_f64()
+        let rs = run_episodes(c, RATE_EPISODES).await;
+        let bytes = rs.iter().map(prost::Message::encoded_len).sum::<usize>() / rs.len();
+        (rs.len() as f64 / t.elapsed().as_secs_f64(), bytes)
     };
-    let alone = rate(&mut c).await;
+    let (alone, result_bytes) = rate(&mut c).await;
     // 300 watchers that never read: their buffers fill, the world must not wait for them.
     let mut watchers = Vec::new();
     for _ in 0..WATCHERS {
         let mut w = env.client().await;
         watchers.push(w.watch_episodes(WatchEpisodesRequest {}).await.unwrap().into_inner());
     }
-    let watched = rate(&mut c).await;
-    println!(
-        "load: {OBJECTS} objects, episodes/s {alone:.0} with no watcher, {watched:.0} with {WATCHERS} that never read"
-    );
+    // While their flow-control windows fill, every result goes to every watcher.
+    let (watched, _) = rate(&mut c).await;
 
     // acted[object id] over every result since the counts below start (the 200 timed episodes
     // are counted by the agents too, so they are read back first).
@@ -192,8 +194,28 @@ async fn a_hundred_agents_a_thousand_episodes_with_churn_and_idle_watchers() {
     let peak_rss = rss_mib();
     assert!(acted.len() > 10, "too few objects ever acted to prove anything: {}", acted.len());
 
-    // Everything goes; what it held is given back.
+    // Long after their windows filled: nothing more can go to them, the world runs on.
+    let (watched_late, _) = rate(&mut c).await;
+    // The idle watchers were sent results all along (what their flow-control windows took):
+    // the first one each holds is a whole result of the world's first watched episode or later.
+    for w in watchers.iter_mut().step_by(50) {
+        let m = tokio::time::timeout(TIMEOUT, w.message()).await.expect("a buffered result").unwrap().unwrap();
+        let r = m.result.expect("a result");
+        assert!(
+            r.objects.len() == OBJECTS && r.episode >= u64::from(RATE_EPISODES),
+            "episode {} with {} objects",
+            r.episode,
+            r.objects.len()
+        );
+    }
     drop(watchers);
+    let (alone_after, _) = rate(&mut c).await;
+    println!(
+        "load: {OBJECTS} objects ({result_bytes} bytes a result), episodes/s over {RATE_EPISODES}: {alone:.0} with no \
+         watcher, {watched:.0} in the first {RATE_EPISODES} after {WATCHERS} idle watchers connected, \
+         {watched_late:.0} after {EPISODES} more, {alone_after:.0} once they left"
+    );
+    // Everything goes; what it held is given back.
     for (_, a) in std::mem::take(&mut agents) {
         a.stop().await;
     }
