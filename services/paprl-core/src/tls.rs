@@ -80,6 +80,11 @@ pub struct Dialer {
 }
 
 impl Dialer {
+    /// A dialer with this client configuration (`None`: plaintext).
+    pub fn new(tls: Option<ClientTlsConfig>) -> Dialer {
+        Dialer { tls }
+    }
+
     /// An endpoint for `addr` (`host:port` or a URI): `https://` and verified against --tls-ca
     /// when this process dials TLS, `http://` otherwise.
     pub fn endpoint(&self, addr: &str) -> Result<Endpoint, String> {

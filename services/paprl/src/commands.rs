@@ -421,6 +421,14 @@ pub struct HealthArgs {
     /// Give up after this many milliseconds.
     #[arg(long, default_value_t = 2000)]
     pub timeout_ms: u64,
+    /// With --tls-ca: the name the server's certificate must carry, when it is not the host
+    /// dialed (a HEALTHCHECK dials loopback; a certificate for `env` then needs `--tls-domain env`).
+    #[arg(long, env = "PAPRL_TLS_DOMAIN")]
+    pub tls_domain: Option<String>,
+    /// The same `PAPRL_TLS_*` settings as the server in the container: with a CA the check
+    /// dials TLS (and presents the certificate, for a server that requires client certificates).
+    #[command(flatten)]
+    pub tls: paprl_core::tls::TlsFlags,
 }
 
 /// The address `paprl health` asks when given none.
@@ -448,11 +456,13 @@ pub async fn health(a: HealthArgs) -> anyhow::Result<()> {
         None => own_address()?,
     };
     let deadline = std::time::Duration::from_millis(a.timeout_ms.max(1));
+    let tls = a.tls.client_config().map_err(|e| anyhow::anyhow!(e))?.map(|cfg| match &a.tls_domain {
+        Some(name) => cfg.domain_name(name.clone()),
+        None => cfg,
+    });
+    let endpoint = paprl_core::tls::Dialer::new(tls).endpoint(&addr).map_err(|e| anyhow::anyhow!(e))?;
     let check = async {
-        let ch = tonic::transport::Endpoint::from_shared(paprl_core::server::to_uri(&addr))?
-            .connect_timeout(deadline)
-            .connect()
-            .await?;
+        let ch = endpoint.connect_timeout(deadline).connect().await?;
         let r = HealthClient::new(ch).check(HealthCheckRequest { service: a.service.clone() }).await?;
         anyhow::Ok(r.into_inner().status)
     };

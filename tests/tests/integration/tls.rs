@@ -150,3 +150,69 @@ async fn a_missing_certificate_file_is_named_at_start() {
     let e = paprl_env::run(listener, args, scene, std::future::pending()).await.unwrap_err();
     assert!(e.to_string().contains("--tls-cert /nonexistent/cert.pem"), "{e}");
 }
+
+/// `paprl health` as an image's HEALTHCHECK runs it: no address, the container's own
+/// `PAPRL_LISTEN` and `PAPRL_TLS_*` in its environment. Exit status and output.
+async fn health_check(vars: &[(&str, &str)], args: &[&str]) -> (bool, String) {
+    let mut cmd = std::process::Command::new(env!("CARGO_BIN_EXE_paprl-under-test"));
+    cmd.arg("health").args(args).args(["--timeout-ms", "20000"]);
+    for k in ["PAPRL_TLS_CERT", "PAPRL_TLS_KEY", "PAPRL_TLS_CA", "PAPRL_TLS_REQUIRE_CLIENT_CERT", "PAPRL_TLS_DOMAIN"] {
+        cmd.env_remove(k);
+    }
+    cmd.envs(vars.iter().copied());
+    let out = tokio::task::spawn_blocking(move || cmd.output().expect("paprl health runs")).await.unwrap();
+    (out.status.success(), format!("{}{}", String::from_utf8_lossy(&out.stdout), String::from_utf8_lossy(&out.stderr)))
+}
+
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn the_image_health_check_speaks_the_servers_tls() {
+    let dir = tempfile::tempdir().unwrap();
+    let pki = make_pki(dir.path(), "health");
+    let other = make_pki(dir.path(), "stranger");
+    let env = InProcessEnv::start(&[
+        "--scene",
+        "single-rotating",
+        "--tls-cert",
+        s(&pki.cert),
+        "--tls-key",
+        s(&pki.key),
+        "--tls-ca",
+        s(&pki.ca),
+        "--tls-require-client-cert",
+    ])
+    .await;
+    // The port on an unspecified host, as a container's PAPRL_LISTEN is.
+    let listen = env.addr.replace("127.0.0.1", "0.0.0.0");
+    let tls = [
+        ("PAPRL_LISTEN", listen.as_str()),
+        ("PAPRL_TLS_CERT", s(&pki.cert)),
+        ("PAPRL_TLS_KEY", s(&pki.key)),
+        ("PAPRL_TLS_CA", s(&pki.ca)),
+        ("PAPRL_TLS_REQUIRE_CLIENT_CERT", "true"),
+    ];
+    let (ok, out) = health_check(&tls, &[]).await;
+    assert!(ok && out.contains("SERVING"), "{out}");
+    let (ok, out) = health_check(&tls, &["--service", "paprl.v1.Environment"]).await;
+    assert!(ok && out.contains("SERVING"), "{out}");
+
+    // The name to verify, when it is not the host dialed: one the certificate carries passes,
+    // another fails.
+    let named = |domain: &'static str| {
+        let mut v = tls.to_vec();
+        v.push(("PAPRL_TLS_DOMAIN", domain));
+        v
+    };
+    let (ok, out) = health_check(&named("localhost"), &[]).await;
+    assert!(ok, "{out}");
+    let (ok, out) = health_check(&named("env.example"), &[]).await;
+    assert!(!ok && out.contains(&env.addr), "a certificate without the name passed: {out}");
+
+    // Plaintext, trusting another CA, or without a client certificate: unhealthy, not a hang.
+    let (ok, out) = health_check(&[("PAPRL_LISTEN", &listen)], &[]).await;
+    assert!(!ok && out.contains(&env.addr), "plaintext passed: {out}");
+    let (ok, out) = health_check(&[("PAPRL_LISTEN", &listen), ("PAPRL_TLS_CA", s(&other.ca))], &[]).await;
+    assert!(!ok && out.contains(&env.addr), "another CA passed: {out}");
+    let (ok, out) = health_check(&[("PAPRL_LISTEN", &listen), ("PAPRL_TLS_CA", s(&pki.ca))], &[]).await;
+    assert!(!ok && out.contains(&env.addr), "no client certificate passed: {out}");
+    env.stop().await;
+}
