@@ -8,7 +8,7 @@ use std::collections::BTreeMap;
 use std::sync::{Arc, Mutex};
 
 use async_trait::async_trait;
-use paprl_core::features::{ACTION_DIM, POST_STATE_DIM, STATE_DIM, check_vector};
+use paprl_core::features::{ACTION_DIM, check_post_state, check_pre_state, check_vector};
 use paprl_core::{ClassName, ObjectLink};
 use paprl_proto::v1::{DecideRequest, DecideResponse, DescribeResponse, EndEpisodeRequest, RemovedRequest};
 use tonic::Status;
@@ -198,7 +198,7 @@ impl Agent {
 
     pub fn decide(&mut self, req: &DecideRequest) -> Result<DecideResponse, AgentError> {
         self.check_object(req.object_id)?;
-        check_vector("pre_state", &req.pre_state, STATE_DIM)?;
+        check_pre_state("pre_state", &req.pre_state)?;
         if self.pending.contains_key(&req.episode) {
             return Err(AgentError::FailedPrecondition(format!(
                 "already decided for episode {}; an object acts at most once per episode",
@@ -252,9 +252,9 @@ impl Agent {
 
     fn validate_end(&self, req: &EndEpisodeRequest) -> Result<(), AgentError> {
         self.check_object(req.object_id)?;
-        check_vector("pre_state", &req.pre_state, STATE_DIM)?;
+        check_pre_state("pre_state", &req.pre_state)?;
         check_vector("action", &req.action, ACTION_DIM)?;
-        check_vector("post_state", &req.post_state, POST_STATE_DIM)?;
+        check_post_state("post_state", &req.post_state)?;
         if !(req.reward.is_finite() && (0.0..=1.0).contains(&req.reward)) {
             return Err(AgentError::InvalidArgument(format!("reward = {} is outside [0, 1]", req.reward)));
         }
@@ -353,22 +353,23 @@ impl ObjectLink for LocalLink {
 mod tests {
     use super::*;
     use crate::policy::RandomPolicy;
+    use paprl_core::features::{EXAMPLE_POST_STATE, EXAMPLE_PRE_STATE};
 
     fn agent() -> Agent {
         Agent::new(ClassName::RotatingWall, Box::new(RandomPolicy::new(ClassName::RotatingWall, 1)))
     }
 
     fn decide(a: &mut Agent, episode: u64) -> DecideResponse {
-        a.decide(&DecideRequest { object_id: 1, episode, pre_state: vec![0.0; STATE_DIM] }).unwrap()
+        a.decide(&DecideRequest { object_id: 1, episode, pre_state: EXAMPLE_PRE_STATE.to_vec() }).unwrap()
     }
 
     fn end(episode: u64, action: Vec<f64>) -> EndEpisodeRequest {
         EndEpisodeRequest {
             object_id: 1,
             episode,
-            pre_state: vec![0.0; STATE_DIM],
+            pre_state: EXAMPLE_PRE_STATE.to_vec(),
             action,
-            post_state: vec![0.0; POST_STATE_DIM],
+            post_state: EXAMPLE_POST_STATE.to_vec(),
             reward: 0.5,
             in_basket: false,
         }
@@ -379,7 +380,7 @@ mod tests {
         let mut a = agent();
         let d = decide(&mut a, 3);
         assert!(matches!(
-            a.decide(&DecideRequest { object_id: 1, episode: 3, pre_state: vec![0.0; STATE_DIM] }),
+            a.decide(&DecideRequest { object_id: 1, episode: 3, pre_state: EXAMPLE_PRE_STATE.to_vec() }),
             Err(AgentError::FailedPrecondition(_))
         ));
         a.end_episode(&end(3, d.action.clone())).unwrap();
@@ -410,7 +411,8 @@ mod tests {
         let before = a.describe();
         let bad_dims = DecideRequest { object_id: 1, episode: 1, pre_state: vec![0.0; 3] };
         assert!(a.decide(&bad_dims).unwrap_err().to_string().contains("pre_state has 3 values; expected 9"));
-        let nan = DecideRequest { object_id: 1, episode: 1, pre_state: vec![f64::NAN; STATE_DIM] };
+        let nan =
+            DecideRequest { object_id: 1, episode: 1, pre_state: vec![f64::NAN; paprl_core::features::STATE_DIM] };
         assert!(a.decide(&nan).unwrap_err().to_string().contains("not finite"));
         let mut r = end(0, d.action.clone());
         r.reward = 1.5;

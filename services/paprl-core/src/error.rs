@@ -20,6 +20,8 @@ pub enum CoreError {
     WrongLength { field: String, got: usize, expected: usize },
     #[error("{field}[{index}] = {value} is not finite")]
     NotFinite { field: String, index: usize, value: f64 },
+    #[error("{field}[{index}] ({name}) = {} is outside [{min}, {max}] {unit}; no ball of this world has it", crate::features::compact(*.value))]
+    Implausible { field: String, index: usize, name: &'static str, value: f64, min: f64, max: f64, unit: &'static str },
     #[error("info.metadata_json: {0}")]
     Metadata(String),
 }

@@ -1,6 +1,7 @@
 //! The ObjectAgent service over loopback gRPC: bad input is refused with precise codes and
 //! leaves the agent's counters (and, later, its models) untouched.
 
+use paprl_core::features::{EXAMPLE_POST_STATE, EXAMPLE_PRE_STATE};
 use paprl_proto::v1::*;
 use paprl_tests::*;
 use tonic::Code;
@@ -44,8 +45,10 @@ async fn bad_decide_and_end_episode_are_refused() {
     // Nobody but the environment (which has the object's secret) can make the object act.
     for secret in [None, Some("not-the-secret-of-this-object")] {
         let entries: Vec<(&'static str, &str)> = secret.map(|s| ("x-paprl-object-secret", s)).into_iter().collect();
-        let d =
-            plain.decide(with_metadata(DecideRequest { object_id: 1, episode: 0, pre_state: vec![0.0; 9] }, &entries));
+        let d = plain.decide(with_metadata(
+            DecideRequest { object_id: 1, episode: 0, pre_state: EXAMPLE_PRE_STATE.to_vec() },
+            &entries,
+        ));
         assert_eq!(d.await.unwrap_err().code(), Code::Unauthenticated);
         let e = plain.end_episode(with_metadata(EndEpisodeRequest::default(), &entries)).await.unwrap_err();
         assert_eq!(e.code(), Code::Unauthenticated);
@@ -68,25 +71,40 @@ async fn bad_decide_and_end_episode_are_refused() {
     let s = code(a.decide(DecideRequest { object_id: id, episode: 0, pre_state: vec![0.0; 4] }).await);
     assert_eq!(s.code(), Code::InvalidArgument);
     assert!(s.message().contains("pre_state has 4 values; expected 9"), "{}", s.message());
-    let mut nan = vec![0.0; 9];
+    let mut nan = EXAMPLE_PRE_STATE.to_vec();
     nan[2] = f64::INFINITY;
     let s = code(a.decide(DecideRequest { object_id: id, episode: 0, pre_state: nan }).await);
     assert!(s.code() == Code::InvalidArgument && s.message().contains("pre_state[2] = inf is not finite"), "{s:?}");
-    let s = code(a.decide(DecideRequest { object_id: id + 7, episode: 0, pre_state: vec![0.0; 9] }).await);
+    // Finite, but what no physics produces: a speed of 1e308 m/s, a negative mass.
+    for (i, v, says) in [
+        (2, 1e308, "pre_state[2] (vx) = 1e308 is outside [-1000, 1000] m/s"),
+        (8, -1.0, "(m) = -1 is outside [5, 25] kg"),
+    ] {
+        let mut p = EXAMPLE_PRE_STATE.to_vec();
+        p[i] = v;
+        let s = code(a.decide(DecideRequest { object_id: id, episode: 0, pre_state: p }).await);
+        assert!(s.code() == Code::InvalidArgument && s.message().contains(says), "{s:?}");
+    }
+    let s =
+        code(a.decide(DecideRequest { object_id: id + 7, episode: 0, pre_state: EXAMPLE_PRE_STATE.to_vec() }).await);
     assert_eq!(s.code(), Code::FailedPrecondition);
 
     let end = |episode: u64, reward: f64| EndEpisodeRequest {
         object_id: id,
         episode,
-        pre_state: vec![0.0; 9],
+        pre_state: EXAMPLE_PRE_STATE.to_vec(),
         action: vec![0.5, 0.6, -0.1],
-        post_state: vec![0.0; 6],
+        post_state: EXAMPLE_POST_STATE.to_vec(),
         reward,
         in_basket: false,
     };
     let s = a.end_episode(end(3, 0.5)).await.unwrap_err();
     assert!(s.code() == Code::FailedPrecondition && s.message().contains("episode 3 has no pending decision"), "{s:?}");
-    let d = a.decide(DecideRequest { object_id: id, episode: 3, pre_state: vec![0.0; 9] }).await.unwrap().into_inner();
+    let d = a
+        .decide(DecideRequest { object_id: id, episode: 3, pre_state: EXAMPLE_PRE_STATE.to_vec() })
+        .await
+        .unwrap()
+        .into_inner();
     assert_eq!(d.action, vec![0.5, 0.6, -0.1]);
     let s = a.end_episode(end(3, 1.5)).await.unwrap_err();
     assert!(s.code() == Code::InvalidArgument && s.message().contains("reward = 1.5 is outside [0, 1]"), "{s:?}");

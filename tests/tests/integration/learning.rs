@@ -121,7 +121,7 @@ fn refused_requests_leave_the_models_untouched() {
         episode: 50,
         pre_state: pre(50),
         action: d.action.clone(),
-        post_state: vec![0.0; 6],
+        post_state: paprl_core::features::EXAMPLE_POST_STATE.to_vec(),
         reward: 0.5,
         in_basket: false,
     };
@@ -129,6 +129,9 @@ fn refused_requests_leave_the_models_untouched() {
         EndEpisodeRequest { reward: f64::NAN, ..good.clone() },
         EndEpisodeRequest { reward: -0.1, ..good.clone() },
         EndEpisodeRequest { post_state: vec![0.0; 5], ..good.clone() },
+        // A mass no ball has, and a speed no physics gives.
+        EndEpisodeRequest { pre_state: [&pre(50)[..8], &[-1.0]].concat(), ..good.clone() },
+        EndEpisodeRequest { post_state: vec![1e308, 0.0, 0.0, 0.0, 0.0, 0.0], ..good.clone() },
         EndEpisodeRequest { action: vec![9.0, 9.0, 9.0], ..good.clone() },
         EndEpisodeRequest { episode: 51, ..good.clone() },
     ] {

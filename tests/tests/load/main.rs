@@ -134,7 +134,7 @@ async fn a_hundred_agents_a_thousand_episodes_with_churn_and_idle_watchers() {
                     DecideRequest {
                         object_id: 0,
                         episode,
-                        pre_state: vec![0.5, -0.2, 1.0, -3.0, 0.0, -1.2, 0.7, 0.7, 0.2],
+                        pre_state: paprl_core::features::EXAMPLE_PRE_STATE.to_vec(),
                     },
                     &[("x-paprl-object-secret", PROBE_SECRET)],
                 );
