@@ -1,9 +1,9 @@
 //! Every RPC of the three services, as a client built from the protos alone (or a fuzzer) might
 //! call them, in two tables: bytes no generated client would send (garbage, a field 1 of the
 //! wrong wire type), and well-formed requests with bad values (empty, malformed, out of range,
-//! non-finite, oversized, and a newer client's field this version does not know). Each gets its exact status,
-//! the servers stay SERVING, and nothing they hold changes (the env's objects and episode index,
-//! the agent's counters, the registry's versions).
+//! non-finite, oversized, and a newer client's field this version does not know). Each gets
+//! its exact status, the servers stay SERVING, and nothing they hold changes (the env's objects
+//! and episode index, the agent's counters, the registry's versions).
 
 use bytes::{Buf, BufMut};
 use paprl_proto::v1::*;
@@ -172,6 +172,9 @@ async fn malformed_bytes_on_every_rpc_get_their_status_and_change_nothing() {
     world.stop().await;
 }
 
+/// (server, method, streaming, what, body, code, words the message must contain).
+type Row<'a> = (&'a str, &'static str, bool, &'a str, Vec<u8>, Code, &'a str);
+
 /// A field number no version of the protocol uses (15, varint): a newer client's request.
 const UNKNOWN_FIELD: [u8; 2] = [0x78, 0x01];
 
@@ -228,9 +231,8 @@ async fn bad_values_on_every_rpc_get_their_exact_status_and_change_nothing() {
     };
     let megabyte = "x".repeat(1 << 20);
     let ok = tonic::Code::Ok;
-    // (server, method, streaming, what, body, code, words the message must contain).
     #[rustfmt::skip]
-    let table: Vec<(&str, &'static str, bool, &str, Vec<u8>, Code, &str)> = vec![
+    let table: Vec<Row> = vec![
         (e, "/paprl.v1.Environment/Join", false, "empty", Vec::new(), Code::InvalidArgument, "class_name is required"),
         (e, "/paprl.v1.Environment/Join", false, "unknown class", join(&|r| r.class_name = "wall".into()), Code::InvalidArgument, "unknown class"),
         (e, "/paprl.v1.Environment/Join", false, "1 MB class name", join(&|r| r.class_name = megabyte.clone()), Code::InvalidArgument, "class_name"),
