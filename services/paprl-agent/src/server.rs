@@ -122,10 +122,10 @@ impl AgentArgs {
     }
 }
 
-/// A lazily connected channel to the environment: every call reconnects as needed, so the same
-/// channel serves across an environment's restart.
-fn env_channel(env: &str, tls: &paprl_core::tls::TlsFlags) -> Result<Channel, AgentError> {
-    Ok(tls
+/// A lazily connected channel to the environment (no I/O here: the dialer holds the TLS files,
+/// read once at start, so a new channel after every failure costs nothing).
+fn env_channel(env: &str, dialer: &paprl_core::tls::Dialer) -> Result<Channel, AgentError> {
+    Ok(dialer
         .endpoint(env)
         .map_err(|e| AgentError::Config(format!("--env: {e}")))?
         .connect_timeout(Duration::from_secs(2))
@@ -178,6 +178,7 @@ const JOIN_DEADLINE: Duration = Duration::from_secs(10);
 async fn join_with_backoff(
     args: &AgentArgs,
     env: &mut Channel,
+    dialer: &paprl_core::tls::Dialer,
     advertise: &str,
     secret: &Secret,
     token: &CancellationToken,
@@ -199,7 +200,7 @@ async fn join_with_backoff(
                 ) =>
             {
                 tracing::info!(env = %args.env, error = %format!("{}: {}", s.code(), s.message()), retry_in = ?delay, "environment not reachable yet");
-                *env = env_channel(&args.env, &args.server.tls)?;
+                *env = env_channel(&args.env, dialer)?;
             }
             Err(s) => return fail(format!("the environment refused Join: {}: {}", s.code(), s.message())),
         }
@@ -331,7 +332,8 @@ pub async fn run(
         t.cancel();
     });
 
-    let outcome = serve_membership(&args, &advertise, &handle, &token, registry.as_deref(), &secret_slot).await;
+    let outcome =
+        serve_membership(&args, &dialer, &advertise, &handle, &token, registry.as_deref(), &secret_slot).await;
     token.cancel();
     signal.abort();
     server.await.map_err(|e| AgentError::Process(format!("the agent's server task failed: {e}")))??;
@@ -352,20 +354,21 @@ pub async fn run(
 
 async fn serve_membership(
     args: &AgentArgs,
+    dialer: &paprl_core::tls::Dialer,
     advertise: &str,
     handle: &Arc<AgentHandle>,
     token: &CancellationToken,
     registry: Option<&crate::registry_client::Registry>,
     secret_slot: &SecretSlot,
 ) -> Result<(), AgentError> {
-    let mut env = env_channel(&args.env, &args.server.tls)?;
+    let mut env = env_channel(&args.env, dialer)?;
     let mut removed = handle.removed();
     loop {
         // The secret is in place before Join is sent: the environment may call Decide as soon as
         // it has admitted the object, before its answer reaches this task.
         let secret = args.object_secret.clone().unwrap_or_else(auth::new_secret);
         secret_slot.set(Some(secret.clone()));
-        let joined = join_with_backoff(args, &mut env, advertise, &secret, token).await?;
+        let joined = join_with_backoff(args, &mut env, dialer, advertise, &secret, token).await?;
         let id = joined.object_id;
         handle.lock().set_object_id(id);
         if let Some(r) = registry {
@@ -407,7 +410,7 @@ async fn serve_membership(
                             unreachable_since = Some(std::time::Instant::now());
                         }
                         // The next beat goes out on a fresh connection, not one that may have died.
-                        env = env_channel(&args.env, &args.server.tls)?;
+                        env = env_channel(&args.env, dialer)?;
                     }
                 },
             }
@@ -416,7 +419,7 @@ async fn serve_membership(
         secret_slot.set(None);
         // Nor is its connection: one that broke while the environment stopped can leave a call
         // queued on it forever (tonic's channel does not always notice; hyperium/tonic#1254).
-        env = env_channel(&args.env, &args.server.tls)?;
+        env = env_channel(&args.env, dialer)?;
         match gone {
             Gone::Removed(reason) => {
                 tracing::info!(object_id = id, %reason, "the environment removed this object");
