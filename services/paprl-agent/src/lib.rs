@@ -4,7 +4,7 @@
 //!
 //! The learning method is composed of one concept per file: hyperparameters (`config`), the
 //! replay buffer (`replay`), the candidate search (`candidates`), the trust factor (`trust`),
-//! the MLPs (`model`), and the learner that composes them (`learner`). Policies behind one trait
+//! the MLPs (`model`) and their inference kernels (`kernel`), and the learner that composes them (`learner`). Policies behind one trait
 //! (`policy`), built from a method name in one place (`method`); checkpoint files
 //! (`checkpoint`) and what they carry (`state`); the registry client (`registry_client`);
 //! offline training of class transition models (`pretrain`).
@@ -14,6 +14,7 @@ pub mod candidates;
 pub mod checkpoint;
 pub mod config;
 pub mod error;
+pub mod kernel;
 pub mod learner;
 pub mod method;
 pub mod model;

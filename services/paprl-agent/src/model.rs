@@ -12,9 +12,10 @@
 //!   checkpoint must carry them.
 //!
 //! Inference over thousands of candidates runs through [`FastMlp`], the same weights through
-//! `matrixmultiply`'s sgemm on cache-sized chunks with bias and ReLU in place — idiomatic
-//! candle spends most of its time on element-wise temporaries there. It is tested equal to
-//! candle's forward within 1e-5.
+//! the dense kernels of `kernel.rs` (AVX-512 where the CPU has it, matrixmultiply's sgemm
+//! otherwise) on cache-sized chunks with bias and ReLU fused — idiomatic candle spends most of
+//! its time on element-wise temporaries there. Both kernels are tested equal to candle's
+//! forward within 1e-5.
 
 use candle_core::{Device, Tensor, Var};
 use paprl_core::model_file;
@@ -22,6 +23,7 @@ use rand::Rng;
 use rand_chacha::ChaCha8Rng;
 
 use crate::error::AgentError;
+use crate::kernel::{Dense, Kernel};
 
 pub type Result<T> = std::result::Result<T, candle_core::Error>;
 
@@ -248,14 +250,11 @@ impl Mlp {
         let d = self.arch.dims();
         let mut layers = Vec::with_capacity(3);
         for l in 0..3 {
-            layers.push((
-                tensor_to_vec(self.vars[2 * l].as_tensor())?,
-                tensor_to_vec(self.vars[2 * l + 1].as_tensor())?,
-                d[l],
-                d[l + 1],
-            ));
+            let w = tensor_to_vec(self.vars[2 * l].as_tensor())?;
+            let b = tensor_to_vec(self.vars[2 * l + 1].as_tensor())?;
+            layers.push(Dense::new(w, &b, d[l], d[l + 1]));
         }
-        self.fast = FastMlp { layers };
+        self.fast = FastMlp::new(layers);
         Ok(())
     }
 
@@ -362,84 +361,60 @@ pub struct Scratch {
     b: Vec<f32>,
 }
 
-/// The inference copy of an MLP's weights: `(weight [out, in], bias [out], in, out)` per layer.
+/// The inference copy of an MLP's weights, one [`Dense`] per layer, run by the kernel this CPU
+/// is fastest with.
 #[derive(Default, Clone)]
 pub struct FastMlp {
-    layers: Vec<(Vec<f32>, Vec<f32>, usize, usize)>,
+    layers: Vec<Dense>,
 }
-
-/// `dst[r×n] = src[r×k] · wᵀ + b`, ReLU unless `last`; `w` is `[n, k]` row-major.
-// The GEMM's dimensions travel as plain arguments on purpose: this is the innermost call.
-#[allow(clippy::too_many_arguments)]
-fn dense(src: &[f32], dst: &mut [f32], w: &[f32], b: &[f32], r: usize, k: usize, n: usize, last: bool) {
-    assert!(src.len() >= r * k && dst.len() >= r * n && w.len() == n * k && b.len() == n);
-    // SAFETY: the asserts above bound every element these strides reach.
-    unsafe {
-        matrixmultiply::sgemm(
-            r,
-            k,
-            n,
-            1.0,
-            src.as_ptr(),
-            k as isize,
-            1,
-            w.as_ptr(),
-            1,
-            k as isize,
-            0.0,
-            dst.as_mut_ptr(),
-            n as isize,
-            1,
-        );
-    }
-    for row in dst[..r * n].chunks_exact_mut(n) {
-        for (y, bias) in row.iter_mut().zip(b) {
-            *y += bias;
-            if !last && *y < 0.0 {
-                *y = 0.0;
-            }
-        }
-    }
-}
-
-type Layer = (Vec<f32>, Vec<f32>, usize, usize);
 
 impl FastMlp {
+    fn new(layers: Vec<Dense>) -> FastMlp {
+        FastMlp { layers }
+    }
+
     /// `x` is `[rows, in]` normalised; `out` becomes `[rows, out]` normalised.
     pub fn forward(&self, x: &[f32], out: &mut Vec<f32>, scratch: &mut Scratch) {
-        Self::run(&self.layers[0], &self.layers[1..], x, out, scratch);
+        Self::run(Kernel::detect(), &self.layers[0], &self.layers[1..], x, out, scratch);
+    }
+
+    /// [`forward`](Self::forward) with a chosen kernel (to compare the two).
+    pub fn forward_with(&self, kernel: Kernel, x: &[f32], out: &mut Vec<f32>, scratch: &mut Scratch) {
+        Self::run(kernel, &self.layers[0], &self.layers[1..], x, out, scratch);
     }
 
     /// The first layer with its first `p` inputs fixed to `prefix` (normalised): the bias
     /// absorbs `W[:, ..p] · prefix`, the weights keep the other columns. For scoring many
     /// candidate actions against one state this skips 9 of every 12 input columns.
-    fn first_layer_with_prefix(&self, prefix: &[f32]) -> Layer {
-        let (w, b, k, n) = &self.layers[0];
+    fn first_layer_with_prefix(&self, prefix: &[f32]) -> Dense {
+        let first = &self.layers[0];
+        let (w, k, n) = (first.weights(), first.k, first.n);
         let p = prefix.len();
         let mut w2 = Vec::with_capacity(n * (k - p));
-        let mut b2 = b.clone();
-        for j in 0..*n {
+        let mut b2 = first.bias().to_vec();
+        for j in 0..n {
             let row = &w[j * k..(j + 1) * k];
             b2[j] += row[..p].iter().zip(prefix).map(|(a, x)| a * x).sum::<f32>();
             w2.extend_from_slice(&row[p..]);
         }
-        (w2, b2, k - p, *n)
+        Dense::new(w2, &b2, k - p, n)
     }
 
     /// Like [`forward`](Self::forward) with the first `prefix.len()` inputs of every row equal
     /// to `prefix`; `rest` holds the remaining columns, `[rows, in − p]`.
     pub fn forward_with_prefix(&self, prefix: &[f32], rest: &[f32], out: &mut Vec<f32>, scratch: &mut Scratch) {
         let first = self.first_layer_with_prefix(prefix);
-        Self::run(&first, &self.layers[1..], rest, out, scratch);
+        Self::run(Kernel::detect(), &first, &self.layers[1..], rest, out, scratch);
     }
 
-    fn run(first: &Layer, rest_layers: &[Layer], x: &[f32], out: &mut Vec<f32>, scratch: &mut Scratch) {
-        let input = first.2;
-        let output = rest_layers.last().map_or(first.3, |l| l.3);
+    fn run(kernel: Kernel, first: &Dense, rest_layers: &[Dense], x: &[f32], out: &mut Vec<f32>, scratch: &mut Scratch) {
+        let input = first.k;
+        let output = rest_layers.last().unwrap_or(first).n;
         let rows = x.len() / input.max(1);
         out.clear();
         out.resize(rows * output, 0.0);
-        let widest = std::iter::once(first).chain(rest_layers).map(|l| l.3).max().unwrap_or(0);
+        // Hidden activations keep rows `n_pad` apart, whole registers each.
+        let widest = std::iter::once(first).chain(rest_layers).map(|l| l.n_pad).max().unwrap_or(0);
         let mut cur = std::mem::take(&mut scratch.a);
         let mut next = std::mem::take(&mut scratch.b);
         cur.resize(FAST_CHUNK_ROWS * widest, 0.0);
@@ -448,16 +423,16 @@ impl FastMlp {
         let mut start = 0;
         while start < rows {
             let r = FAST_CHUNK_ROWS.min(rows - start);
-            for (li, (w, b, k, n)) in std::iter::once(first).chain(rest_layers).enumerate() {
+            let mut stride = input;
+            for (li, layer) in std::iter::once(first).chain(rest_layers).enumerate() {
                 let last = li + 1 == depth;
-                match (li == 0, last) {
-                    (true, true) => dense(&x[start * input..], &mut out[start * output..], w, b, r, *k, *n, true),
-                    (true, false) => dense(&x[start * input..], &mut cur, w, b, r, *k, *n, false),
-                    (false, true) => dense(&cur, &mut out[start * output..], w, b, r, *k, *n, true),
-                    (false, false) => {
-                        dense(&cur, &mut next, w, b, r, *k, *n, false);
-                        std::mem::swap(&mut cur, &mut next);
-                    }
+                let src: &[f32] = if li == 0 { &x[start * input..] } else { &cur };
+                if last {
+                    layer.forward(kernel, src, stride, &mut out[start * output..], output, r, false);
+                } else {
+                    layer.forward(kernel, src, stride, &mut next, layer.n_pad, r, true);
+                    std::mem::swap(&mut cur, &mut next);
+                    stride = layer.n_pad;
                 }
             }
             start += r;
@@ -484,11 +459,13 @@ mod tests {
         let x: Vec<f32> = (0..rows * 12).map(|_| rng.random_range(-2.0..2.0)).collect();
         let xt = Tensor::from_vec(x.clone(), (rows, 12), &Device::Cpu).unwrap();
         let want = m.forward(&xt).unwrap().flatten_all().unwrap().to_vec1::<f32>().unwrap();
-        let mut got = Vec::new();
-        m.fast.forward(&x, &mut got, &mut Scratch::default());
-        assert_eq!(got.len(), want.len());
-        let worst = got.iter().zip(&want).map(|(a, b)| (a - b).abs()).fold(0.0f32, f32::max);
-        assert!(worst < 1e-5, "max |fast − candle| = {worst}");
+        for kernel in [Kernel::Portable, Kernel::Avx512].into_iter().filter(|k| k.available()) {
+            let mut got = Vec::new();
+            m.fast.forward_with(kernel, &x, &mut got, &mut Scratch::default());
+            assert_eq!(got.len(), want.len());
+            let worst = got.iter().zip(&want).map(|(a, b)| (a - b).abs()).fold(0.0f32, f32::max);
+            assert!(worst < 1e-5, "{kernel:?}: max |fast − candle| = {worst}");
+        }
     }
 
     #[test]

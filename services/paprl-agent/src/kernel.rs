@@ -1,0 +1,366 @@
+//! The dense layer of the inference fast path, `dst = src · wᵀ + b` with ReLU, in two kernels:
+//! an AVX-512 one written for the shapes a decision has (thousands of rows, a 64-wide layer
+//! whose transposed weights, 16 KiB, stay in L1), and matrixmultiply's sgemm everywhere else.
+//!
+//! Why a kernel of our own: matrixmultiply has no AVX-512 path, and at these shapes (k ≤ 64)
+//! its packing and 8-wide FMAs left half of a core's arithmetic unused (62 GFLOP/s, Decide
+//! 3.1 ms at 10,000 candidates). The AVX-512 kernel keeps 6 rows × 64 outputs in 24 registers,
+//! broadcasts one input at a time, fuses bias and ReLU into the store, and packs nothing.
+//!
+//! Which kernel runs is decided once per process from the CPU ([`Kernel::detect`]); every row
+//! is summed in the same order whichever block it falls in, so a decision does not depend on
+//! how many candidates were scored with it, and in-process and served agents on one machine
+//! agree bit for bit. Two machines with different kernels may differ in the last bits.
+
+use std::sync::OnceLock;
+
+/// The implementation behind [`Dense::forward`].
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub enum Kernel {
+    /// matrixmultiply's sgemm, then bias and ReLU in a second pass: any x86-64 or other CPU.
+    Portable,
+    /// The hand-written AVX-512F kernel (x86-64 with `avx512f` only).
+    Avx512,
+}
+
+impl Kernel {
+    /// The fastest kernel this CPU runs; `PAPRL_KERNEL=portable` forces the portable one (to
+    /// compare results with a machine without AVX-512).
+    pub fn detect() -> Kernel {
+        static CHOSEN: OnceLock<Kernel> = OnceLock::new();
+        *CHOSEN.get_or_init(|| {
+            let forced_portable = std::env::var("PAPRL_KERNEL").is_ok_and(|v| v.eq_ignore_ascii_case("portable"));
+            if !forced_portable && Kernel::Avx512.available() { Kernel::Avx512 } else { Kernel::Portable }
+        })
+    }
+
+    /// Whether this CPU can run `self`.
+    pub fn available(self) -> bool {
+        match self {
+            Kernel::Portable => true,
+            #[cfg(target_arch = "x86_64")]
+            Kernel::Avx512 => std::arch::is_x86_feature_detected!("avx512f"),
+            #[cfg(not(target_arch = "x86_64"))]
+            Kernel::Avx512 => false,
+        }
+    }
+
+    pub fn name(self) -> &'static str {
+        match self {
+            Kernel::Portable => "matrixmultiply sgemm",
+            Kernel::Avx512 => "avx512",
+        }
+    }
+}
+
+/// Outputs per AVX-512 register.
+const LANES: usize = 16;
+
+/// One layer's weights in both kernels' layouts.
+#[derive(Clone, Debug, Default)]
+pub struct Dense {
+    /// `[n, k]` row-major, as candle stores it (the portable kernel reads it transposed).
+    w: Vec<f32>,
+    /// `[k, n_pad]`: column `j` of row `i` is `w[j, i]`, zero past `n`.
+    wt: Vec<f32>,
+    /// `[n_pad]`, zero past `n`.
+    b: Vec<f32>,
+    pub k: usize,
+    pub n: usize,
+    /// `n` rounded up to whole registers: the row stride of this layer's activations.
+    pub n_pad: usize,
+}
+
+impl Dense {
+    /// From candle's layout: `w` `[n, k]` row-major, `b` `[n]`.
+    pub fn new(w: Vec<f32>, b: &[f32], k: usize, n: usize) -> Dense {
+        assert!(w.len() == n * k && b.len() == n, "layer shape: w {} for [{n}, {k}], b {}", w.len(), b.len());
+        let n_pad = n.div_ceil(LANES) * LANES;
+        let mut wt = vec![0.0; k * n_pad];
+        for j in 0..n {
+            for i in 0..k {
+                wt[i * n_pad + j] = w[j * k + i];
+            }
+        }
+        let mut bp = vec![0.0; n_pad];
+        bp[..n].copy_from_slice(b);
+        Dense { w, wt, b: bp, k, n, n_pad }
+    }
+
+    pub fn weights(&self) -> &[f32] {
+        &self.w
+    }
+
+    pub fn bias(&self) -> &[f32] {
+        &self.b[..self.n]
+    }
+
+    /// `dst[r, ..n] = relu?(src[r, ..k] · wᵀ + b)` for `rows` rows; rows of `src` are
+    /// `src_stride` apart and rows of `dst` `dst_stride` apart (`dst` columns `n..dst_stride`
+    /// are left alone).
+    #[allow(clippy::too_many_arguments)]
+    pub fn forward(
+        &self,
+        kernel: Kernel,
+        src: &[f32],
+        src_stride: usize,
+        dst: &mut [f32],
+        dst_stride: usize,
+        rows: usize,
+        relu: bool,
+    ) {
+        if rows == 0 {
+            return;
+        }
+        assert!(src_stride >= self.k && dst_stride >= self.n, "strides {src_stride}/{dst_stride} for [{}, {}]", self.n, self.k);
+        assert!(src.len() >= (rows - 1) * src_stride + self.k, "src holds {} floats for {rows} rows", src.len());
+        assert!(dst.len() >= (rows - 1) * dst_stride + self.n, "dst holds {} floats for {rows} rows", dst.len());
+        match kernel {
+            #[cfg(target_arch = "x86_64")]
+            Kernel::Avx512 if Kernel::Avx512.available() => {
+                // SAFETY: the CPU has avx512f (checked just above); the asserts bound every
+                // element the kernel reads or writes.
+                unsafe { avx512::dense(self, src, src_stride, dst, dst_stride, rows, relu) }
+            }
+            _ => self.forward_portable(src, src_stride, dst, dst_stride, rows, relu),
+        }
+    }
+
+    fn forward_portable(&self, src: &[f32], src_stride: usize, dst: &mut [f32], dst_stride: usize, rows: usize, relu: bool) {
+        let (k, n) = (self.k, self.n);
+        // SAFETY: `forward`'s asserts bound every element these strides reach.
+        unsafe {
+            matrixmultiply::sgemm(
+                rows,
+                k,
+                n,
+                1.0,
+                src.as_ptr(),
+                src_stride as isize,
+                1,
+                self.w.as_ptr(),
+                1,
+                k as isize,
+                0.0,
+                dst.as_mut_ptr(),
+                dst_stride as isize,
+                1,
+            );
+        }
+        for r in 0..rows {
+            let row = &mut dst[r * dst_stride..r * dst_stride + n];
+            for (y, bias) in row.iter_mut().zip(&self.b) {
+                *y += bias;
+                if relu && *y < 0.0 {
+                    *y = 0.0;
+                }
+            }
+        }
+    }
+}
+
+#[cfg(target_arch = "x86_64")]
+mod avx512 {
+    use std::arch::x86_64::*;
+
+    use super::{Dense, LANES};
+
+    /// Rows per block: 6 rows × 4 registers of outputs = 24 accumulators, plus 4 weight
+    /// registers and a broadcast, of the 32 AVX-512 has.
+    const ROWS: usize = 6;
+
+    #[target_feature(enable = "avx512f")]
+    pub(super) unsafe fn dense(
+        layer: &Dense,
+        src: &[f32],
+        src_stride: usize,
+        dst: &mut [f32],
+        dst_stride: usize,
+        rows: usize,
+        relu: bool,
+    ) {
+        let mut col = 0;
+        // Four registers (64 outputs) at a time, then whatever is left of n_pad.
+        while col < layer.n_pad {
+            let left = (layer.n_pad - col) / LANES;
+            // SAFETY (all four arms): the caller checked avx512f and the bounds.
+            unsafe {
+                match left {
+                    1 => block::<1>(layer, src, src_stride, dst, dst_stride, rows, relu, col),
+                    2 => block::<2>(layer, src, src_stride, dst, dst_stride, rows, relu, col),
+                    3 => block::<3>(layer, src, src_stride, dst, dst_stride, rows, relu, col),
+                    _ => block::<4>(layer, src, src_stride, dst, dst_stride, rows, relu, col),
+                }
+            }
+            col += left.min(4) * LANES;
+        }
+    }
+
+    /// Output columns `col .. col + V·16` of every row, `ROWS` rows at a time, then the last
+    /// rows in one shorter block; each row's sums run in the same order either way.
+    #[allow(clippy::too_many_arguments)]
+    #[target_feature(enable = "avx512f")]
+    unsafe fn block<const V: usize>(
+        layer: &Dense,
+        src: &[f32],
+        src_stride: usize,
+        dst: &mut [f32],
+        dst_stride: usize,
+        rows: usize,
+        relu: bool,
+        col: usize,
+    ) {
+        let x = src.as_ptr();
+        let out = dst.as_mut_ptr();
+        let mut r0 = 0;
+        // SAFETY (every call): `Dense::forward` asserted that rows `r0..r0 + R` of `src`
+        // (k floats each) and of `dst` (n floats each) exist.
+        unsafe {
+            while r0 + ROWS <= rows {
+                micro::<V, ROWS>(layer, x.add(r0 * src_stride), src_stride, out.add(r0 * dst_stride), dst_stride, relu, col);
+                r0 += ROWS;
+            }
+            let (xs, os) = (x.add(r0 * src_stride), out.add(r0 * dst_stride));
+            match rows - r0 {
+                1 => micro::<V, 1>(layer, xs, src_stride, os, dst_stride, relu, col),
+                2 => micro::<V, 2>(layer, xs, src_stride, os, dst_stride, relu, col),
+                3 => micro::<V, 3>(layer, xs, src_stride, os, dst_stride, relu, col),
+                4 => micro::<V, 4>(layer, xs, src_stride, os, dst_stride, relu, col),
+                5 => micro::<V, 5>(layer, xs, src_stride, os, dst_stride, relu, col),
+                _ => {}
+            }
+        }
+    }
+
+    /// `R` rows × `V` registers of outputs. Both are constants, so the loops unroll and the
+    /// accumulators live in registers.
+    #[inline(always)]
+    unsafe fn micro<const V: usize, const R: usize>(
+        layer: &Dense,
+        x: *const f32,
+        src_stride: usize,
+        out: *mut f32,
+        dst_stride: usize,
+        relu: bool,
+        col: usize,
+    ) {
+        let (k, n, n_pad) = (layer.k, layer.n, layer.n_pad);
+        // SAFETY: the caller passes `R` rows of `x` (k floats each, `src_stride` apart) and of
+        // `out` (n floats each); `wt` is [k, n_pad] and `b` [n_pad], and `col + V·16 ≤ n_pad`.
+        unsafe {
+            let wt = layer.wt.as_ptr().add(col);
+            let bias = layer.b.as_ptr().add(col);
+            let zero = _mm512_setzero_ps();
+            let mut acc = [[zero; V]; R];
+            for row in acc.iter_mut() {
+                for (v, a) in row.iter_mut().enumerate() {
+                    *a = _mm512_loadu_ps(bias.add(v * LANES));
+                }
+            }
+            for i in 0..k {
+                let mut w = [zero; V];
+                for (v, wv) in w.iter_mut().enumerate() {
+                    *wv = _mm512_loadu_ps(wt.add(i * n_pad + v * LANES));
+                }
+                for (r, row) in acc.iter_mut().enumerate() {
+                    let xi = _mm512_set1_ps(*x.add(r * src_stride + i));
+                    for (a, wv) in row.iter_mut().zip(&w) {
+                        *a = _mm512_fmadd_ps(xi, *wv, *a);
+                    }
+                }
+            }
+            for (r, row) in acc.iter().enumerate() {
+                let o = out.add(r * dst_stride);
+                for (v, a) in row.iter().enumerate() {
+                    let c = col + v * LANES;
+                    let y = if relu { _mm512_max_ps(*a, zero) } else { *a };
+                    if c + LANES <= n {
+                        _mm512_storeu_ps(o.add(c), y);
+                    } else if c < n {
+                        // n − c < 16 here: the low n − c lanes.
+                        let mask: __mmask16 = ((1u32 << (n - c)) - 1) as u16;
+                        _mm512_mask_storeu_ps(o.add(c), mask, y);
+                    }
+                }
+            }
+        }
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    /// The plain definition, in f64.
+    fn reference(w: &[f32], b: &[f32], x: &[f32], rows: usize, k: usize, n: usize, relu: bool) -> Vec<f64> {
+        let mut out = Vec::with_capacity(rows * n);
+        for r in 0..rows {
+            for j in 0..n {
+                let s: f64 = (0..k).map(|i| f64::from(x[r * k + i]) * f64::from(w[j * k + i])).sum::<f64>() + f64::from(b[j]);
+                out.push(if relu { s.max(0.0) } else { s });
+            }
+        }
+        out
+    }
+
+    #[test]
+    fn both_kernels_equal_the_definition_on_every_shape() {
+        let mut state = 0x2545_f491_u32;
+        let mut next = move || {
+            state ^= state << 13;
+            state ^= state >> 17;
+            state ^= state << 5;
+            (state as f32 / u32::MAX as f32) * 2.0 - 1.0
+        };
+        let kernels: Vec<Kernel> = [Kernel::Portable, Kernel::Avx512].into_iter().filter(|k| k.available()).collect();
+        // Widths around the register (16) and block (64) edges, row counts around the 6-row
+        // block; `relu` both ways.
+        for &(k, n) in &[(3, 64), (9, 64), (64, 64), (64, 6), (64, 1), (5, 17), (20, 128), (7, 80), (64, 16)] {
+            for &rows in &[1usize, 5, 6, 7, 13, 100] {
+                let w: Vec<f32> = (0..n * k).map(|_| next()).collect();
+                let b: Vec<f32> = (0..n).map(|_| next()).collect();
+                let x: Vec<f32> = (0..rows * k).map(|_| next()).collect();
+                let layer = Dense::new(w.clone(), &b, k, n);
+                for relu in [false, true] {
+                    let want = reference(&w, &b, &x, rows, k, n, relu);
+                    for &kernel in &kernels {
+                        // A sentinel past n in every row proves the kernel writes only n columns.
+                        let stride = n + 3;
+                        let mut dst = vec![7.5f32; rows * stride];
+                        layer.forward(kernel, &x, k, &mut dst, stride, rows, relu);
+                        for r in 0..rows {
+                            for j in 0..n {
+                                let (g, e) = (f64::from(dst[r * stride + j]), want[r * n + j]);
+                                assert!((g - e).abs() < 1e-5, "{kernel:?} k={k} n={n} rows={rows} [{r},{j}]: {g} vs {e}");
+                            }
+                            assert!(dst[r * stride + n..(r + 1) * stride].iter().all(|&s| s == 7.5), "{kernel:?} wrote past n");
+                        }
+                    }
+                }
+            }
+        }
+        if !Kernel::Avx512.available() {
+            eprintln!("this CPU has no avx512f: only the portable kernel was checked");
+        }
+    }
+
+    #[test]
+    fn a_row_gives_the_same_bits_in_any_block() {
+        let (k, n) = (64, 64);
+        let w: Vec<f32> = (0..n * k).map(|i| ((i * 37 % 101) as f32 - 50.0) / 53.0).collect();
+        let b: Vec<f32> = (0..n).map(|i| (i as f32 - 30.0) / 17.0).collect();
+        let x: Vec<f32> = (0..13 * k).map(|i| ((i * 53 % 97) as f32 - 48.0) / 31.0).collect();
+        let layer = Dense::new(w, &b, k, n);
+        let kernel = Kernel::detect();
+        let mut all = vec![0.0; 13 * n];
+        layer.forward(kernel, &x, k, &mut all, n, 13, true);
+        // Row 8 alone, then as the first row of a short block.
+        for start in [8usize, 7] {
+            let rows = 13 - start;
+            let mut part = vec![0.0; rows * n];
+            layer.forward(kernel, &x[start * k..], k, &mut part, n, rows, true);
+            let row8 = &part[(8 - start) * n..(9 - start) * n];
+            assert_eq!(row8, &all[8 * n..9 * n], "start {start}");
+        }
+    }
+}
