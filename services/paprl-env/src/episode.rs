@@ -349,17 +349,31 @@ impl Episode {
         self.free_steps
     }
 
-    /// An interaction ends when the ball is outside the object's zone and touching nothing.
+    /// An interaction ends when the ball is outside the object's zone and touching nothing —
+    /// and, for an arc that spins, when its free flight does not bring it back within reach
+    /// of the arc. The last condition is ours (see docs/design.md): without it a ball that
+    /// bounces up out of an arc's bowl ends the interaction in mid-air and falls back into the
+    /// spinning bowl, whose pose by then is in no feature, so the post-state says nothing of
+    /// where the ball finally leaves — measured on 2,000 random-action episodes of
+    /// `single-arc`, the ball came back after 99 % of the post-states taken that way. A wall
+    /// stands still once it has acted, so what follows its post-state is fixed by `s'` and
+    /// the action, and its rule stays the plain one.
     fn end_finished_interactions(&mut self, free: bool) {
         if !self.interactions.iter().any(|i| i.active) {
             return;
         }
         let (p, v, _) = self.ball_raw();
         let (x, y, speed) = (f64::from(p.x), f64::from(p.y), f64::from(v.length()));
+        let (vx, vy) = (f64::from(v.x), f64::from(v.y));
+        let g = f64::from(self.physics.gravity.y);
         // After a free step the narrow phase is stale, but the clearance test proved no contact.
         let touching = !free && self.ball_touching_anything();
         for k in 0..self.objects.len() {
-            if self.interactions[k].active && !touching && !self.objects[k].in_zone(x, y, speed) {
+            if self.interactions[k].active
+                && !touching
+                && !self.objects[k].in_zone(x, y, speed)
+                && !(self.spinning[k] && self.objects[k].ball_comes_back((x, y), (vx, vy), g, self.scene_bounds))
+            {
                 let post = self.post_state(k);
                 let it = &mut self.interactions[k];
                 it.active = false;
@@ -464,6 +478,59 @@ mod tests {
             ep.apply(Some(&a));
         }
         (ep.outcome().unwrap(), ep.trace().unwrap().to_vec())
+    }
+
+    /// The interaction-end rule (`end_finished_interactions`): once an arc's interaction has
+    /// ended, the ball does not come back to the arc's rim — with the plain "outside the zone
+    /// and touching nothing" it came back after 99 % of `single-arc` interactions, because the
+    /// first bounce in the bowl already left the zone.
+    #[test]
+    fn after_an_interaction_the_ball_does_not_come_back() {
+        for name in ["single-arc", "two-arc", "mixed"] {
+            let spec = builtin(name).unwrap();
+            let t = all_slots(&spec);
+            let mut pipeline = PhysicsPipeline::new();
+            let (mut ended, mut back) = (vec![0u32; t.objects.len()], vec![0u32; t.objects.len()]);
+            for e in 0..300 {
+                let draw = BallDraw::for_episode(&spec, 100, e);
+                let mut rng = seed::rng(100, 99, e);
+                let mut ep = Episode::new(&t, &draw);
+                ep.record_trace();
+                while let Advance::Decide { index, .. } = ep.advance(&mut pipeline) {
+                    let a = random_action(&t, index, &mut rng);
+                    ep.apply(Some(&a));
+                }
+                let out = ep.outcome().unwrap();
+                let trace = ep.trace().unwrap();
+                for (k, it) in out.interactions.iter().enumerate() {
+                    let o = &t.objects[k];
+                    let (Some(post), Some(_), ClassName::ArcWall) = (it.post_state, &it.action, o.class) else {
+                        continue;
+                    };
+                    let (px, py) = (post[4] + o.centre.0, post[5] + o.centre.1);
+                    let end = trace
+                        .iter()
+                        .position(|s| (f64::from(s[0]) - px).abs() < 1e-5 && (f64::from(s[1]) - py).abs() < 1e-5)
+                        .expect("the post-state is a state of the trace");
+                    ended[k] += 1;
+                    let rim = o.half_size_or_radius;
+                    let returns = trace[end + 1..].iter().any(|s| {
+                        let rho = (f64::from(s[0]) - o.centre.0).hypot(f64::from(s[1]) - o.centre.1);
+                        (rho - rim).abs() < o.reach + 0.05
+                    });
+                    back[k] += u32::from(returns);
+                }
+            }
+            for (k, (&n, &b)) in ended.iter().zip(&back).enumerate() {
+                if t.objects[k].class != ClassName::ArcWall {
+                    continue;
+                }
+                let share = f64::from(b) / f64::from(n.max(1));
+                eprintln!("{name} arc {k}: the ball came back after {b} of {n} interactions ({:.1} %)", 100.0 * share);
+                assert!(n >= 50, "{name} arc {k}: only {n} interactions with an action");
+                assert!(share <= 0.05, "{name} arc {k}: the ball came back after {b} of {n} interactions");
+            }
+        }
     }
 
     #[test]

@@ -6,7 +6,7 @@
 use paprl_core::ClassName;
 use rapier2d::prelude::*;
 
-use crate::physics::{DT_S, Physics};
+use crate::physics::{DT_S, Physics, STEP_CAP};
 use crate::scene::SceneSpec;
 use crate::trigger;
 
@@ -38,6 +38,39 @@ impl PlacedObject {
 
     pub(crate) fn in_zone(&self, x: f64, y: f64, speed: f64) -> bool {
         self.zone_distance(x, y) <= self.reach + trigger::margin(speed, DT_S)
+    }
+
+    /// Distance from the ball's centre to every place the object can be once it has acted: a
+    /// wall's zone already covers every pose; a spinning arc sweeps its whole circle.
+    fn swept_distance(&self, x: f64, y: f64) -> f64 {
+        match self.class {
+            ClassName::RotatingWall => self.zone_distance(x, y),
+            ClassName::ArcWall => {
+                let rho = ((x - self.centre.0).powi(2) + (y - self.centre.1).powi(2)).sqrt();
+                (rho - self.half_size_or_radius).abs()
+            }
+        }
+    }
+
+    /// Whether a ball in free flight at `(x, y)` with velocity `(vx, vy)` under gravity `g`
+    /// (m/s², negative down) comes back within reach of any place the object can be before it
+    /// falls below it or leaves the `width × height` world. This is what keeps a ball that
+    /// bounces up out of a spinning arc's bowl and falls back into it in one interaction (see
+    /// `Episode`).
+    pub(crate) fn ball_comes_back(&self, (x, y): (f64, f64), (vx, vy): (f64, f64), g: f64, (width, height): (f64, f64)) -> bool {
+        let bottom = self.centre.1 - self.half_size_or_radius - self.reach;
+        for i in 1..=STEP_CAP {
+            let t = f64::from(i) * DT_S;
+            let (px, py) = (x + vx * t, y + vy * t + 0.5 * g * t * t);
+            let vyt = vy + g * t;
+            if px < 0.0 || px > width || py < 0.0 || py > height || (py < bottom && vyt <= 0.0) {
+                return false;
+            }
+            if self.swept_distance(px, py) <= self.reach + trigger::margin(vx.hypot(vyt), DT_S) {
+                return true;
+            }
+        }
+        false
     }
 }
 
