@@ -112,7 +112,12 @@ impl Dense {
         if rows == 0 {
             return;
         }
-        assert!(src_stride >= self.k && dst_stride >= self.n, "strides {src_stride}/{dst_stride} for [{}, {}]", self.n, self.k);
+        assert!(
+            src_stride >= self.k && dst_stride >= self.n,
+            "strides {src_stride}/{dst_stride} for [{}, {}]",
+            self.n,
+            self.k
+        );
         assert!(src.len() >= (rows - 1) * src_stride + self.k, "src holds {} floats for {rows} rows", src.len());
         assert!(dst.len() >= (rows - 1) * dst_stride + self.n, "dst holds {} floats for {rows} rows", dst.len());
         match kernel {
@@ -126,7 +131,15 @@ impl Dense {
         }
     }
 
-    fn forward_portable(&self, src: &[f32], src_stride: usize, dst: &mut [f32], dst_stride: usize, rows: usize, relu: bool) {
+    fn forward_portable(
+        &self,
+        src: &[f32],
+        src_stride: usize,
+        dst: &mut [f32],
+        dst_stride: usize,
+        rows: usize,
+        relu: bool,
+    ) {
         let (k, n) = (self.k, self.n);
         // SAFETY: `forward`'s asserts bound every element these strides reach.
         unsafe {
@@ -217,7 +230,15 @@ mod avx512 {
         // (k floats each) and of `dst` (n floats each) exist.
         unsafe {
             while r0 + ROWS <= rows {
-                micro::<V, ROWS>(layer, x.add(r0 * src_stride), src_stride, out.add(r0 * dst_stride), dst_stride, relu, col);
+                micro::<V, ROWS>(
+                    layer,
+                    x.add(r0 * src_stride),
+                    src_stride,
+                    out.add(r0 * dst_stride),
+                    dst_stride,
+                    relu,
+                    col,
+                );
                 r0 += ROWS;
             }
             let (xs, os) = (x.add(r0 * src_stride), out.add(r0 * dst_stride));
@@ -296,7 +317,8 @@ mod tests {
         let mut out = Vec::with_capacity(rows * n);
         for r in 0..rows {
             for j in 0..n {
-                let s: f64 = (0..k).map(|i| f64::from(x[r * k + i]) * f64::from(w[j * k + i])).sum::<f64>() + f64::from(b[j]);
+                let s: f64 =
+                    (0..k).map(|i| f64::from(x[r * k + i]) * f64::from(w[j * k + i])).sum::<f64>() + f64::from(b[j]);
                 out.push(if relu { s.max(0.0) } else { s });
             }
         }
@@ -331,9 +353,15 @@ mod tests {
                         for r in 0..rows {
                             for j in 0..n {
                                 let (g, e) = (f64::from(dst[r * stride + j]), want[r * n + j]);
-                                assert!((g - e).abs() < 1e-5, "{kernel:?} k={k} n={n} rows={rows} [{r},{j}]: {g} vs {e}");
+                                assert!(
+                                    (g - e).abs() < 1e-5,
+                                    "{kernel:?} k={k} n={n} rows={rows} [{r},{j}]: {g} vs {e}"
+                                );
                             }
-                            assert!(dst[r * stride + n..(r + 1) * stride].iter().all(|&s| s == 7.5), "{kernel:?} wrote past n");
+                            assert!(
+                                dst[r * stride + n..(r + 1) * stride].iter().all(|&s| s == 7.5),
+                                "{kernel:?} wrote past n"
+                            );
                         }
                     }
                 }

@@ -354,8 +354,8 @@ impl Episode {
     /// of the arc. The last condition is ours (see docs/design.md): without it a ball that
     /// bounces up out of an arc's bowl ends the interaction in mid-air and falls back into the
     /// spinning bowl, whose pose by then is in no feature, so the post-state says nothing of
-    /// where the ball finally leaves — measured on 2,000 random-action episodes of
-    /// `single-arc`, the ball came back after 99 % of the post-states taken that way. A wall
+    /// where the ball finally leaves — on 300 random-action episodes of `single-arc`, the
+    /// ball came back after 99 % of the post-states taken that way (the test below). A wall
     /// stands still once it has acted, so what follows its post-state is fixed by `s'` and
     /// the action, and its rule stays the plain one.
     fn end_finished_interactions(&mut self, free: bool) {
@@ -369,11 +369,11 @@ impl Episode {
         // After a free step the narrow phase is stale, but the clearance test proved no contact.
         let touching = !free && self.ball_touching_anything();
         for k in 0..self.objects.len() {
-            if self.interactions[k].active
-                && !touching
-                && !self.objects[k].in_zone(x, y, speed)
-                && !(self.spinning[k] && self.objects[k].ball_comes_back((x, y), (vx, vy), g, self.scene_bounds))
-            {
+            let outside = self.interactions[k].active && !touching && !self.objects[k].in_zone(x, y, speed);
+            // Tested only when the rest holds: it follows the ball's free flight until it falls below the arc.
+            let on_its_way_back =
+                || self.spinning[k] && self.objects[k].ball_comes_back((x, y), (vx, vy), g, self.scene_bounds);
+            if outside && !on_its_way_back() {
                 let post = self.post_state(k);
                 let it = &mut self.interactions[k];
                 it.active = false;

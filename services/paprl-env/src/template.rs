@@ -57,7 +57,13 @@ impl PlacedObject {
     /// falls below it or leaves the `width × height` world. This is what keeps a ball that
     /// bounces up out of a spinning arc's bowl and falls back into it in one interaction (see
     /// `Episode`).
-    pub(crate) fn ball_comes_back(&self, (x, y): (f64, f64), (vx, vy): (f64, f64), g: f64, (width, height): (f64, f64)) -> bool {
+    pub(crate) fn ball_comes_back(
+        &self,
+        (x, y): (f64, f64),
+        (vx, vy): (f64, f64),
+        g: f64,
+        (width, height): (f64, f64),
+    ) -> bool {
         let bottom = self.centre.1 - self.half_size_or_radius - self.reach;
         for i in 1..=STEP_CAP {
             let t = f64::from(i) * DT_S;
