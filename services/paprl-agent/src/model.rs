@@ -27,9 +27,10 @@ use crate::kernel::{Dense, Kernel};
 
 pub type Result<T> = std::result::Result<T, candle_core::Error>;
 
-/// Rows per sgemm call in the fast path: 1024 × 64 f32 activations (256 KiB) stay in L2, and
-/// the weights are packed 10 times per 10,000 candidates instead of 20 (measured fastest of
-/// 256, 512, 1024, 2048 and 10,000 with `paprl bench agent`).
+/// Rows per layer call in the fast path: 1024 × 64 f32 activations (256 KiB) stay in L2, and
+/// the portable kernel packs the weights 10 times per 10,000 candidates instead of 20
+/// (measured fastest of 256, 512, 1024, 2048 and 10,000 with `paprl bench agent`, with the
+/// portable kernel; the AVX-512 one packs nothing and was not re-measured).
 pub const FAST_CHUNK_ROWS: usize = 1024;
 
 /// Per-feature affine normaliser `(x − mean) / std`.
