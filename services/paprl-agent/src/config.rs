@@ -9,6 +9,33 @@ use serde::{Deserialize, Serialize};
 use crate::error::AgentError;
 use crate::trust::TrustRule;
 
+/// What PaP's reward model `Q(·, a)` is trained on.
+///
+/// The paper trains it on the observed post-state. Where the transition model predicts the exit
+/// poorly (a spinning arc's, which is nearly chaotic in how the ball arrives), a reward model
+/// that is sharp in the true `s'` is then fed a blurred prediction at decision time; trained
+/// on the prediction instead, it learns the expected reward given what the decision will feed
+/// it. The default departs from the paper for that reason (measured on the tuning seeds of
+/// every preset: docs/results.md). DQN ignores this (it has no transition model).
+#[derive(Clone, Copy, Debug, PartialEq, Eq, Default, Serialize, Deserialize, clap::ValueEnum)]
+#[serde(rename_all = "lowercase")]
+pub enum RewardInput {
+    /// The post-state the object observed (the paper's).
+    Observed,
+    /// The transition model's prediction `p(s, a)` of the post-state.
+    #[default]
+    Predicted,
+}
+
+impl RewardInput {
+    pub fn as_str(self) -> &'static str {
+        match self {
+            RewardInput::Observed => "observed",
+            RewardInput::Predicted => "predicted",
+        }
+    }
+}
+
 /// Hyperparameters of the learning methods; every one is an agent flag.
 #[derive(Args, Debug, Clone, PartialEq, Serialize, Deserialize)]
 #[serde(default, deny_unknown_fields)]
@@ -53,6 +80,11 @@ pub struct LearnConfig {
     /// model, or back to the own one, whose trust factor over the window is higher).
     #[arg(long, env = "PAPRL_TRUST_RULE", value_enum, default_value_t = TrustRule::Guarded)]
     pub trust_rule: TrustRule,
+    /// What PaP's reward model is trained on: `predicted` (the transition model's prediction
+    /// `p(s, a)` of the post-state, the input the decision feeds it) or `observed` (the
+    /// paper's: the post-state the object saw).
+    #[arg(long, env = "PAPRL_REWARD_INPUT", value_enum, default_value_t = RewardInput::Predicted)]
+    pub reward_input: RewardInput,
     /// The class reward model c.Q to inherit: another agent's checkpoint
     /// (`STATE_DIR/agent.safetensors`), whose own o.Q becomes this object's c.Q. Without it c.Q
     /// is a freshly initialised, frozen network (until the registry supplies one).
@@ -76,6 +108,7 @@ impl Default for LearnConfig {
             trust_window: 20,
             trust_threshold: 0.1,
             trust_rule: TrustRule::Guarded,
+            reward_input: RewardInput::Predicted,
             class_model: None,
         }
     }
@@ -136,6 +169,7 @@ impl LearnConfig {
             ("--trust-window", self.trust_window.to_string()),
             ("--trust-threshold", self.trust_threshold.to_string()),
             ("--trust-rule", rule.to_string()),
+            ("--reward-input", self.reward_input.as_str().to_string()),
         ]
         .into_iter()
         .flat_map(|(k, v)| [k.to_string(), v])
@@ -177,6 +211,7 @@ mod tests {
             candidates: 777,
             epsilon_end: 0.1 + 0.2,
             trust_rule: TrustRule::Paper,
+            reward_input: RewardInput::Observed,
             ..LearnConfig::default()
         };
         let mut argv = vec!["t".to_string()];

@@ -16,7 +16,7 @@ use paprl_core::{ActionBox, ClassName, ModelKind, seed};
 use rand::Rng;
 
 use crate::candidates;
-use crate::config::LearnConfig;
+use crate::config::{LearnConfig, RewardInput};
 use crate::error::AgentError;
 use crate::model::{Arch, Mlp, NamedTensor, Normalizer, Scratch};
 use crate::policy::{Decision, Policy, PolicyState, Publication, Transition};
@@ -66,6 +66,15 @@ fn q_arch(dqn: bool, hidden: usize) -> Arch {
 
 fn transition_arch(hidden: usize) -> Arch {
     Arch { input: ModelKind::Transition.input_dim(), hidden, output: ModelKind::Transition.output_dim() }
+}
+
+/// `out` = the rows `[post ⊕ action]`, the reward model's inputs, from flat columns.
+fn post_action_rows(post: &[f32], actions: &[f32], out: &mut Vec<f32>) {
+    out.clear();
+    for (s, a) in post.chunks_exact(POST_STATE_DIM).zip(actions.chunks_exact(ACTION_DIM)) {
+        out.extend_from_slice(s);
+        out.extend_from_slice(a);
+    }
 }
 
 impl Learner {
@@ -118,11 +127,7 @@ impl Learner {
             return;
         }
         self.transition.predict_with_prefix(pre, &mut b.rows, &mut b.post, &mut b.scratch);
-        b.rows.clear();
-        for (s, a) in b.post.chunks_exact(POST_STATE_DIM).zip(actions.chunks_exact(ACTION_DIM)) {
-            b.rows.extend_from_slice(s);
-            b.rows.extend_from_slice(a);
-        }
+        post_action_rows(&b.post, actions, &mut b.rows);
         q_model.predict(&mut b.rows, &mut b.q, &mut b.scratch);
     }
 
@@ -132,6 +137,25 @@ impl Learner {
         let a: Vec<f32> = t.action.iter().map(|&x| x as f32).collect();
         self.score(&pre, &a, own);
         (t.reward - f64::from(self.buffers.q[0])).abs()
+    }
+
+    /// The reward model's training inputs for the replay rows `idx`: `[s ⊕ a]` (dqn),
+    /// `[s' ⊕ a]` (pap, observed) or `[p(s, a) ⊕ a]` (pap, predicted: the rows the decision
+    /// would feed `Q` for these actions, from the transition model as it is now).
+    fn q_inputs(&mut self, idx: &[usize]) -> Vec<f32> {
+        let r = &self.replay;
+        match (self.dqn, self.cfg.reward_input) {
+            (true, _) => r.pre_action(idx),
+            (false, RewardInput::Observed) => r.post_action(idx),
+            (false, RewardInput::Predicted) => {
+                let b = &mut self.buffers;
+                let mut pa = r.pre_action(idx);
+                self.transition.predict(&mut pa, &mut b.post, &mut b.scratch);
+                let mut rows = Vec::new();
+                post_action_rows(&b.post, &r.actions(idx), &mut rows);
+                rows
+            }
+        }
     }
 
     /// Refits the normalisers on everything observed so far, then `updates_per_episode`
@@ -154,8 +178,8 @@ impl Learner {
             let mut rng = seed::rng(self.seed, seed::stream::MINIBATCH, self.updates);
             self.updates += 1;
             let idx: Vec<usize> = (0..self.cfg.batch.min(n)).map(|_| rng.random_range(0..n)).collect();
+            let x = self.q_inputs(&idx);
             let r = &self.replay;
-            let x = if self.dqn { r.pre_action(&idx) } else { r.post_action(&idx) };
             self.last_loss.1 = Some(self.own_q.train_raw(&x, &r.rewards(&idx))?);
             if !self.dqn {
                 let (x, y) = (r.pre_action(&idx), r.posts(&idx));
@@ -457,6 +481,41 @@ mod tests {
         assert_eq!(l.switches(), 0, "switched before the trust window was full");
         drive(&mut l, 1);
         assert_eq!((l.switches(), l.model_in_use().as_str()), (1, "class"));
+    }
+
+    #[test]
+    fn the_reward_model_trains_on_the_post_state_its_reward_input_names() {
+        let idx = [0, 3, 7];
+        let mut rows = |input| {
+            let mut l =
+                Learner::new(ClassName::RotatingWall, false, 5, LearnConfig { reward_input: input, ..cfg() }).unwrap();
+            drive(&mut l, 12);
+            let mut pa = l.replay.pre_action(&idx);
+            let mut predicted = Vec::new();
+            l.transition.predict(&mut pa, &mut predicted, &mut Scratch::default());
+            (l.q_inputs(&idx), l.replay.post_action(&idx), predicted, l.replay.actions(&idx))
+        };
+        let (observed_rows, observed, _, _) = rows(RewardInput::Observed);
+        assert_eq!(observed_rows, observed);
+        let (predicted_rows, observed, predicted, actions) = rows(RewardInput::Predicted);
+        let width = POST_STATE_DIM + ACTION_DIM;
+        assert_eq!(predicted_rows.len(), idx.len() * width);
+        for (i, row) in predicted_rows.chunks_exact(width).enumerate() {
+            assert_eq!(&row[..POST_STATE_DIM], &predicted[i * POST_STATE_DIM..(i + 1) * POST_STATE_DIM]);
+            assert_eq!(&row[POST_STATE_DIM..], &actions[i * ACTION_DIM..(i + 1) * ACTION_DIM]);
+        }
+        // The trained transition model is not exact on these rows, so the two inputs differ.
+        assert_ne!(predicted_rows, observed);
+        // And a dqn learner's rows are the pre-state's, whatever the setting says.
+        let mut d = Learner::new(
+            ClassName::RotatingWall,
+            true,
+            5,
+            LearnConfig { reward_input: RewardInput::Predicted, ..cfg() },
+        )
+        .unwrap();
+        drive(&mut d, 12);
+        assert_eq!(d.q_inputs(&idx), d.replay.pre_action(&idx));
     }
 
     #[test]

@@ -81,6 +81,10 @@ impl Replay {
         idx.iter().flat_map(|&i| self.post[i * POST_STATE_DIM..(i + 1) * POST_STATE_DIM].iter().copied()).collect()
     }
 
+    pub fn actions(&self, idx: &[usize]) -> Vec<f32> {
+        idx.iter().flat_map(|&i| self.action[i * ACTION_DIM..(i + 1) * ACTION_DIM].iter().copied()).collect()
+    }
+
     pub fn rewards(&self, idx: &[usize]) -> Vec<f32> {
         idx.iter().map(|&i| self.reward[i]).collect()
     }

@@ -46,6 +46,10 @@ pub struct ExperimentArgs {
     /// TF ≤ h, `guarded` only to a real class model whose trust factor is higher.
     #[arg(long, value_enum)]
     pub trust_rule: Option<paprl_agent::trust::TrustRule>,
+    /// What every PaP agent's reward model is trained on (default: the preset's, predicted):
+    /// the transition model's `predicted` post-states or the `observed` ones (the paper's).
+    #[arg(long, value_enum)]
+    pub reward_input: Option<paprl_agent::config::RewardInput>,
     /// Output folder (default: runs/<preset>/; with several presets, DIR/<preset>/).
     #[arg(long)]
     pub out: Option<PathBuf>,
@@ -85,6 +89,9 @@ fn presets(a: &ExperimentArgs) -> anyhow::Result<Vec<Preset>> {
         }
         if let Some(r) = a.trust_rule {
             p.learn.trust_rule = r;
+        }
+        if let Some(r) = a.reward_input {
+            p.learn.reward_input = r;
         }
         if let Some(m) = &a.methods {
             p.methods = m.clone();
