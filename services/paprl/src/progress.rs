@@ -1,17 +1,137 @@
-//! Progress for long work: an indicatif bar on a terminal, nothing when stderr is not one (logs
-//! and CI stay clean; the summary tables say what happened).
+//! Progress for long work: an indicatif bar on a terminal; when stderr is not one (a log file,
+//! a pipe, CI), a plain line every [`PLAIN_EVERY`] and one at the end, so a long run that is
+//! piped still says how far it is and how long it has left.
 
 use std::io::IsTerminal;
+use std::sync::{Arc, Mutex};
+use std::time::{Duration, Instant};
 
-/// A bar of `len` `unit`s with rate and ETA, hidden when stderr is not a terminal.
-pub fn bar(len: u64, unit: &str) -> indicatif::ProgressBar {
+/// How often a plain progress line is written when stderr is not a terminal.
+pub const PLAIN_EVERY: Duration = Duration::from_secs(15);
+
+/// A bar of `len` `unit`s with rate and ETA, or plain lines when stderr is not a terminal.
+pub fn bar(len: u64, unit: &str) -> Progress {
     if !std::io::stderr().is_terminal() {
-        return indicatif::ProgressBar::hidden();
+        return Progress::Plain(Arc::new(Mutex::new(Plain::new(len, unit))));
     }
     let bar = indicatif::ProgressBar::new(len);
     let template = format!("{{bar:40}} {{pos}}/{{len}} {unit}  {{per_sec}}  eta {{eta}}  {{msg}}");
     bar.set_style(
         indicatif::ProgressStyle::with_template(&template).unwrap_or_else(|_| indicatif::ProgressStyle::default_bar()),
     );
-    bar
+    Progress::Bar(bar)
+}
+
+/// One progress display, cheap to clone into the worker that advances it.
+#[derive(Clone)]
+pub enum Progress {
+    Bar(indicatif::ProgressBar),
+    Plain(Arc<Mutex<Plain>>),
+}
+
+/// The state of plain-line progress.
+pub struct Plain {
+    len: u64,
+    pos: u64,
+    unit: String,
+    message: String,
+    started: Instant,
+    last_line: Instant,
+}
+
+impl Plain {
+    fn new(len: u64, unit: &str) -> Plain {
+        let now = Instant::now();
+        Plain { len, pos: 0, unit: unit.into(), message: String::new(), started: now, last_line: now }
+    }
+
+    /// `[message] pos/len unit (p %), rate unit/s, eta`.
+    pub fn line(&self) -> String {
+        let secs = self.started.elapsed().as_secs_f64();
+        let rate = if secs > 0.0 { self.pos as f64 / secs } else { 0.0 };
+        let share = if self.len > 0 { 100.0 * self.pos as f64 / self.len as f64 } else { 100.0 };
+        let eta = if rate > 0.0 && self.pos < self.len {
+            format!(", eta {}", human((self.len - self.pos) as f64 / rate))
+        } else {
+            String::new()
+        };
+        let label = if self.message.is_empty() { String::new() } else { format!("{}: ", self.message) };
+        format!(
+            "{label}{}/{} {} ({share:.0} %), {rate:.0} {}/s, {} elapsed{eta}",
+            self.pos,
+            self.len,
+            self.unit,
+            self.unit,
+            human(secs)
+        )
+    }
+}
+
+fn human(secs: f64) -> String {
+    let s = secs.round() as u64;
+    if s < 120 { format!("{s} s") } else { format!("{} min {} s", s / 60, s % 60) }
+}
+
+impl Progress {
+    fn plain(p: &Mutex<Plain>) -> std::sync::MutexGuard<'_, Plain> {
+        // A panicked worker leaves the counters usable: progress is only a display.
+        p.lock().unwrap_or_else(|e| e.into_inner())
+    }
+
+    pub fn inc(&self, n: u64) {
+        match self {
+            Progress::Bar(b) => b.inc(n),
+            Progress::Plain(p) => {
+                let mut p = Self::plain(p);
+                p.pos = (p.pos + n).min(p.len);
+                if p.last_line.elapsed() >= PLAIN_EVERY || (p.pos == p.len && n > 0) {
+                    p.last_line = Instant::now();
+                    eprintln!("{}", p.line());
+                }
+            }
+        }
+    }
+
+    pub fn set_message(&self, message: String) {
+        match self {
+            Progress::Bar(b) => b.set_message(message),
+            Progress::Plain(p) => Self::plain(p).message = message,
+        }
+    }
+
+    /// Ends the display (the plain form has already written its last line at 100 %).
+    pub fn finish_and_clear(&self) {
+        if let Progress::Bar(b) = self {
+            b.finish_and_clear();
+        }
+    }
+
+    pub fn abandon_with_message(&self, message: &'static str) {
+        match self {
+            Progress::Bar(b) => b.abandon_with_message(message),
+            Progress::Plain(p) => {
+                let p = Self::plain(p);
+                eprintln!("{} — {message}", p.line());
+            }
+        }
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn a_plain_line_says_how_far_how_fast_and_how_long_is_left() {
+        let mut p = Plain::new(200, "episodes");
+        p.message = "fig3-single-arc".into();
+        p.pos = 50;
+        p.started = Instant::now() - Duration::from_secs(10);
+        let line = p.line();
+        assert!(line.starts_with("fig3-single-arc: 50/200 episodes (25 %), 5 episodes/s, 10 s elapsed"), "{line}");
+        assert!(line.ends_with(", eta 30 s"), "{line}");
+        p.pos = 200;
+        assert!(!p.line().contains("eta"), "{}", p.line());
+        assert_eq!(human(185.0), "3 min 5 s");
+    }
 }
