@@ -486,7 +486,7 @@ mod tests {
     #[test]
     fn the_reward_model_trains_on_the_post_state_its_reward_input_names() {
         let idx = [0, 3, 7];
-        let mut rows = |input| {
+        let rows = |input| {
             let mut l =
                 Learner::new(ClassName::RotatingWall, false, 5, LearnConfig { reward_input: input, ..cfg() }).unwrap();
             drive(&mut l, 12);

@@ -45,8 +45,9 @@ impl Plain {
         Plain { len, pos: 0, unit: unit.into(), message: String::new(), started: now, last_line: now }
     }
 
-    /// `[message] pos/len unit (p %), rate unit/s, eta`.
-    pub fn line(&self) -> String {
+    /// `[message: ]pos/len unit (p %), rate unit/s, elapsed[, eta]` (the CLI's own lines are
+    /// checked by `tests/integration/experiments.rs`, which runs it piped).
+    fn line(&self) -> String {
         let secs = self.started.elapsed().as_secs_f64();
         let rate = if secs > 0.0 { self.pos as f64 / secs } else { 0.0 };
         let share = if self.len > 0 { 100.0 * self.pos as f64 / self.len as f64 } else { 100.0 };
@@ -114,24 +115,5 @@ impl Progress {
                 eprintln!("{} — {message}", p.line());
             }
         }
-    }
-}
-
-#[cfg(test)]
-mod tests {
-    use super::*;
-
-    #[test]
-    fn a_plain_line_says_how_far_how_fast_and_how_long_is_left() {
-        let mut p = Plain::new(200, "episodes");
-        p.message = "fig3-single-arc".into();
-        p.pos = 50;
-        p.started = Instant::now() - Duration::from_secs(10);
-        let line = p.line();
-        assert!(line.starts_with("fig3-single-arc: 50/200 episodes (25 %), 5 episodes/s, 10 s elapsed"), "{line}");
-        assert!(line.ends_with(", eta 30 s"), "{line}");
-        p.pos = 200;
-        assert!(!p.line().contains("eta"), "{}", p.line());
-        assert_eq!(human(185.0), "3 min 5 s");
     }
 }

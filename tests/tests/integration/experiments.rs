@@ -117,3 +117,28 @@ async fn every_preset_runs_end_to_end_on_a_tiny_budget() {
         assert_eq!(again.methods[0].final_mean_per_seed, report.methods[0].final_mean_per_seed);
     }
 }
+
+/// `paprl experiment` with its output piped (a log, CI): no terminal, so no bar — plain progress
+/// lines on stderr instead, the table on stdout, and the files written.
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn a_piped_experiment_prints_plain_progress_lines_and_its_table() {
+    let dir = tempfile::tempdir().unwrap();
+    let mut cmd = tokio::process::Command::new(EXE);
+    cmd.args(["experiment", "fig3-single-rotating", "--episodes", "30", "--seeds", "2", "--methods", "dqn"])
+        .args(["--oracle-budget", "0", "--candidates", "50", "--jobs", "2", "--out"])
+        .arg(dir.path())
+        .kill_on_drop(true);
+    let out = tokio::time::timeout(std::time::Duration::from_secs(300), cmd.output())
+        .await
+        .expect("paprl experiment did not finish in 300 s")
+        .unwrap();
+    let (stdout, stderr) = (String::from_utf8_lossy(&out.stdout), String::from_utf8_lossy(&out.stderr));
+    assert!(out.status.success(), "{stdout}{stderr}");
+    let last =
+        stderr.lines().rfind(|l| l.contains("episodes (")).unwrap_or_else(|| panic!("no progress line: {stderr}"));
+    assert!(last.starts_with("fig3-single-rotating: 60/60 episodes (100 %), "), "{last}");
+    assert!(last.contains(" episodes/s, ") && last.ends_with(" elapsed"), "{last}");
+    assert!(!stderr.contains('\u{1b}'), "terminal escapes in piped output: {stderr:?}");
+    assert!(stdout.contains("fig3-single-rotating — 30 episodes × 2 seeds") && stdout.contains("\ndqn "), "{stdout}");
+    assert!(dir.path().join("summary.json").exists() && dir.path().join("fig3-single-rotating.png").exists());
+}
