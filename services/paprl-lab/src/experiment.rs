@@ -676,15 +676,23 @@ fn previous_timing(path: &Path) -> Option<(f64, u64)> {
     (secs > 0.0 && eps > 0).then_some((secs, eps))
 }
 
-/// The commit the code runs from, when run from a git checkout.
+/// The commit the code runs from, when run from a git checkout, with `-modified` when tracked
+/// files differ from it. Read once per process, at the first call (the start of the first
+/// preset), so that commits made while a long run goes on are not what its summaries name.
 pub fn commit() -> String {
-    std::process::Command::new("git")
-        .args(["rev-parse", "--short=12", "HEAD"])
-        .output()
-        .ok()
-        .filter(|o| o.status.success())
-        .map(|o| String::from_utf8_lossy(&o.stdout).trim().to_string())
-        .unwrap_or_else(|| "unknown (not a git checkout)".into())
+    static COMMIT: std::sync::OnceLock<String> = std::sync::OnceLock::new();
+    COMMIT
+        .get_or_init(|| {
+            let git = |args: &[&str]| std::process::Command::new("git").args(args).output().ok();
+            let Some(head) = git(&["rev-parse", "--short=12", "HEAD"]).filter(|o| o.status.success()) else {
+                return "unknown (not a git checkout)".into();
+            };
+            let head = String::from_utf8_lossy(&head.stdout).trim().to_string();
+            // `git diff --quiet` exits 1 when the tracked files differ from HEAD.
+            let modified = git(&["diff", "--quiet", "HEAD", "--"]).is_some_and(|o| o.status.code() == Some(1));
+            if modified { format!("{head}-modified") } else { head }
+        })
+        .clone()
 }
 
 /// The pre-trained transition model of every class in `scene`, from the cache or trained now
@@ -735,6 +743,7 @@ pub fn run_preset(
     opts: &Options,
     progress: &(dyn Fn(&str, u64) + Sync),
 ) -> Result<PresetReport, LabError> {
+    let commit = commit();
     let scene = SceneSpec::load(&preset.scene)?;
     preset.check_against(scene.slots.len())?;
     std::fs::create_dir_all(&opts.out).map_err(LabError::io(format!("creating {}", opts.out.display())))?;
@@ -858,7 +867,7 @@ pub fn run_preset(
     }
     let report = PresetReport {
         preset: preset.clone(),
-        commit: commit(),
+        commit,
         jobs: opts.jobs,
         pretrain_seconds,
         reference_seconds,
