@@ -84,8 +84,10 @@ impl Progress {
             Progress::Bar(b) => b.inc(n),
             Progress::Plain(p) => {
                 let mut p = Self::plain(p);
+                let before = p.pos;
                 p.pos = (p.pos + n).min(p.len);
-                if p.last_line.elapsed() >= PLAIN_EVERY || (p.pos == p.len && n > 0) {
+                // A line every PLAIN_EVERY, and one when the count first reaches the end.
+                if p.last_line.elapsed() >= PLAIN_EVERY || (before < p.len && p.pos == p.len) {
                     p.last_line = Instant::now();
                     eprintln!("{}", p.line());
                 }
