@@ -77,12 +77,17 @@ impl Replay {
         Self::rows(idx, (&self.post, POST_STATE_DIM), (&self.action, ACTION_DIM))
     }
 
+    /// The rows `idx` of one flat column of width `width`.
+    fn gather(idx: &[usize], column: &[f32], width: usize) -> Vec<f32> {
+        idx.iter().flat_map(|&i| column[i * width..(i + 1) * width].iter().copied()).collect()
+    }
+
     pub fn posts(&self, idx: &[usize]) -> Vec<f32> {
-        idx.iter().flat_map(|&i| self.post[i * POST_STATE_DIM..(i + 1) * POST_STATE_DIM].iter().copied()).collect()
+        Self::gather(idx, &self.post, POST_STATE_DIM)
     }
 
     pub fn actions(&self, idx: &[usize]) -> Vec<f32> {
-        idx.iter().flat_map(|&i| self.action[i * ACTION_DIM..(i + 1) * ACTION_DIM].iter().copied()).collect()
+        Self::gather(idx, &self.action, ACTION_DIM)
     }
 
     pub fn rewards(&self, idx: &[usize]) -> Vec<f32> {
