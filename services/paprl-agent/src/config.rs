@@ -36,12 +36,18 @@ impl RewardInput {
     }
 }
 
+/// Hidden width of every MLP by default. 32, not the 64 we started from: on the tuning seeds
+/// the narrower nets scored higher on both arc presets for PaP and DQN alike (the argmax over
+/// 10,000 candidates exploits a wider net's fit to noisy rewards) and level on the walls;
+/// docs/results.md, "What the method's levers recover".
+pub const DEFAULT_HIDDEN: usize = 32;
+
 /// Hyperparameters of the learning methods; every one is an agent flag.
 #[derive(Args, Debug, Clone, PartialEq, Serialize, Deserialize)]
 #[serde(default, deny_unknown_fields)]
 pub struct LearnConfig {
     /// Hidden width of every MLP (two hidden layers).
-    #[arg(long, env = "PAPRL_HIDDEN", default_value_t = 64)]
+    #[arg(long, env = "PAPRL_HIDDEN", default_value_t = DEFAULT_HIDDEN)]
     pub hidden: usize,
     /// Adam learning rate.
     #[arg(long, env = "PAPRL_LR", default_value_t = 1e-3)]
@@ -95,7 +101,7 @@ pub struct LearnConfig {
 impl Default for LearnConfig {
     fn default() -> Self {
         LearnConfig {
-            hidden: 64,
+            hidden: DEFAULT_HIDDEN,
             lr: 1e-3,
             batch: 64,
             updates_per_episode: 4,

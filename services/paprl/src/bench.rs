@@ -47,7 +47,8 @@ pub struct AgentBench {
     /// Candidate actions per decision.
     #[arg(long, default_value_t = 10_000)]
     pub candidates: usize,
-    #[arg(long, default_value_t = 64)]
+    /// Hidden width (default: the agents' own).
+    #[arg(long, default_value_t = paprl_agent::config::DEFAULT_HIDDEN)]
     pub hidden: usize,
 }
 

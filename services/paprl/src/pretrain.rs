@@ -21,7 +21,8 @@ pub struct PretrainArgs {
     /// Training passes over the interactions.
     #[arg(long, default_value_t = 40)]
     pub epochs: usize,
-    #[arg(long, default_value_t = 64)]
+    /// Hidden width; an agent plugs in only a model of its own width (`--hidden`).
+    #[arg(long, default_value_t = paprl_agent::config::DEFAULT_HIDDEN)]
     pub hidden: usize,
     #[arg(long, default_value_t = 0)]
     pub seed: u64,

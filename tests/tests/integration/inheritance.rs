@@ -96,7 +96,7 @@ async fn an_unreachable_registry_means_fresh_models_then_inheritance_in_the_back
         info: Some(ModelInfo {
             class_name: "rotating-wall".into(),
             kind: "reward".into(),
-            metadata_json: r#"{"hidden": 64}"#.into(),
+            metadata_json: format!(r#"{{"hidden": {}}}"#, paprl_agent::config::DEFAULT_HIDDEN),
             ..Default::default()
         }),
         weights,
@@ -127,7 +127,7 @@ async fn pretrain_publishes_a_transition_model_objects_can_plug_in() {
         size: None,
         episodes: 3000,
         epochs: 40,
-        hidden: 64,
+        hidden: paprl_agent::config::DEFAULT_HIDDEN,
         seed: 0,
         threads: 2,
     };
