@@ -396,14 +396,18 @@ impl Policy for Learner {
     }
 
     /// Its own reward model and transition model — but only once it learned from
-    /// `min_episodes` and while its own trust factor is at least the class model's, so a fresh
-    /// near-random model never becomes what its class hands on.
+    /// `min_episodes` and, when a real class model exists, while its own trust factor is at
+    /// least that model's, so an object never hands on a model worse than the one its class
+    /// already has. Before a class model arrived, `c.Q` is the fresh, untrained network, which
+    /// is no model to beat (as for switching, `trust.rs`): by chance it can look better than a
+    /// young own model for a while, and comparing with it held back a class's first
+    /// publication for no reason.
     fn publication(&self, min_episodes: u64) -> Option<Publication> {
         if self.dqn || self.learned < min_episodes || !self.trust.has_evidence() {
             return None;
         }
         let (own, class) = self.trust.trust_factors();
-        if own < class {
+        if self.trust.class_available() && own < class {
             return None;
         }
         Some(Publication {
@@ -516,6 +520,31 @@ mod tests {
         .unwrap();
         drive(&mut d, 12);
         assert_eq!(d.q_inputs(&idx), d.replay.pre_action(&idx));
+    }
+
+    #[test]
+    fn it_publishes_after_min_episodes_unless_a_real_class_model_is_better() {
+        // No class model yet: the fresh c.Q is no bar, whatever the two trust factors say.
+        let mut l = Learner::new(ClassName::RotatingWall, false, 2, cfg()).unwrap();
+        drive(&mut l, 10);
+        assert!(l.publication(20).is_none(), "published before min_episodes");
+        assert!(l.publication(10).is_some(), "a fresh c.Q held the first publication back");
+        // A real class model, far better than a new object's untrained own model: no publication.
+        let mut teacher = Learner::new(ClassName::RotatingWall, false, 3, cfg()).unwrap();
+        drive(&mut teacher, 300);
+        let published = teacher.publication(1).expect("the teacher publishes");
+        let map = |t: Vec<NamedTensor>| -> HashMap<String, NamedTensor> {
+            t.into_iter().map(|t| (t.name.clone(), t)).collect()
+        };
+        // The heir never trains (learning_starts), so its own o.Q stays the untrained one.
+        let mut heir =
+            Learner::new(ClassName::RotatingWall, false, 4, LearnConfig { learning_starts: 1000, ..cfg() }).unwrap();
+        heir.inherit_transition(&map(published.transition), "test").unwrap();
+        heir.inherit_reward(&map(published.reward), "test").unwrap();
+        drive(&mut heir, 10);
+        let (own, class) = heir.trust.trust_factors();
+        assert!(own < class, "the test needs the class model ahead: own {own}, class {class}");
+        assert!(heir.publication(1).is_none(), "handed on a model worse than its class's");
     }
 
     #[test]

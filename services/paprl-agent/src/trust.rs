@@ -101,6 +101,11 @@ impl Trust {
         self.class_available = true;
     }
 
+    /// Whether a real class model exists (else `c.Q` is the fresh, untrained network).
+    pub fn class_available(&self) -> bool {
+        self.class_available
+    }
+
     pub fn in_use(&self) -> InUse {
         self.in_use
     }

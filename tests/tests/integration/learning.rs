@@ -167,8 +167,11 @@ fn a_class_model_file_is_inherited_as_c_q() {
     let got: Vec<_> = heir.export_q().unwrap();
     assert_eq!(src, got);
     // A model of another architecture is refused with a message naming it.
-    let wide =
-        LearnConfig { class_model: Some(Agent::checkpoint_path(dir.path())), hidden: 32, ..LearnConfig::default() };
+    let wide = LearnConfig {
+        class_model: Some(Agent::checkpoint_path(dir.path())),
+        hidden: 2 * paprl_agent::config::DEFAULT_HIDDEN,
+        ..LearnConfig::default()
+    };
     let e = Learner::new(ClassName::RotatingWall, false, 12, wide).err().unwrap().to_string();
     assert!(e.contains("architecture") && e.contains("shape"), "{e}");
 }

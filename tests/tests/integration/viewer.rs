@@ -252,7 +252,9 @@ async fn a_page_that_never_reads_never_slows_the_world() {
         if evs.iter().any(|e| e["dropped"].as_u64().unwrap_or(0) > 0) || started.elapsed() > TIMEOUT {
             break;
         }
-        match tokio::time::timeout(Duration::from_secs(5), stalled.read(&mut buf)).await {
+        // A generous wait per read: on a loaded machine the server's writer may be starved
+        // for seconds, and ending the loop early reads as "nothing was dropped".
+        match tokio::time::timeout(Duration::from_secs(30), stalled.read(&mut buf)).await {
             Ok(Ok(n)) if n > 0 => body.push_str(&String::from_utf8_lossy(&buf[..n])),
             _ => break,
         }
