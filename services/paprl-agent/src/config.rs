@@ -37,9 +37,9 @@ impl RewardInput {
 }
 
 /// Hidden width of every MLP by default. 32, not the 64 we started from: on the tuning seeds
-/// the narrower nets scored higher on both arc presets for PaP and DQN alike (the argmax over
-/// 10,000 candidates exploits a wider net's fit to noisy rewards) and level on the walls;
-/// docs/results.md, "What the method's levers recover".
+/// the narrower nets scored higher on both arc presets for PaP and DQN alike (our reading: the
+/// argmax over 10,000 candidates finds the bumps a wider net fits to noisy rewards) and about
+/// level on the walls; docs/results.md, evidence section 5.
 pub const DEFAULT_HIDDEN: usize = 32;
 
 /// Hyperparameters of the learning methods; every one is an agent flag.
