@@ -903,4 +903,19 @@ mod tests {
         let single = Preset::builtin("fig3-single-arc").unwrap();
         assert_eq!(phases(&single, 1), vec![Phase { start: 0, end: 5000, slots: vec![0] }]);
     }
+
+    /// A re-summarising pass reports the timing read back from `summary.json`, and the cached
+    /// references are read back the same way: both must be the very f64 that was written.
+    /// `Duration::as_secs_f64` of 1,374,356,496 ns is the case that came back one ulp off.
+    #[test]
+    fn summaries_and_caches_round_trip_every_f64_exactly() {
+        let dir = tempfile::tempdir().unwrap();
+        let path = dir.path().join("summary.json");
+        let secs = std::time::Duration::from_nanos(1_374_356_496).as_secs_f64();
+        for x in [secs, 0.1 + 0.2, std::f64::consts::PI / 7.0, 1e-300, 123_456.789_012_345_67] {
+            let json = serde_json::to_string_pretty(&serde_json::json!({"run_seconds": x, "episodes_run": 240}));
+            write_atomic(&path, &json.unwrap()).unwrap();
+            assert_eq!(previous_timing(&path), Some((x, 240)), "{x:?} changed on its way through JSON");
+        }
+    }
 }
