@@ -1,16 +1,20 @@
-//! The dense layer of the inference fast path, `dst = src · wᵀ + b` with ReLU, in two kernels:
-//! an AVX-512 one written for the shapes a decision has (thousands of rows, a 64-wide layer
-//! whose transposed weights, 16 KiB, stay in L1), and matrixmultiply's sgemm everywhere else.
+//! The dense layer of the inference fast path, `dst = src · wᵀ + b` with ReLU, in three kernels:
+//! an AVX-512 one and an AVX2 + FMA one written for the shapes a decision has (thousands of
+//! rows, a layer of at most a few dozen outputs whose transposed weights, 16 KiB at 64 × 64,
+//! stay in L1), and matrixmultiply's sgemm everywhere else.
 //!
-//! Why a kernel of our own: matrixmultiply has no AVX-512 path, and at these shapes (k ≤ 64)
-//! its packing and 8-wide FMAs left half of a core's arithmetic unused (62 GFLOP/s, Decide
-//! 3.1 ms at 10,000 candidates). The AVX-512 kernel keeps 6 rows × 64 outputs in 24 registers,
-//! broadcasts one input at a time, fuses bias and ReLU into the store, and packs nothing.
+//! Why kernels of our own: at these shapes (k ≤ 64) matrixmultiply's packing and separate bias
+//! pass leave much of a core's arithmetic unused (62 GFLOP/s and Decide 3.1 ms at 10,000
+//! candidates on a Sapphire Rapids Xeon; 44 GFLOP/s and 4.2 ms on a Zen 3 EPYC). The AVX-512
+//! kernel keeps 6 rows × 64 outputs in 24 registers, the AVX2 one 6 rows × 16 outputs in 12;
+//! both broadcast one input at a time, fuse bias and ReLU into the store, and pack nothing.
 //!
-//! Which kernel runs is decided once per process from the CPU ([`Kernel::detect`]); every row
-//! is summed in the same order whichever block it falls in, so a decision does not depend on
-//! how many candidates were scored with it, and in-process and served agents on one machine
-//! agree bit for bit. Two machines with different kernels may differ in the last bits.
+//! Which kernel runs is decided once per process from the CPU ([`Kernel::detect`]). Every
+//! output is the bias followed by one fused multiply-add per input, in input order, in both
+//! hand-written kernels, so they give the same bits as each other — an AVX2 machine reproduces
+//! an AVX-512 machine's decisions — and a row's bits do not depend on the block it falls in
+//! (a decision does not depend on how many candidates were scored with it; in-process and
+//! served agents agree). matrixmultiply sums in another order and differs in the last bits.
 
 use std::sync::OnceLock;
 
@@ -19,18 +23,36 @@ use std::sync::OnceLock;
 pub enum Kernel {
     /// matrixmultiply's sgemm, then bias and ReLU in a second pass: any x86-64 or other CPU.
     Portable,
+    /// The hand-written AVX2 + FMA kernel (x86-64 with `avx2` and `fma`).
+    Avx2,
     /// The hand-written AVX-512F kernel (x86-64 with `avx512f` only).
     Avx512,
 }
 
 impl Kernel {
-    /// The fastest kernel this CPU runs; `PAPRL_KERNEL=portable` forces the portable one (to
-    /// compare results with a machine without AVX-512).
+    /// Every kernel, the slowest first.
+    pub const ALL: [Kernel; 3] = [Kernel::Portable, Kernel::Avx2, Kernel::Avx512];
+
+    /// The fastest kernel this CPU runs, unless `PAPRL_KERNEL` names another one it runs
+    /// (`portable`, `avx2`, `avx512`: to compare results or speed across kernels on one machine).
     pub fn detect() -> Kernel {
         static CHOSEN: OnceLock<Kernel> = OnceLock::new();
         *CHOSEN.get_or_init(|| {
-            let forced_portable = std::env::var("PAPRL_KERNEL").is_ok_and(|v| v.eq_ignore_ascii_case("portable"));
-            if !forced_portable && Kernel::Avx512.available() { Kernel::Avx512 } else { Kernel::Portable }
+            let best = Kernel::ALL.into_iter().rev().find(|k| k.available()).unwrap_or(Kernel::Portable);
+            match std::env::var("PAPRL_KERNEL") {
+                Ok(v) => match Kernel::ALL.into_iter().find(|k| k.flag().eq_ignore_ascii_case(v.trim())) {
+                    Some(k) if k.available() => k,
+                    _ => {
+                        tracing::warn!(
+                            requested = %v,
+                            using = best.flag(),
+                            "PAPRL_KERNEL is not one of portable, avx2, avx512 that this CPU runs"
+                        );
+                        best
+                    }
+                },
+                Err(_) => best,
+            }
         })
     }
 
@@ -39,21 +61,33 @@ impl Kernel {
         match self {
             Kernel::Portable => true,
             #[cfg(target_arch = "x86_64")]
+            Kernel::Avx2 => std::arch::is_x86_feature_detected!("avx2") && std::arch::is_x86_feature_detected!("fma"),
+            #[cfg(target_arch = "x86_64")]
             Kernel::Avx512 => std::arch::is_x86_feature_detected!("avx512f"),
             #[cfg(not(target_arch = "x86_64"))]
-            Kernel::Avx512 => false,
+            Kernel::Avx2 | Kernel::Avx512 => false,
         }
     }
 
     pub fn name(self) -> &'static str {
         match self {
             Kernel::Portable => "matrixmultiply sgemm",
+            Kernel::Avx2 => "avx2+fma",
+            Kernel::Avx512 => "avx512",
+        }
+    }
+
+    /// The value of `PAPRL_KERNEL` that selects `self`.
+    pub fn flag(self) -> &'static str {
+        match self {
+            Kernel::Portable => "portable",
+            Kernel::Avx2 => "avx2",
             Kernel::Avx512 => "avx512",
         }
     }
 }
 
-/// Outputs per AVX-512 register.
+/// Outputs per AVX-512 register, and the unit `n_pad` rounds to (two AVX2 registers).
 const LANES: usize = 16;
 
 /// One layer's weights in both kernels' layouts.
@@ -126,6 +160,12 @@ impl Dense {
                 // SAFETY: the CPU has avx512f (checked just above); the asserts bound every
                 // element the kernel reads or writes.
                 unsafe { avx512::dense(self, src, src_stride, dst, dst_stride, rows, relu) }
+            }
+            #[cfg(target_arch = "x86_64")]
+            Kernel::Avx2 if Kernel::Avx2.available() => {
+                // SAFETY: the CPU has avx2 and fma (checked just above); the asserts bound every
+                // element the kernel reads or writes.
+                unsafe { avx2::dense(self, src, src_stride, dst, dst_stride, rows, relu) }
             }
             _ => self.forward_portable(src, src_stride, dst, dst_stride, rows, relu),
         }
@@ -308,6 +348,134 @@ mod avx512 {
     }
 }
 
+#[cfg(target_arch = "x86_64")]
+mod avx2 {
+    use std::arch::x86_64::*;
+
+    use super::{Dense, LANES};
+
+    /// Outputs per AVX2 register.
+    const HALF: usize = LANES / 2;
+    /// Rows per block: 6 rows × 2 registers of outputs = 12 accumulators, plus 2 weight
+    /// registers and a broadcast, of the 16 AVX2 has.
+    const ROWS: usize = 6;
+
+    /// Columns 16 at a time (`n_pad` is a multiple of 16), each block over every row; a last
+    /// block of at most 8 real outputs (a model's 6 or 1) takes one register, not two.
+    #[target_feature(enable = "avx2,fma")]
+    pub(super) unsafe fn dense(
+        layer: &Dense,
+        src: &[f32],
+        src_stride: usize,
+        dst: &mut [f32],
+        dst_stride: usize,
+        rows: usize,
+        relu: bool,
+    ) {
+        for col in (0..layer.n_pad).step_by(LANES) {
+            // SAFETY (both arms): the caller checked avx2, fma and the bounds.
+            unsafe {
+                if layer.n - col <= HALF {
+                    block::<1>(layer, src, src_stride, dst, dst_stride, rows, relu, col);
+                } else {
+                    block::<2>(layer, src, src_stride, dst, dst_stride, rows, relu, col);
+                }
+            }
+        }
+    }
+
+    /// Output columns `col .. col + V·8` of every row, `ROWS` rows at a time, then the last
+    /// rows in one shorter block.
+    #[allow(clippy::too_many_arguments)]
+    #[target_feature(enable = "avx2,fma")]
+    unsafe fn block<const V: usize>(
+        layer: &Dense,
+        src: &[f32],
+        src_stride: usize,
+        dst: &mut [f32],
+        dst_stride: usize,
+        rows: usize,
+        relu: bool,
+        col: usize,
+    ) {
+        let (x, out) = (src.as_ptr(), dst.as_mut_ptr());
+        let mut r0 = 0;
+        // SAFETY (every call): `Dense::forward` asserted that rows `r0..r0 + R` of `src`
+        // (k floats each) and of `dst` (n floats each) exist.
+        unsafe {
+            while r0 + ROWS <= rows {
+                let (xs, os) = (x.add(r0 * src_stride), out.add(r0 * dst_stride));
+                micro::<V, ROWS>(layer, xs, src_stride, os, dst_stride, relu, col);
+                r0 += ROWS;
+            }
+            let (xs, os) = (x.add(r0 * src_stride), out.add(r0 * dst_stride));
+            match rows - r0 {
+                1 => micro::<V, 1>(layer, xs, src_stride, os, dst_stride, relu, col),
+                2 => micro::<V, 2>(layer, xs, src_stride, os, dst_stride, relu, col),
+                3 => micro::<V, 3>(layer, xs, src_stride, os, dst_stride, relu, col),
+                4 => micro::<V, 4>(layer, xs, src_stride, os, dst_stride, relu, col),
+                5 => micro::<V, 5>(layer, xs, src_stride, os, dst_stride, relu, col),
+                _ => {}
+            }
+        }
+    }
+
+    /// `R` rows × `V` registers of outputs from column `col`: per output the bias, then one
+    /// FMA per input in input order — the AVX-512 kernel's operations lane for lane, hence its
+    /// bits.
+    #[inline(always)]
+    unsafe fn micro<const V: usize, const R: usize>(
+        layer: &Dense,
+        x: *const f32,
+        src_stride: usize,
+        out: *mut f32,
+        dst_stride: usize,
+        relu: bool,
+        col: usize,
+    ) {
+        let (k, n, n_pad) = (layer.k, layer.n, layer.n_pad);
+        // SAFETY: the caller passes `R` rows of `x` (k floats each, `src_stride` apart) and of
+        // `out` (n floats each); `wt` is [k, n_pad] and `b` [n_pad], and `col + V·8 ≤ n_pad`.
+        unsafe {
+            let wt = layer.wt.as_ptr().add(col);
+            let bias = layer.b.as_ptr().add(col);
+            let zero = _mm256_setzero_ps();
+            let mut b = [zero; V];
+            for (v, bv) in b.iter_mut().enumerate() {
+                *bv = _mm256_loadu_ps(bias.add(v * HALF));
+            }
+            let mut acc = [b; R];
+            for i in 0..k {
+                let mut w = [zero; V];
+                for (v, wv) in w.iter_mut().enumerate() {
+                    *wv = _mm256_loadu_ps(wt.add(i * n_pad + v * HALF));
+                }
+                for (r, row) in acc.iter_mut().enumerate() {
+                    let xi = _mm256_set1_ps(*x.add(r * src_stride + i));
+                    for (a, wv) in row.iter_mut().zip(&w) {
+                        *a = _mm256_fmadd_ps(xi, *wv, *a);
+                    }
+                }
+            }
+            let lane = _mm256_setr_epi32(0, 1, 2, 3, 4, 5, 6, 7);
+            for (r, row) in acc.iter().enumerate() {
+                let o = out.add(r * dst_stride);
+                for (v, a) in row.iter().enumerate() {
+                    let c = col + v * HALF;
+                    let y = if relu { _mm256_max_ps(*a, zero) } else { *a };
+                    if c + HALF <= n {
+                        _mm256_storeu_ps(o.add(c), y);
+                    } else if c < n {
+                        // n − c < 8 here: the low n − c lanes.
+                        let mask = _mm256_cmpgt_epi32(_mm256_set1_epi32((n - c) as i32), lane);
+                        _mm256_maskstore_ps(o.add(c), mask, y);
+                    }
+                }
+            }
+        }
+    }
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;
@@ -334,7 +502,7 @@ mod tests {
             state ^= state << 5;
             (state as f32 / u32::MAX as f32) * 2.0 - 1.0
         };
-        let kernels: Vec<Kernel> = [Kernel::Portable, Kernel::Avx512].into_iter().filter(|k| k.available()).collect();
+        let kernels: Vec<Kernel> = Kernel::ALL.into_iter().filter(|k| k.available()).collect();
         // Widths around the register (16) and block (64) edges, row counts around the 6-row
         // block; `relu` both ways.
         for &(k, n) in &[(3, 64), (9, 64), (64, 64), (64, 6), (64, 1), (5, 17), (20, 128), (7, 80), (64, 16)] {
@@ -367,8 +535,51 @@ mod tests {
                 }
             }
         }
-        if !Kernel::Avx512.available() {
-            eprintln!("this CPU has no avx512f: only the portable kernel was checked");
+        eprintln!("kernels checked on this CPU: {kernels:?}");
+    }
+
+    /// Both hand-written kernels compute every output as the bias followed by one fused
+    /// multiply-add per input, in input order: bit for bit what scalar `mul_add` gives. That
+    /// is what makes an AVX2 machine reproduce an AVX-512 machine's decisions, and it is checked
+    /// here on whichever of the two this CPU runs.
+    #[test]
+    fn hand_written_kernels_are_the_same_fma_chain_bit_for_bit() {
+        let mut state = 0x9e37_79b9_u32;
+        let mut next = move || {
+            state ^= state << 13;
+            state ^= state >> 17;
+            state ^= state << 5;
+            (state as f32 / u32::MAX as f32) * 4.0 - 2.0
+        };
+        let kernels: Vec<Kernel> = [Kernel::Avx2, Kernel::Avx512].into_iter().filter(|k| k.available()).collect();
+        for &(k, n) in &[(12, 32), (32, 32), (9, 64), (64, 64), (64, 6), (5, 17), (20, 128), (7, 80)] {
+            for &rows in &[1usize, 6, 7, 100] {
+                let w: Vec<f32> = (0..n * k).map(|_| next()).collect();
+                let b: Vec<f32> = (0..n).map(|_| next()).collect();
+                let x: Vec<f32> = (0..rows * k).map(|_| next()).collect();
+                let layer = Dense::new(w.clone(), &b, k, n);
+                for relu in [false, true] {
+                    let want: Vec<u32> = (0..rows * n)
+                        .map(|e| {
+                            let (r, j) = (e / n, e % n);
+                            let y = (0..k).fold(b[j], |acc, i| x[r * k + i].mul_add(w[j * k + i], acc));
+                            (if relu { y.max(0.0) } else { y }).to_bits()
+                        })
+                        .collect();
+                    for &kernel in &kernels {
+                        let mut dst = vec![0.0f32; rows * n];
+                        layer.forward(kernel, &x, k, &mut dst, n, rows, relu);
+                        let got: Vec<u32> = dst.iter().map(|v| v.to_bits()).collect();
+                        assert!(
+                            got == want,
+                            "{kernel:?} k={k} n={n} rows={rows} relu={relu}: not the FMA chain's bits"
+                        );
+                    }
+                }
+            }
+        }
+        if kernels.is_empty() {
+            eprintln!("this CPU runs neither hand-written kernel: nothing to compare");
         }
     }
 

@@ -460,7 +460,7 @@ mod tests {
         let x: Vec<f32> = (0..rows * 12).map(|_| rng.random_range(-2.0..2.0)).collect();
         let xt = Tensor::from_vec(x.clone(), (rows, 12), &Device::Cpu).unwrap();
         let want = m.forward(&xt).unwrap().flatten_all().unwrap().to_vec1::<f32>().unwrap();
-        for kernel in [Kernel::Portable, Kernel::Avx512].into_iter().filter(|k| k.available()) {
+        for kernel in Kernel::ALL.into_iter().filter(|k| k.available()) {
             let mut got = Vec::new();
             m.fast.forward_with(kernel, &x, &mut got, &mut Scratch::default());
             assert_eq!(got.len(), want.len());
