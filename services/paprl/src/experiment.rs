@@ -39,7 +39,7 @@ pub struct ExperimentArgs {
     /// Candidate actions per decision (default: the preset's, 10,000).
     #[arg(long)]
     pub candidates: Option<usize>,
-    /// Hidden width of every model (default: the preset's, 64).
+    /// Hidden width of every model (default: the preset's, 32).
     #[arg(long, value_parser = clap::value_parser!(u64).range(1..=1024))]
     pub hidden: Option<u64>,
     /// Trust rule of every PaP agent (default: the preset's, guarded): `paper` switches whenever
