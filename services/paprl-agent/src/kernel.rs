@@ -212,15 +212,44 @@ impl Dense {
     }
 }
 
+/// The row loop both hand-written kernels share: rows `0..rows` of `src` and `dst` in blocks of
+/// six, then one shorter block of the rest, calling `$micro::<V, R>` with `R` a constant so
+/// that its accumulators stay in registers. A macro, not a function, so that the loop is
+/// compiled inside each kernel's `#[target_feature]` function and the micro-kernel inlines.
+#[cfg(target_arch = "x86_64")]
+macro_rules! row_blocks {
+    ($micro:ident::<$v:ident>($layer:expr, $src:expr, $src_stride:expr, $dst:expr, $dst_stride:expr, $rows:expr, $relu:expr, $col:expr)) => {{
+        let (x, out, rows) = ($src.as_ptr(), $dst.as_mut_ptr(), $rows);
+        let (ss, ds) = ($src_stride, $dst_stride);
+        let mut r0 = 0;
+        // SAFETY (every call): `Dense::forward` asserted that rows `r0..r0 + R` of `src`
+        // (k floats each) and of `dst` (n floats each) exist.
+        unsafe {
+            while r0 + 6 <= rows {
+                $micro::<$v, 6>($layer, x.add(r0 * ss), ss, out.add(r0 * ds), ds, $relu, $col);
+                r0 += 6;
+            }
+            let (xs, os) = (x.add(r0 * ss), out.add(r0 * ds));
+            match rows - r0 {
+                1 => $micro::<$v, 1>($layer, xs, ss, os, ds, $relu, $col),
+                2 => $micro::<$v, 2>($layer, xs, ss, os, ds, $relu, $col),
+                3 => $micro::<$v, 3>($layer, xs, ss, os, ds, $relu, $col),
+                4 => $micro::<$v, 4>($layer, xs, ss, os, ds, $relu, $col),
+                5 => $micro::<$v, 5>($layer, xs, ss, os, ds, $relu, $col),
+                _ => {}
+            }
+        }
+    }};
+}
+
 #[cfg(target_arch = "x86_64")]
 mod avx512 {
     use std::arch::x86_64::*;
 
     use super::{Dense, LANES};
 
-    /// Rows per block: 6 rows × 4 registers of outputs = 24 accumulators, plus 4 weight
-    /// registers and a broadcast, of the 32 AVX-512 has.
-    const ROWS: usize = 6;
+    // Blocks of 6 rows (`row_blocks!`): 6 rows × 4 registers of outputs = 24 accumulators, plus
+    // 4 weight registers and a broadcast, of the 32 AVX-512 has.
 
     #[target_feature(enable = "avx512f")]
     pub(super) unsafe fn dense(
@@ -249,8 +278,8 @@ mod avx512 {
         }
     }
 
-    /// Output columns `col .. col + V·16` of every row, `ROWS` rows at a time, then the last
-    /// rows in one shorter block; each row's sums run in the same order either way.
+    /// Output columns `col .. col + V·16` of every row, 6 rows at a time, then the last rows in
+    /// one shorter block; each row's sums run in the same order either way.
     #[allow(clippy::too_many_arguments)]
     #[target_feature(enable = "avx512f")]
     unsafe fn block<const V: usize>(
@@ -263,34 +292,7 @@ mod avx512 {
         relu: bool,
         col: usize,
     ) {
-        let x = src.as_ptr();
-        let out = dst.as_mut_ptr();
-        let mut r0 = 0;
-        // SAFETY (every call): `Dense::forward` asserted that rows `r0..r0 + R` of `src`
-        // (k floats each) and of `dst` (n floats each) exist.
-        unsafe {
-            while r0 + ROWS <= rows {
-                micro::<V, ROWS>(
-                    layer,
-                    x.add(r0 * src_stride),
-                    src_stride,
-                    out.add(r0 * dst_stride),
-                    dst_stride,
-                    relu,
-                    col,
-                );
-                r0 += ROWS;
-            }
-            let (xs, os) = (x.add(r0 * src_stride), out.add(r0 * dst_stride));
-            match rows - r0 {
-                1 => micro::<V, 1>(layer, xs, src_stride, os, dst_stride, relu, col),
-                2 => micro::<V, 2>(layer, xs, src_stride, os, dst_stride, relu, col),
-                3 => micro::<V, 3>(layer, xs, src_stride, os, dst_stride, relu, col),
-                4 => micro::<V, 4>(layer, xs, src_stride, os, dst_stride, relu, col),
-                5 => micro::<V, 5>(layer, xs, src_stride, os, dst_stride, relu, col),
-                _ => {}
-            }
-        }
+        row_blocks!(micro::<V>(layer, src, src_stride, dst, dst_stride, rows, relu, col));
     }
 
     /// `R` rows × `V` registers of outputs. Both are constants, so the loops unroll and the
@@ -356,9 +358,8 @@ mod avx2 {
 
     /// Outputs per AVX2 register.
     const HALF: usize = LANES / 2;
-    /// Rows per block: 6 rows × 2 registers of outputs = 12 accumulators, plus 2 weight
-    /// registers and a broadcast, of the 16 AVX2 has.
-    const ROWS: usize = 6;
+    // Blocks of 6 rows (`row_blocks!`): 6 rows × 2 registers of outputs = 12 accumulators, plus
+    // 2 weight registers and a broadcast, of the 16 AVX2 has.
 
     /// Columns 16 at a time (`n_pad` is a multiple of 16), each block over every row; a last
     /// block of at most 8 real outputs (a model's 6 or 1) takes one register, not two.
@@ -384,8 +385,8 @@ mod avx2 {
         }
     }
 
-    /// Output columns `col .. col + V·8` of every row, `ROWS` rows at a time, then the last
-    /// rows in one shorter block.
+    /// Output columns `col .. col + V·8` of every row, 6 rows at a time, then the last rows in
+    /// one shorter block.
     #[allow(clippy::too_many_arguments)]
     #[target_feature(enable = "avx2,fma")]
     unsafe fn block<const V: usize>(
@@ -398,26 +399,7 @@ mod avx2 {
         relu: bool,
         col: usize,
     ) {
-        let (x, out) = (src.as_ptr(), dst.as_mut_ptr());
-        let mut r0 = 0;
-        // SAFETY (every call): `Dense::forward` asserted that rows `r0..r0 + R` of `src`
-        // (k floats each) and of `dst` (n floats each) exist.
-        unsafe {
-            while r0 + ROWS <= rows {
-                let (xs, os) = (x.add(r0 * src_stride), out.add(r0 * dst_stride));
-                micro::<V, ROWS>(layer, xs, src_stride, os, dst_stride, relu, col);
-                r0 += ROWS;
-            }
-            let (xs, os) = (x.add(r0 * src_stride), out.add(r0 * dst_stride));
-            match rows - r0 {
-                1 => micro::<V, 1>(layer, xs, src_stride, os, dst_stride, relu, col),
-                2 => micro::<V, 2>(layer, xs, src_stride, os, dst_stride, relu, col),
-                3 => micro::<V, 3>(layer, xs, src_stride, os, dst_stride, relu, col),
-                4 => micro::<V, 4>(layer, xs, src_stride, os, dst_stride, relu, col),
-                5 => micro::<V, 5>(layer, xs, src_stride, os, dst_stride, relu, col),
-                _ => {}
-            }
-        }
+        row_blocks!(micro::<V>(layer, src, src_stride, dst, dst_stride, rows, relu, col));
     }
 
     /// `R` rows × `V` registers of outputs from column `col`: per output the bias, then one
