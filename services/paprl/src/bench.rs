@@ -281,8 +281,9 @@ async fn agent(b: AgentBench) -> anyhow::Result<()> {
     let gflop = 2.0 * executed as f64 * n / 1e9;
     let ms = |x: f64| x * 1e3;
     println!(
-        "PaP Decide, {} candidates, hidden {h}: {gflop_nominal:.3} GFLOP nominal, {gflop:.3} executed per decision",
-        b.candidates
+        "PaP Decide, {} candidates, hidden {h}: {gflop_nominal:.3} GFLOP nominal, {gflop:.3} executed per decision; kernel {}",
+        b.candidates,
+        paprl_agent::kernel::Kernel::detect().name()
     );
     println!("{:<12} {:>9} {:>9} {:>12}", "transport", "p50 ms", "p99 ms", "GFLOP/s p50");
     for (name, v) in [("in-process", &local), ("gRPC", &remote)] {
