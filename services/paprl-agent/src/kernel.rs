@@ -212,18 +212,21 @@ impl Dense {
     }
 }
 
-/// The row loop both hand-written kernels share: rows `0..rows` of `src` and `dst` in blocks of
-/// six, then one shorter block of the rest, calling `$micro::<V, R>` with `R` a constant so
-/// that its accumulators stay in registers. A macro, not a function, so that the loop is
-/// compiled inside each kernel's `#[target_feature]` function and the micro-kernel inlines.
+/// The row loop both hand-written kernels share, for output columns `col .. col + V` registers:
+/// rows `0..rows` of `src` and `dst` in blocks of six, then one shorter block of the rest,
+/// calling `$micro::<V, R>` with `R` a constant so that its accumulators stay in registers, and
+/// each row's sums run in the same order whichever block it falls in. A macro, not a function,
+/// so that the loop is compiled inside each kernel's `#[target_feature]` function (whose caller
+/// checked the CPU) and the micro-kernel inlines.
 #[cfg(target_arch = "x86_64")]
 macro_rules! row_blocks {
-    ($micro:ident::<$v:ident>($layer:expr, $src:expr, $src_stride:expr, $dst:expr, $dst_stride:expr, $rows:expr, $relu:expr, $col:expr)) => {{
+    ($micro:ident::<$v:tt>($layer:expr, $src:expr, $src_stride:expr, $dst:expr, $dst_stride:expr, $rows:expr, $relu:expr, $col:expr)) => {{
         let (x, out, rows) = ($src.as_ptr(), $dst.as_mut_ptr(), $rows);
         let (ss, ds) = ($src_stride, $dst_stride);
         let mut r0 = 0;
-        // SAFETY (every call): `Dense::forward` asserted that rows `r0..r0 + R` of `src`
-        // (k floats each) and of `dst` (n floats each) exist.
+        // SAFETY (every call): the CPU runs the kernel (checked by `Dense::forward`, which also
+        // asserted that rows `r0..r0 + R` of `src`, k floats each, and of `dst`, n floats each,
+        // exist).
         unsafe {
             while r0 + 6 <= rows {
                 $micro::<$v, 6>($layer, x.add(r0 * ss), ss, out.add(r0 * ds), ds, $relu, $col);
@@ -265,34 +268,14 @@ mod avx512 {
         // Four registers (64 outputs) at a time, then whatever is left of n_pad.
         while col < layer.n_pad {
             let left = (layer.n_pad - col) / LANES;
-            // SAFETY (all four arms): the caller checked avx512f and the bounds.
-            unsafe {
-                match left {
-                    1 => block::<1>(layer, src, src_stride, dst, dst_stride, rows, relu, col),
-                    2 => block::<2>(layer, src, src_stride, dst, dst_stride, rows, relu, col),
-                    3 => block::<3>(layer, src, src_stride, dst, dst_stride, rows, relu, col),
-                    _ => block::<4>(layer, src, src_stride, dst, dst_stride, rows, relu, col),
-                }
+            match left {
+                1 => row_blocks!(micro::<1>(layer, src, src_stride, dst, dst_stride, rows, relu, col)),
+                2 => row_blocks!(micro::<2>(layer, src, src_stride, dst, dst_stride, rows, relu, col)),
+                3 => row_blocks!(micro::<3>(layer, src, src_stride, dst, dst_stride, rows, relu, col)),
+                _ => row_blocks!(micro::<4>(layer, src, src_stride, dst, dst_stride, rows, relu, col)),
             }
             col += left.min(4) * LANES;
         }
-    }
-
-    /// Output columns `col .. col + V·16` of every row, 6 rows at a time, then the last rows in
-    /// one shorter block; each row's sums run in the same order either way.
-    #[allow(clippy::too_many_arguments)]
-    #[target_feature(enable = "avx512f")]
-    unsafe fn block<const V: usize>(
-        layer: &Dense,
-        src: &[f32],
-        src_stride: usize,
-        dst: &mut [f32],
-        dst_stride: usize,
-        rows: usize,
-        relu: bool,
-        col: usize,
-    ) {
-        row_blocks!(micro::<V>(layer, src, src_stride, dst, dst_stride, rows, relu, col));
     }
 
     /// `R` rows × `V` registers of outputs. Both are constants, so the loops unroll and the
@@ -374,32 +357,12 @@ mod avx2 {
         relu: bool,
     ) {
         for col in (0..layer.n_pad).step_by(LANES) {
-            // SAFETY (both arms): the caller checked avx2, fma and the bounds.
-            unsafe {
-                if layer.n - col <= HALF {
-                    block::<1>(layer, src, src_stride, dst, dst_stride, rows, relu, col);
-                } else {
-                    block::<2>(layer, src, src_stride, dst, dst_stride, rows, relu, col);
-                }
+            if layer.n - col <= HALF {
+                row_blocks!(micro::<1>(layer, src, src_stride, dst, dst_stride, rows, relu, col));
+            } else {
+                row_blocks!(micro::<2>(layer, src, src_stride, dst, dst_stride, rows, relu, col));
             }
         }
-    }
-
-    /// Output columns `col .. col + V·8` of every row, 6 rows at a time, then the last rows in
-    /// one shorter block.
-    #[allow(clippy::too_many_arguments)]
-    #[target_feature(enable = "avx2,fma")]
-    unsafe fn block<const V: usize>(
-        layer: &Dense,
-        src: &[f32],
-        src_stride: usize,
-        dst: &mut [f32],
-        dst_stride: usize,
-        rows: usize,
-        relu: bool,
-        col: usize,
-    ) {
-        row_blocks!(micro::<V>(layer, src, src_stride, dst, dst_stride, rows, relu, col));
     }
 
     /// `R` rows × `V` registers of outputs from column `col`: per output the bias, then one
