@@ -42,6 +42,9 @@ impl RewardInput {
 /// level on the walls; docs/results.md, evidence section 5.
 pub const DEFAULT_HIDDEN: usize = 32;
 
+/// The most members `--ensemble` takes.
+pub const MAX_ENSEMBLE: usize = 16;
+
 /// Hyperparameters of the learning methods; every one is an agent flag.
 #[derive(Args, Debug, Clone, PartialEq, Serialize, Deserialize)]
 #[serde(default, deny_unknown_fields)]
@@ -91,6 +94,11 @@ pub struct LearnConfig {
     /// paper's: the post-state the object saw).
     #[arg(long, env = "PAPRL_REWARD_INPUT", value_enum, default_value_t = RewardInput::Predicted)]
     pub reward_input: RewardInput,
+    /// Members of the object's own models: with more than one, each member (a transition
+    /// model and a reward model; dqn: a Q) starts from its own weights and trains on its own
+    /// minibatches, and a candidate's score is the members' mean. 1 is the paper's single model.
+    #[arg(long, env = "PAPRL_ENSEMBLE", default_value_t = 1)]
+    pub ensemble: usize,
     /// The class reward model c.Q to inherit: another agent's checkpoint
     /// (`STATE_DIR/agent.safetensors`), whose own o.Q becomes this object's c.Q. Without it c.Q
     /// is a freshly initialised, frozen network (until the registry supplies one).
@@ -115,6 +123,7 @@ impl Default for LearnConfig {
             trust_threshold: 0.1,
             trust_rule: TrustRule::Guarded,
             reward_input: RewardInput::Predicted,
+            ensemble: 1,
             class_model: None,
         }
     }
@@ -131,6 +140,13 @@ impl LearnConfig {
         pos("replay", self.replay)?;
         pos("candidates", self.candidates)?;
         pos("trust-window", self.trust_window)?;
+        pos("ensemble", self.ensemble)?;
+        if self.ensemble > MAX_ENSEMBLE {
+            return Err(AgentError::Config(format!(
+                "--ensemble {} is above {MAX_ENSEMBLE}: each member multiplies a decision's cost",
+                self.ensemble
+            )));
+        }
         if self.hidden > paprl_core::model_file::MAX_HIDDEN {
             return Err(AgentError::Config(format!(
                 "--hidden {} is above {}, the widest a registry accepts",
@@ -176,6 +192,7 @@ impl LearnConfig {
             ("--trust-threshold", self.trust_threshold.to_string()),
             ("--trust-rule", rule.to_string()),
             ("--reward-input", self.reward_input.as_str().to_string()),
+            ("--ensemble", self.ensemble.to_string()),
         ]
         .into_iter()
         .flat_map(|(k, v)| [k.to_string(), v])
@@ -218,6 +235,7 @@ mod tests {
             epsilon_end: 0.1 + 0.2,
             trust_rule: TrustRule::Paper,
             reward_input: RewardInput::Observed,
+            ensemble: 3,
             ..LearnConfig::default()
         };
         let mut argv = vec!["t".to_string()];
@@ -239,5 +257,9 @@ mod tests {
         LearnConfig::default().validate().unwrap();
         let e = LearnConfig { trust_threshold: 2.0, ..LearnConfig::default() }.validate().unwrap_err();
         assert!(e.to_string().contains("--trust-threshold 2 is outside [0, 1]"), "{e}");
+        for (n, want) in [(0, "--ensemble must be at least 1"), (17, "--ensemble 17 is above 16")] {
+            let e = LearnConfig { ensemble: n, ..LearnConfig::default() }.validate().unwrap_err();
+            assert!(e.to_string().contains(want), "{e}");
+        }
     }
 }

@@ -4,7 +4,8 @@
 //! (`config.rs`), the trust factor between the object's own `o.Q` and its class's `c.Q`
 //! (`trust.rs`), minibatches from the replay (`replay.rs`). `dqn` (PHYRE's baseline):
 //! `Q(s, a) → r` on the pre-interaction state, the same argmax, no transition model, no trust
-//! factor, no class model.
+//! factor, no class model. With `--ensemble K` either method holds K own models, each trained on
+//! its own minibatches, and scores a candidate by their mean.
 //!
 //! Every random draw comes from our seeded RNG keyed by `(seed, stream, counter)`, so a seeded
 //! agent fed the same requests returns the same actions and ends with the same weights.
@@ -38,6 +39,9 @@ pub struct Learner {
     /// pap only: the class model `c.Q`, frozen.
     class_q: Mlp,
     class_model_source: String,
+    /// Ensemble members after the first (`--ensemble` − 1 of them); member 0 is `transition`
+    /// and `own_q`, the models an object publishes and checkpoints as its own.
+    extra: Vec<Member>,
     trust: Trust,
     /// Added to `learned` in the ε schedule: an object that inherited its class model at join
     /// starts at the schedule's end.
@@ -50,13 +54,37 @@ pub struct Learner {
     buffers: Buffers,
 }
 
+/// One more member of an ensemble: its own transition model (unused by dqn) and reward model
+/// (dqn: its Q), initialised from its own draws.
+struct Member {
+    transition: Mlp,
+    q: Mlp,
+}
+
 /// Reused buffers of the argmax: no allocation per decision beyond the candidates.
 #[derive(Default)]
 struct Buffers {
     rows: Vec<f32>,
     post: Vec<f32>,
     q: Vec<f32>,
+    /// The members' scores summed, for an ensemble.
+    sum: Vec<f32>,
     scratch: Scratch,
+}
+
+/// One model pair's scores of `actions` from `pre` into `b.q`: `Q(p(s, a), a)` (pap) or
+/// `Q(s, a)` (dqn). The state is the same for every candidate, so it enters the first layer
+/// once.
+fn score_one(dqn: bool, transition: &Mlp, q: &Mlp, pre: &[f32], actions: &[f32], b: &mut Buffers) {
+    b.rows.clear();
+    b.rows.extend_from_slice(actions);
+    if dqn {
+        q.predict_with_prefix(pre, &mut b.rows, &mut b.q, &mut b.scratch);
+        return;
+    }
+    transition.predict_with_prefix(pre, &mut b.rows, &mut b.post, &mut b.scratch);
+    post_action_rows(&b.post, actions, &mut b.rows);
+    q.predict(&mut b.rows, &mut b.q, &mut b.scratch);
 }
 
 fn q_arch(dqn: bool, hidden: usize) -> Arch {
@@ -66,6 +94,12 @@ fn q_arch(dqn: bool, hidden: usize) -> Arch {
 
 fn transition_arch(hidden: usize) -> Arch {
     Arch { input: ModelKind::Transition.input_dim(), hidden, output: ModelKind::Transition.output_dim() }
+}
+
+/// Where member `k` (≥ 1) of an ensemble keeps a model in a checkpoint: `ens{k}.` before the
+/// model's own prefix.
+fn member_prefix(k: usize, prefix: &str) -> String {
+    format!("ens{k}.{prefix}")
 }
 
 /// `out` = the rows `[post ⊕ action]`, the reward model's inputs, from flat columns.
@@ -80,10 +114,19 @@ fn post_action_rows(post: &[f32], actions: &[f32], out: &mut Vec<f32>) {
 impl Learner {
     pub fn new(class: ClassName, dqn: bool, seed_value: u64, cfg: LearnConfig) -> Result<Learner, AgentError> {
         cfg.validate()?;
-        let init = |arch: Arch, stream: u64| Mlp::new(arch, cfg.lr, &mut seed::rng(seed_value, stream, 0));
-        let transition = init(transition_arch(cfg.hidden), seed::stream::INIT_TRANSITION)?;
-        let own_q = init(q_arch(dqn, cfg.hidden), seed::stream::INIT_OWN_Q)?;
-        let class_q = init(q_arch(dqn, cfg.hidden), seed::stream::INIT_CLASS_Q)?;
+        // Member k draws its initial weights at index k of the streams (member 0 at 0).
+        let init = |arch: Arch, stream: u64, k: u64| Mlp::new(arch, cfg.lr, &mut seed::rng(seed_value, stream, k));
+        let transition = init(transition_arch(cfg.hidden), seed::stream::INIT_TRANSITION, 0)?;
+        let own_q = init(q_arch(dqn, cfg.hidden), seed::stream::INIT_OWN_Q, 0)?;
+        let class_q = init(q_arch(dqn, cfg.hidden), seed::stream::INIT_CLASS_Q, 0)?;
+        let extra = (1..cfg.ensemble as u64)
+            .map(|k| {
+                Ok(Member {
+                    transition: init(transition_arch(cfg.hidden), seed::stream::INIT_TRANSITION, k)?,
+                    q: init(q_arch(dqn, cfg.hidden), seed::stream::INIT_OWN_Q, k)?,
+                })
+            })
+            .collect::<Result<Vec<_>, AgentError>>()?;
         let mut l = Learner {
             dqn,
             class,
@@ -95,6 +138,7 @@ impl Learner {
             own_q,
             class_q,
             class_model_source: "fresh".into(),
+            extra,
             explore_offset: 0,
             learned: 0,
             updates: 0,
@@ -114,21 +158,26 @@ impl Learner {
         if self.dqn || own { &self.own_q } else { &self.class_q }
     }
 
-    /// Scores `actions` (`[n, 3]`) from `pre` into `self.buffers.q`: `Q(p(s, a), a)` (pap) or
-    /// `Q(s, a)` (dqn). The state is the same for every candidate, so it enters the first layer
-    /// once.
+    /// Scores `actions` (`[n, 3]`) from `pre` into `self.buffers.q` with the own (`own`) or
+    /// class reward model: `Q(p(s, a), a)` (pap) or `Q(s, a)` (dqn), averaged over the
+    /// ensemble's members. The class model is one network; each member's transition model
+    /// feeds it.
     fn score(&mut self, pre: &[f32], actions: &[f32], own: bool) {
-        let q_model = if self.dqn || own { &self.own_q } else { &self.class_q };
+        let own = self.dqn || own;
         let b = &mut self.buffers;
-        b.rows.clear();
-        b.rows.extend_from_slice(actions);
-        if self.dqn {
-            q_model.predict_with_prefix(pre, &mut b.rows, &mut b.q, &mut b.scratch);
+        score_one(self.dqn, &self.transition, if own { &self.own_q } else { &self.class_q }, pre, actions, b);
+        if self.extra.is_empty() {
             return;
         }
-        self.transition.predict_with_prefix(pre, &mut b.rows, &mut b.post, &mut b.scratch);
-        post_action_rows(&b.post, actions, &mut b.rows);
-        q_model.predict(&mut b.rows, &mut b.q, &mut b.scratch);
+        b.sum.clear();
+        b.sum.extend_from_slice(&b.q);
+        for m in &self.extra {
+            score_one(self.dqn, &m.transition, if own { &m.q } else { &self.class_q }, pre, actions, b);
+            b.sum.iter_mut().zip(&b.q).for_each(|(s, &x)| *s += x);
+        }
+        let k = (1 + self.extra.len()) as f32;
+        b.q.clear();
+        b.q.extend(b.sum.iter().map(|&s| s / k));
     }
 
     /// `|r − Q(p(s, a), a)|` of the own (`own`) or class model for the action taken.
@@ -141,16 +190,17 @@ impl Learner {
 
     /// The reward model's training inputs for the replay rows `idx`: `[s ⊕ a]` (dqn),
     /// `[s' ⊕ a]` (pap, observed) or `[p(s, a) ⊕ a]` (pap, predicted: the rows the decision
-    /// would feed `Q` for these actions, from the transition model as it is now).
-    fn q_inputs(&mut self, idx: &[usize]) -> Vec<f32> {
+    /// would feed `Q` for these actions, from member `member`'s transition model as it is now).
+    fn q_inputs(&mut self, idx: &[usize], member: usize) -> Vec<f32> {
         let r = &self.replay;
+        let transition = if member == 0 { &self.transition } else { &self.extra[member - 1].transition };
         match (self.dqn, self.cfg.reward_input) {
             (true, _) => r.pre_action(idx),
             (false, RewardInput::Observed) => r.post_action(idx),
             (false, RewardInput::Predicted) => {
                 let b = &mut self.buffers;
                 let mut pa = r.pre_action(idx);
-                self.transition.predict(&mut pa, &mut b.post, &mut b.scratch);
+                transition.predict(&mut pa, &mut b.post, &mut b.scratch);
                 let mut rows = Vec::new();
                 post_action_rows(&b.post, &r.actions(idx), &mut rows);
                 rows
@@ -159,7 +209,9 @@ impl Learner {
     }
 
     /// Refits the normalisers on everything observed so far, then `updates_per_episode`
-    /// minibatch updates of each model.
+    /// minibatch updates of each model. Member 0 draws its minibatches as a single model
+    /// does (so `--ensemble 1` is the paper's learner bit for bit); the others draw theirs,
+    /// one after another, from a stream of their own.
     fn train(&mut self) -> Result<(), AgentError> {
         let n = self.replay.len();
         if n < self.cfg.learning_starts.max(1) {
@@ -168,22 +220,42 @@ impl Learner {
         let r = &self.replay;
         let all = r.all();
         let q_in = if self.dqn { r.pre_action(&all) } else { r.post_action(&all) };
-        self.own_q.input_norm = Normalizer::fit(&q_in, self.own_q.arch.input);
-        self.own_q.output_norm = Normalizer::fit(&r.reward, 1);
-        if !self.dqn {
-            self.transition.input_norm = Normalizer::fit(&r.pre_action(&all), self.transition.arch.input);
-            self.transition.output_norm = Normalizer::fit(&r.post, POST_STATE_DIM);
+        let q_norms = (Normalizer::fit(&q_in, self.own_q.arch.input), Normalizer::fit(&r.reward, 1));
+        let t_norms = (!self.dqn).then(|| {
+            (Normalizer::fit(&r.pre_action(&all), self.transition.arch.input), Normalizer::fit(&r.post, POST_STATE_DIM))
+        });
+        let members = std::iter::once((&mut self.own_q, &mut self.transition))
+            .chain(self.extra.iter_mut().map(|m| (&mut m.q, &mut m.transition)));
+        for (q, transition) in members {
+            (q.input_norm, q.output_norm) = q_norms.clone();
+            if let Some(t) = &t_norms {
+                (transition.input_norm, transition.output_norm) = t.clone();
+            }
         }
+        let batch = self.cfg.batch.min(n);
         for _ in 0..self.cfg.updates_per_episode {
-            let mut rng = seed::rng(self.seed, seed::stream::MINIBATCH, self.updates);
+            let mut first = seed::rng(self.seed, seed::stream::MINIBATCH, self.updates);
+            let mut others = seed::rng(self.seed, seed::stream::ENSEMBLE_MINIBATCH, self.updates);
             self.updates += 1;
-            let idx: Vec<usize> = (0..self.cfg.batch.min(n)).map(|_| rng.random_range(0..n)).collect();
-            let x = self.q_inputs(&idx);
-            let r = &self.replay;
-            self.last_loss.1 = Some(self.own_q.train_raw(&x, &r.rewards(&idx))?);
-            if !self.dqn {
-                let (x, y) = (r.pre_action(&idx), r.posts(&idx));
-                self.last_loss.0 = Some(self.transition.train_raw(&x, &y)?);
+            for member in 0..=self.extra.len() {
+                let draw = if member == 0 { &mut first } else { &mut others };
+                let idx: Vec<usize> = (0..batch).map(|_| draw.random_range(0..n)).collect();
+                let x = self.q_inputs(&idx, member);
+                let r = &self.replay;
+                let (q, transition) = match member {
+                    0 => (&mut self.own_q, &mut self.transition),
+                    k => {
+                        let m = &mut self.extra[k - 1];
+                        (&mut m.q, &mut m.transition)
+                    }
+                };
+                let loss_q = q.train_raw(&x, &r.rewards(&idx))?;
+                let loss_t =
+                    if self.dqn { None } else { Some(transition.train_raw(&r.pre_action(&idx), &r.posts(&idx))?) };
+                if member == 0 {
+                    self.last_loss.1 = Some(loss_q);
+                    self.last_loss.0 = loss_t.or(self.last_loss.0);
+                }
             }
         }
         Ok(())
@@ -213,6 +285,12 @@ impl Learner {
             t.extend(self.transition.export(ModelKind::Transition.prefix(), true)?);
             t.extend(self.class_q.export("class_q.", false)?);
         }
+        for (k, m) in self.extra.iter().enumerate() {
+            t.extend(m.q.export(&member_prefix(k + 1, "q."), true)?);
+            if !self.dqn {
+                t.extend(m.transition.export(&member_prefix(k + 1, ModelKind::Transition.prefix()), true)?);
+            }
+        }
         t.extend(self.replay.export());
         Ok(t)
     }
@@ -235,6 +313,12 @@ impl Learner {
                 meta.config.hidden, self.cfg.hidden
             )));
         }
+        if meta.config.ensemble != self.cfg.ensemble {
+            return Err(AgentError::Model(format!(
+                "checkpoint has an ensemble of {} members; this agent {}",
+                meta.config.ensemble, self.cfg.ensemble
+            )));
+        }
         let replay = Replay::import(self.cfg.replay, meta.replay_next, tensors)?;
         // Import into copies first so that a bad file changes nothing.
         let own_q = self.imported(&self.own_q.arch, "q.", tensors, true)?;
@@ -246,7 +330,24 @@ impl Learner {
                 self.imported(&self.class_q.arch, "class_q.", tensors, false)?,
             ))
         };
+        let extra = (1..self.cfg.ensemble)
+            .map(|k| {
+                let q = self.imported(&self.own_q.arch, &member_prefix(k, "q."), tensors, true)?;
+                let transition = if self.dqn {
+                    Mlp::new(
+                        self.transition.arch.clone(),
+                        self.cfg.lr,
+                        &mut seed::rng(0, seed::stream::PLACEHOLDER, 0),
+                    )?
+                } else {
+                    let prefix = member_prefix(k, ModelKind::Transition.prefix());
+                    self.imported(&self.transition.arch, &prefix, tensors, true)?
+                };
+                Ok(Member { transition, q })
+            })
+            .collect::<Result<Vec<_>, AgentError>>()?;
         self.own_q = own_q;
+        self.extra = extra;
         if let Some((transition, class_q)) = models {
             self.transition = transition;
             self.class_q = class_q;
@@ -314,7 +415,13 @@ impl Learner {
                 self.transition.arch
             ))
         })?;
+        // Every member starts from it; their own minibatches set them apart from there.
+        let mut members = Vec::with_capacity(self.extra.len());
+        for _ in &self.extra {
+            members.push(self.imported(&self.transition.arch, ModelKind::Transition.prefix(), tensors, false)?);
+        }
         self.transition = t;
+        self.extra.iter_mut().zip(members).for_each(|(m, t)| m.transition = t);
         Ok(())
     }
 
@@ -497,7 +604,7 @@ mod tests {
             let mut pa = l.replay.pre_action(&idx);
             let mut predicted = Vec::new();
             l.transition.predict(&mut pa, &mut predicted, &mut Scratch::default());
-            (l.q_inputs(&idx), l.replay.post_action(&idx), predicted, l.replay.actions(&idx))
+            (l.q_inputs(&idx, 0), l.replay.post_action(&idx), predicted, l.replay.actions(&idx))
         };
         let (observed_rows, observed, _, _) = rows(RewardInput::Observed);
         assert_eq!(observed_rows, observed);
@@ -519,7 +626,7 @@ mod tests {
         )
         .unwrap();
         drive(&mut d, 12);
-        assert_eq!(d.q_inputs(&idx), d.replay.pre_action(&idx));
+        assert_eq!(d.q_inputs(&idx, 0), d.replay.pre_action(&idx));
     }
 
     #[test]
@@ -545,6 +652,49 @@ mod tests {
         let (own, class) = heir.trust.trust_factors();
         assert!(own < class, "the test needs the class model ahead: own {own}, class {class}");
         assert!(heir.publication(1).is_none(), "handed on a model worse than its class's");
+    }
+
+    #[test]
+    fn an_ensemble_scores_its_members_mean_and_checkpoints_every_member() {
+        let c = LearnConfig { ensemble: 3, ..cfg() };
+        let mut a = Learner::new(ClassName::RotatingWall, false, 3, c.clone()).unwrap();
+        drive(&mut a, 40);
+        let pre: Vec<f32> = (0..STATE_DIM).map(|i| i as f32 * 0.1).collect();
+        let actions = candidates::sample(&a.action_box, 50, 1, 0);
+        a.score(&pre, &actions, true);
+        let mean = a.buffers.q.clone();
+        let mut b = Buffers::default();
+        let mut sum = vec![0f32; 50];
+        let mut each = Vec::new();
+        for (t, q) in std::iter::once((&a.transition, &a.own_q)).chain(a.extra.iter().map(|m| (&m.transition, &m.q))) {
+            score_one(false, t, q, &pre, &actions, &mut b);
+            sum.iter_mut().zip(&b.q).for_each(|(s, &x)| *s += x);
+            each.push(b.q.clone());
+        }
+        assert_eq!(mean, sum.iter().map(|&s| s / 3.0).collect::<Vec<_>>());
+        assert!(each[0] != each[1] && each[1] != each[2], "the members are one model three times");
+        // A restart holds every member: the same tensors and, from there, the same actions.
+        let state = a.checkpoint_state().unwrap().unwrap();
+        assert!(state.tensors.iter().any(|t| t.name == "ens2.transition.fc1.weight.adam_m"));
+        let mut r = Learner::new(ClassName::RotatingWall, false, 3, c.clone()).unwrap();
+        r.restore_state(&state).unwrap();
+        assert_eq!(r.tensors().unwrap(), a.tensors().unwrap());
+        assert_eq!(drive(&mut r, 5), drive(&mut a, 5));
+        // A single-model agent refuses it and is unchanged.
+        let mut single = Learner::new(ClassName::RotatingWall, false, 4, cfg()).unwrap();
+        let before = single.tensors().unwrap();
+        let e = single.restore_state(&state).unwrap_err().to_string();
+        assert!(e.contains("ensemble of 3 members; this agent 1"), "{e}");
+        assert_eq!(single.tensors().unwrap(), before);
+        // DQN's ensemble: same seed, same actions; a member's Q is checkpointed, no transition.
+        let d = LearnConfig { ensemble: 2, ..cfg() };
+        let mut x = Learner::new(ClassName::RotatingWall, true, 5, d.clone()).unwrap();
+        let mut y = Learner::new(ClassName::RotatingWall, true, 5, d).unwrap();
+        assert_eq!(drive(&mut x, 40), drive(&mut y, 40));
+        let names: Vec<String> = x.tensors().unwrap().into_iter().map(|t| t.name).collect();
+        assert!(
+            names.iter().any(|n| n == "ens1.q.fc0.weight") && !names.iter().any(|n| n.starts_with("ens1.transition."))
+        );
     }
 
     #[test]

@@ -43,6 +43,9 @@ pub mod stream {
     pub const CANDIDATES: u64 = 21;
     /// A learner's minibatch draw of update `index`.
     pub const MINIBATCH: u64 = 22;
+    /// The minibatch draws of an ensemble's members after the first, all members of update
+    /// `index` from one stream.
+    pub const ENSEMBLE_MINIBATCH: u64 = 26;
     /// Initial weights of the transition model p.
     pub const INIT_TRANSITION: u64 = 23;
     /// Initial weights of the object's own reward model o.Q (dqn: its Q).
@@ -90,6 +93,7 @@ mod tests {
             INIT_TRANSITION,
             INIT_OWN_Q,
             INIT_CLASS_Q,
+            ENSEMBLE_MINIBATCH,
             PRETRAIN_TRAIN,
             BOOTSTRAP,
             PLACEHOLDER,

@@ -50,6 +50,9 @@ pub struct AgentBench {
     /// Hidden width (default: the agents' own).
     #[arg(long, default_value_t = paprl_agent::config::DEFAULT_HIDDEN)]
     pub hidden: usize,
+    /// Members of the learner's own models (default 1, the paper's single model).
+    #[arg(long, default_value_t = 1, value_parser = clap::value_parser!(u64).range(1..=paprl_agent::config::MAX_ENSEMBLE as u64))]
+    pub ensemble: u64,
 }
 
 #[derive(Args, Debug)]
@@ -185,13 +188,14 @@ async fn agent(b: AgentBench) -> anyhow::Result<()> {
     let cfg = LearnConfig {
         candidates: b.candidates,
         hidden: b.hidden,
+        ensemble: b.ensemble as usize,
         epsilon_start: 0.0,
         epsilon_end: 0.0,
         ..LearnConfig::default()
     };
     let mut learner = Learner::new(class, false, 1, cfg)?;
     let mut rng = seed::rng(7, seed::stream::BENCH, 0);
-    // Training throughput on synthetic interactions (4 minibatch updates of each model per call).
+    // Training throughput on synthetic interactions (4 minibatch updates of each model of each member per call).
     let warm = 64;
     let timed = 200;
     let mut t_train = 0.0;
@@ -206,7 +210,7 @@ async fn agent(b: AgentBench) -> anyhow::Result<()> {
             t_train += t0.elapsed().as_secs_f64();
         }
     }
-    let updates = timed as f64 * 4.0 * 2.0;
+    let updates = timed as f64 * 4.0 * 2.0 * b.ensemble as f64;
     let handle = AgentHandle::new(Agent::new(class, Box::new(learner)));
 
     // The same agent behind its gRPC service on loopback, on a runtime of its own (as in its
@@ -272,7 +276,8 @@ async fn agent(b: AgentBench) -> anyhow::Result<()> {
     let _ = server.join();
     local.sort_by(f64::total_cmp);
     remote.sort_by(f64::total_cmp);
-    let (h, n) = (b.hidden, b.candidates as f64);
+    // Every member scores every candidate.
+    let (h, n) = (b.hidden, b.candidates as f64 * b.ensemble as f64);
     // Nominal: both MLPs on full rows. Executed: the state enters the transition model's first
     // layer once per decision, so that layer multiplies 3 action columns, not 12.
     let macs = (12 * h + h * h + h * 6) + (9 * h + h * h + h);
@@ -281,8 +286,9 @@ async fn agent(b: AgentBench) -> anyhow::Result<()> {
     let gflop = 2.0 * executed as f64 * n / 1e9;
     let ms = |x: f64| x * 1e3;
     println!(
-        "PaP Decide, {} candidates, hidden {h}: {gflop_nominal:.3} GFLOP nominal, {gflop:.3} executed per decision; kernel {}",
+        "PaP Decide, {} candidates, hidden {h}, {} member(s): {gflop_nominal:.3} GFLOP nominal, {gflop:.3} executed per decision; kernel {}",
         b.candidates,
+        b.ensemble,
         paprl_agent::kernel::Kernel::detect().name()
     );
     println!("{:<12} {:>9} {:>9} {:>12}", "transport", "p50 ms", "p99 ms", "GFLOP/s p50");

@@ -50,6 +50,10 @@ pub struct ExperimentArgs {
     /// the transition model's `predicted` post-states or the `observed` ones (the paper's).
     #[arg(long, value_enum)]
     pub reward_input: Option<paprl_agent::config::RewardInput>,
+    /// Members of every learner's own models, each trained on its own minibatches and scored
+    /// by their mean (default: the preset's, 1 — the paper's single model).
+    #[arg(long, value_parser = clap::value_parser!(u64).range(1..=paprl_agent::config::MAX_ENSEMBLE as u64))]
+    pub ensemble: Option<u64>,
     /// Output folder (default: runs/<preset>/; with several presets, DIR/<preset>/).
     #[arg(long)]
     pub out: Option<PathBuf>,
@@ -86,6 +90,9 @@ fn presets(a: &ExperimentArgs) -> anyhow::Result<Vec<Preset>> {
         }
         if let Some(h) = a.hidden {
             p.learn.hidden = h as usize;
+        }
+        if let Some(k) = a.ensemble {
+            p.learn.ensemble = k as usize;
         }
         if let Some(r) = a.trust_rule {
             p.learn.trust_rule = r;
