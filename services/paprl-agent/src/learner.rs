@@ -664,7 +664,7 @@ mod tests {
         a.score(&pre, &actions, true);
         let mean = a.buffers.q.clone();
         let mut b = Buffers::default();
-        let mut sum = vec![0f32; 50];
+        let mut sum = [0f32; 50];
         let mut each = Vec::new();
         for (t, q) in std::iter::once((&a.transition, &a.own_q)).chain(a.extra.iter().map(|m| (&m.transition, &m.q))) {
             score_one(false, t, q, &pre, &actions, &mut b);
