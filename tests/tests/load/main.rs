@@ -122,6 +122,28 @@ async fn a_hundred_agents_a_thousand_episodes_with_churn_and_idle_watchers() {
         PROBE_SECRET,
     ])
     .await;
+    let probe_request = |episode| {
+        with_metadata(
+            DecideRequest { object_id: 0, episode, pre_state: paprl_core::features::EXAMPLE_PRE_STATE.to_vec() },
+            &[("x-paprl-object-secret", PROBE_SECRET)],
+        )
+    };
+    // The probe's membership task puts its secret in place just after the server answers
+    // health checks; on a loaded machine the first Decide can arrive before that and is told
+    // the agent is no member yet. Wait for the secret, bounded in time.
+    {
+        let mut client = probe.client().await;
+        let deadline = std::time::Instant::now() + std::time::Duration::from_secs(60);
+        loop {
+            match client.decide(probe_request(u64::MAX)).await {
+                Ok(_) => break,
+                Err(s) if s.code() == tonic::Code::FailedPrecondition && std::time::Instant::now() < deadline => {
+                    tokio::time::sleep(std::time::Duration::from_millis(10)).await;
+                }
+                Err(s) => panic!("the probe agent never took its secret: {s}"),
+            }
+        }
+    }
     let stop_probe = tokio_util::sync::CancellationToken::new();
     let probing = {
         let mut client = probe.client().await;
@@ -130,14 +152,7 @@ async fn a_hundred_agents_a_thousand_episodes_with_churn_and_idle_watchers() {
             let mut times = Vec::new();
             let mut episode = 0;
             while !stop.is_cancelled() && times.len() < 100_000 {
-                let req = with_metadata(
-                    DecideRequest {
-                        object_id: 0,
-                        episode,
-                        pre_state: paprl_core::features::EXAMPLE_PRE_STATE.to_vec(),
-                    },
-                    &[("x-paprl-object-secret", PROBE_SECRET)],
-                );
+                let req = probe_request(episode);
                 let t = std::time::Instant::now();
                 client.decide(req).await.expect("probe Decide");
                 times.push(t.elapsed().as_secs_f64() * 1e3);
