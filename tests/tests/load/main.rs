@@ -131,19 +131,18 @@ async fn a_hundred_agents_a_thousand_episodes_with_churn_and_idle_watchers() {
     // The probe's membership task puts its secret in place just after the server answers
     // health checks; on a loaded machine the first Decide can arrive before that and is told
     // the agent is no member yet. Wait for the secret, bounded in time.
-    {
-        let mut client = probe.client().await;
-        let deadline = std::time::Instant::now() + std::time::Duration::from_secs(60);
-        loop {
-            match client.decide(probe_request(u64::MAX)).await {
-                Ok(_) => break,
-                Err(s) if s.code() == tonic::Code::FailedPrecondition && std::time::Instant::now() < deadline => {
-                    tokio::time::sleep(std::time::Duration::from_millis(10)).await;
-                }
-                Err(s) => panic!("the probe agent never took its secret: {s}"),
+    let client = probe.client().await;
+    eventually("the probe agent to take its secret", std::time::Duration::from_secs(60), || {
+        let mut c = client.clone();
+        async move {
+            match c.decide(probe_request(u64::MAX)).await {
+                Ok(_) => Some(()),
+                Err(s) if s.code() == tonic::Code::FailedPrecondition && s.message().contains("not a member") => None,
+                Err(s) => panic!("probe Decide: {s}"),
             }
         }
-    }
+    })
+    .await;
     let stop_probe = tokio_util::sync::CancellationToken::new();
     let probing = {
         let mut client = probe.client().await;
