@@ -695,6 +695,10 @@ mod tests {
         assert!(
             names.iter().any(|n| n == "ens1.q.fc0.weight") && !names.iter().any(|n| n.starts_with("ens1.transition."))
         );
+        let mut z = Learner::new(ClassName::RotatingWall, true, 5, LearnConfig { ensemble: 2, ..cfg() }).unwrap();
+        z.restore_state(&x.checkpoint_state().unwrap().unwrap()).unwrap();
+        assert_eq!(z.tensors().unwrap(), x.tensors().unwrap());
+        assert_eq!(drive(&mut z, 5), drive(&mut x, 5));
     }
 
     #[test]
