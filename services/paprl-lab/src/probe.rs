@@ -9,7 +9,10 @@
 //! - **model fits**: transition `p(s, a) → s'`, reward `Q(s', a) → r`, their composition
 //!   `Q(p(s, a), a)` and DQN's `Q(s, a)`, fitted offline to random-action episodes of the scene
 //!   and scored per output on held-out interactions, and the reward-free simulator's pre-trained
-//!   transition model scored on the same in-scene interactions.
+//!   transition model scored on the same in-scene interactions;
+//! - **the neighbour policy** (one-object scenes): no model at all — every grid action simulated
+//!   on each training episode, each held-out episode acting as its nearest training states did
+//!   best — an estimate of what a policy of the observed state can earn from that much data.
 //!
 //! Every draw comes from `seed::stream::PROBE`, keyed by episode, so a probe is reproducible and
 //! independent of the thread count.
@@ -18,7 +21,7 @@ use std::ops::Range;
 
 use paprl_agent::model::{Arch, Mlp, Scratch};
 use paprl_agent::pretrain::train_offline;
-use paprl_core::features::{ACTION_DIM, POST_STATE_DIM, POST_STATE_NAMES, STATE_DIM};
+use paprl_core::features::{ACTION_DIM, POST_STATE_DIM, POST_STATE_NAMES, STATE_DIM, STATE_NAMES};
 use paprl_core::{ClassName, seed};
 use paprl_env::ball::BallDraw;
 use paprl_env::episode::run_episode;
@@ -424,6 +427,188 @@ pub fn fits(
     Ok(out)
 }
 
+/// A model-free estimate of what a policy of the observed state can earn from a given amount of
+/// data: every action of a grid over the box is simulated on each of `train_episodes` training
+/// episodes (far more than a learner sees — one action per episode), and each held-out episode
+/// takes the grid action with the highest mean reward over its `k` nearest training states. At
+/// `k` = every training state it is the best constant action of those episodes; at `k` = 1 it
+/// copies the single most similar episode's best action. Where the outcome is smooth in the
+/// state, some `k` comes near the oracle; where it is chaotic, none gets far past the constant.
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+pub struct NeighbourPolicy {
+    pub train_seed: u64,
+    pub train_episodes: u64,
+    /// Training episodes in which the ball reached the object (the others have no state).
+    pub train_states: usize,
+    /// Grid points per friction / restitution axis (the third attribute gets `2 × grid + 1`).
+    pub grid: usize,
+    /// Actions simulated per training episode.
+    pub actions: usize,
+    /// The pre-state entries the distance uses, each standardised over the training states.
+    pub features: Vec<String>,
+    pub test_seeds: Vec<u64>,
+    pub window: (u64, u64),
+    pub rows: Vec<NeighbourRow>,
+}
+
+/// The held-out score of the `k`-nearest-neighbour policy.
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+pub struct NeighbourRow {
+    pub k: usize,
+    pub mean: f64,
+    pub basket: f64,
+}
+
+/// Entries of the pre-state the neighbour distance uses: all but the mass, which against the
+/// static and kinematic objects of a scene does not change the ball's path.
+const NEIGHBOUR_FEATURES: [usize; 8] = [0, 1, 2, 3, 4, 5, 6, 7];
+
+/// Runs `ep` to its end with `action` for the object now deciding and no action for any later one.
+fn finish(mut ep: paprl_env::episode::Episode, action: &[f64], pipeline: &mut PhysicsPipeline) -> (f64, bool) {
+    use paprl_env::episode::Advance;
+    ep.apply(Some(action));
+    while let Advance::Decide { .. } = ep.advance(pipeline) {
+        ep.apply(None);
+    }
+    ep.outcome().map_or((0.0, false), |o| (o.reward, o.in_basket()))
+}
+
+/// The `k`-nearest-neighbour policy of [`NeighbourPolicy`] for a one-object template, for every
+/// `k` of `opts.ks` (one above the training states counts as all of them): trained on episodes
+/// `0..opts.train_episodes` of `train_seed`, scored on episodes `window` of each of
+/// `test_seeds`. Deterministic: no draws, ties go to the earlier grid point and the nearer (then
+/// earlier) training episode.
+pub fn neighbour_policy(
+    template: &Template,
+    train_seed: u64,
+    opts: &NeighbourOptions,
+    test_seeds: &[u64],
+    window: Range<u64>,
+    threads: usize,
+) -> Result<NeighbourPolicy, LabError> {
+    let NeighbourOptions { train_episodes, grid, ref ks } = *opts;
+    use paprl_env::episode::{Advance, Episode};
+    if template.objects.len() != 1 {
+        return Err(LabError::Preset(format!(
+            "the neighbour policy is measured on one-object scenes; this one has {} objects",
+            template.objects.len()
+        )));
+    }
+    let grid_actions = action_grid(template.objects[0].class, grid);
+    let g = grid_actions.len();
+    // Per training episode that reaches the object: its state and every grid action's reward.
+    let trained: Vec<([f64; STATE_DIM], Vec<f64>)> = par_map(0..train_episodes, threads, &|e, pipeline| {
+        let draw = BallDraw::for_episode(&template.scene, train_seed, e);
+        let mut ep = Episode::new(template, &draw);
+        match ep.advance(pipeline) {
+            Advance::Done => None,
+            Advance::Decide { pre_state, .. } => {
+                Some((pre_state, grid_actions.iter().map(|a| finish(ep.clone(), a, pipeline).0).collect()))
+            }
+        }
+    })
+    .into_iter()
+    .flatten()
+    .collect();
+    let n = trained.len();
+    let features: Vec<String> = NEIGHBOUR_FEATURES.iter().map(|&i| STATE_NAMES[i].to_string()).collect();
+    // A k above the training states means all of them.
+    let mut ks: Vec<usize> = ks.iter().map(|&k| k.min(n)).filter(|&k| k >= 1).collect();
+    ks.sort_unstable();
+    ks.dedup();
+    if n == 0 || ks.is_empty() {
+        return Ok(NeighbourPolicy {
+            train_seed,
+            train_episodes,
+            train_states: n,
+            grid,
+            actions: g,
+            features,
+            test_seeds: test_seeds.to_vec(),
+            window: (window.start, window.end),
+            rows: Vec::new(),
+        });
+    }
+    // Standardise each feature over the training states (a constant feature drops out).
+    let (mean, scale): (Vec<f64>, Vec<f64>) = NEIGHBOUR_FEATURES
+        .iter()
+        .map(|&i| {
+            let m = trained.iter().map(|(s, _)| s[i]).sum::<f64>() / n as f64;
+            let v = trained.iter().map(|(s, _)| (s[i] - m).powi(2)).sum::<f64>() / n as f64;
+            (m, if v > 1e-18 { 1.0 / v.sqrt() } else { 0.0 })
+        })
+        .unzip();
+    let norm = |s: &[f64; STATE_DIM]| -> Vec<f64> {
+        NEIGHBOUR_FEATURES.iter().enumerate().map(|(j, &i)| (s[i] - mean[j]) * scale[j]).collect()
+    };
+    let points: Vec<Vec<f64>> = trained.iter().map(|(s, _)| norm(s)).collect();
+    let mut sums = vec![0.0f64; ks.len()];
+    let mut baskets = vec![0usize; ks.len()];
+    let mut count = 0usize;
+    for &seed_value in test_seeds {
+        let per = par_map(window.clone(), threads, &|e, pipeline| {
+            let draw = BallDraw::for_episode(&template.scene, seed_value, e);
+            let mut ep = Episode::new(template, &draw);
+            let pre_state = match ep.advance(pipeline) {
+                Advance::Done => {
+                    let o = ep.outcome().map_or((0.0, false), |o| (o.reward, o.in_basket()));
+                    return vec![o; ks.len()];
+                }
+                Advance::Decide { pre_state, .. } => pre_state,
+            };
+            let q = norm(&pre_state);
+            let mut order: Vec<(f64, usize)> = points
+                .iter()
+                .enumerate()
+                .map(|(i, p)| (p.iter().zip(&q).map(|(a, b)| (a - b).powi(2)).sum::<f64>(), i))
+                .collect();
+            order.sort_by(|a, b| a.0.total_cmp(&b.0).then(a.1.cmp(&b.1)));
+            // Running sums over the neighbours in order of distance; each k reads them in turn.
+            let mut acc = vec![0.0f64; g];
+            let mut out = Vec::with_capacity(ks.len());
+            let mut next = 0;
+            for (j, &(_, i)) in order.iter().enumerate() {
+                for (a, r) in acc.iter_mut().zip(&trained[i].1) {
+                    *a += r;
+                }
+                while next < ks.len() && ks[next] == j + 1 {
+                    let best = (0..g).fold(0, |b, c| if acc[c] > acc[b] { c } else { b });
+                    out.push(finish(ep.clone(), &grid_actions[best], pipeline));
+                    next += 1;
+                }
+                if next == ks.len() {
+                    break;
+                }
+            }
+            out
+        });
+        for one in per {
+            count += 1;
+            for (j, (r, b)) in one.into_iter().enumerate() {
+                sums[j] += r;
+                baskets[j] += usize::from(b);
+            }
+        }
+    }
+    let c = count.max(1) as f64;
+    let rows = ks
+        .iter()
+        .enumerate()
+        .map(|(j, &k)| NeighbourRow { k, mean: sums[j] / c, basket: baskets[j] as f64 / c })
+        .collect();
+    Ok(NeighbourPolicy {
+        train_seed,
+        train_episodes,
+        train_states: n,
+        grid,
+        actions: g,
+        features,
+        test_seeds: test_seeds.to_vec(),
+        window: (window.start, window.end),
+        rows,
+    })
+}
+
 /// Everything [`probe_preset`] measured.
 #[derive(Clone, Debug, Serialize, Deserialize)]
 pub struct ProbeReport {
@@ -439,8 +624,30 @@ pub struct ProbeReport {
     pub fits: Vec<Fit>,
     /// Random-action episodes (of the first tuning seed) behind the fits.
     pub fit_episodes: u64,
+    /// One-object presets, when asked for.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub neighbours: Option<NeighbourPolicy>,
     pub seconds: f64,
     pub commit: String,
+}
+
+/// What the neighbour policy is trained on.
+#[derive(Clone, Debug)]
+pub struct NeighbourOptions {
+    pub train_episodes: u64,
+    pub grid: usize,
+    /// Neighbour counts to score; one above the training states means all of them.
+    pub ks: Vec<usize>,
+}
+
+impl Default for NeighbourOptions {
+    fn default() -> Self {
+        NeighbourOptions {
+            train_episodes: 5_000,
+            grid: 4,
+            ks: vec![1, 2, 5, 10, 20, 50, 100, 200, 500, 1000, 2000, usize::MAX],
+        }
+    }
 }
 
 /// How to probe.
@@ -452,6 +659,10 @@ pub struct ProbeOptions {
     pub fit_episodes: u64,
     pub fit_epochs: usize,
     pub threads: usize,
+    /// Which parts to run: the oracle's sensitivity, the model fits, the neighbour policy.
+    pub sensitivity: bool,
+    pub fits: bool,
+    pub neighbours: Option<NeighbourOptions>,
 }
 
 impl Default for ProbeOptions {
@@ -463,6 +674,9 @@ impl Default for ProbeOptions {
             fit_episodes: 20_000,
             fit_epochs: 40,
             threads: std::thread::available_parallelism().map_or(1, |n| n.get()),
+            sensitivity: true,
+            fits: true,
+            neighbours: None,
         }
     }
 }
@@ -484,6 +698,7 @@ pub fn probe_preset(
     let seeds = preset.seed_list();
     let sensitivity = seeds
         .iter()
+        .filter(|_| opts.sensitivity)
         .map(|&s| {
             let perturb =
                 Perturbation { action_noise: opts.action_noise, start_shift: opts.start_shift, trials: opts.trials };
@@ -492,8 +707,17 @@ pub fn probe_preset(
         })
         .collect();
     let tuning = crate::experiment::TUNING_SEEDS[0];
-    let fits =
-        fits(&template, tuning, opts.fit_episodes, preset.learn.hidden, opts.fit_epochs, opts.threads, pretrained)?;
+    let fits = if opts.fits {
+        fits(&template, tuning, opts.fit_episodes, preset.learn.hidden, opts.fit_epochs, opts.threads, pretrained)?
+    } else {
+        Vec::new()
+    };
+    let neighbours = match &opts.neighbours {
+        Some(n) if template.objects.len() == 1 => {
+            Some(neighbour_policy(&template, tuning, n, &seeds, window.0..window.1, opts.threads)?)
+        }
+        _ => None,
+    };
     Ok(ProbeReport {
         preset: preset.name.clone(),
         scene: scene.name.clone(),
@@ -504,6 +728,7 @@ pub fn probe_preset(
         sensitivity,
         fits,
         fit_episodes: opts.fit_episodes,
+        neighbours,
         seconds: t0.elapsed().as_secs_f64(),
         commit: crate::experiment::commit(),
     })
@@ -554,6 +779,54 @@ mod tests {
         assert!((exact.robust_oracle_mean - exact.oracle_mean).abs() < 1e-12);
         let noisy = sensitivity(&t, 3, 0..12, 40, &Perturbation { action_noise: 0.2, start_shift: 0.05, trials: 2 }, 2);
         assert_eq!(noisy.oracle_mean, exact.oracle_mean, "perturbations must not change the search");
+    }
+
+    /// With every training state as its neighbourhood the policy is the best constant grid
+    /// action of the training episodes; with one, scored on its own training episodes, it is
+    /// each episode's best grid action; neither depends on the threads; and it refuses a scene
+    /// of two objects.
+    #[test]
+    fn the_neighbour_policy_spans_the_best_constant_to_each_episodes_best_action() {
+        let s = builtin("single-rotating").unwrap();
+        let t = Template::new(&s, &[0]);
+        let grid = action_grid(ClassName::RotatingWall, 2);
+        let opts = |ks: Vec<usize>| NeighbourOptions { train_episodes: 30, grid: 2, ks };
+        let n = neighbour_policy(&t, 100, &opts(vec![1, usize::MAX]), &[3], 0..12, 2).unwrap();
+        assert_eq!(n.actions, grid.len());
+        assert_eq!(n.rows.iter().map(|r| r.k).collect::<Vec<_>>(), vec![1, n.train_states]);
+        assert!(n.train_states > 20, "too few training episodes reached the wall: {n:?}");
+        let mut best = (f64::NEG_INFINITY, 0);
+        for (i, a) in grid.iter().enumerate() {
+            let (mean, _) = score_constant(&t, std::slice::from_ref(a), &[100], 0..30, 1);
+            if mean > best.0 {
+                best = (mean, i);
+            }
+        }
+        let (expected, _) = score_constant(&t, std::slice::from_ref(&grid[best.1]), &[3], 0..12, 1);
+        assert!((n.rows[1].mean - expected).abs() < 1e-12, "{} against {expected}", n.rows[1].mean);
+
+        let own = neighbour_policy(&t, 100, &opts(vec![1]), &[100], 0..30, 1).unwrap();
+        let mut pipeline = PhysicsPipeline::new();
+        let per_episode_best = (0..30)
+            .map(|e| {
+                let draw = BallDraw::for_episode(&s, 100, e);
+                grid.iter()
+                    .map(|a| run_episode(&t, &draw, &mut pipeline, |_, _| Some(a.clone())).reward)
+                    .fold(f64::NEG_INFINITY, f64::max)
+            })
+            .sum::<f64>()
+            / 30.0;
+        assert!((own.rows[0].mean - per_episode_best).abs() < 1e-12, "{} against {per_episode_best}", own.rows[0].mean);
+        assert!(
+            own.rows[0].mean >= best.0,
+            "each episode's best action cannot lose to one constant on the same episodes"
+        );
+
+        let one_thread = neighbour_policy(&t, 100, &opts(vec![1, usize::MAX]), &[3], 0..12, 1).unwrap();
+        assert_eq!(one_thread, n);
+        let two = builtin("two-rotating").unwrap();
+        let err = neighbour_policy(&Template::new(&two, &[0, 1]), 100, &opts(vec![1]), &[3], 0..5, 1).unwrap_err();
+        assert!(err.to_string().contains("one-object"), "{err}");
     }
 
     /// The constant search returns a grid point at least as good as the box's midpoint, and

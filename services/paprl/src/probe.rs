@@ -1,14 +1,15 @@
 //! `paprl probe NAME|all`: how learnable a preset's world is — the oracle under action noise
-//! and a shifted ball start, and the held-out fit of each object's models — printed as tables
+//! and a shifted ball start, the held-out fit of each object's models and, on one-object
+//! presets when asked, a model-free nearest-neighbour policy of the state — printed as tables
 //! and written as JSON (`runs/probe/<preset>.json`). The work is `paprl_lab::probe`.
 
 use std::path::PathBuf;
 
-use clap::Args;
+use clap::{Args, ValueEnum};
 use paprl_core::ClassName;
 use paprl_lab::experiment::{Options, pretrained_models};
 use paprl_lab::preset::{BUILTIN, Preset};
-use paprl_lab::probe::{ProbeOptions, ProbeReport, probe_preset, transition_model};
+use paprl_lab::probe::{NeighbourOptions, ProbeOptions, ProbeReport, probe_preset, transition_model};
 
 #[derive(Args, Debug)]
 pub struct ProbeArgs {
@@ -30,11 +31,32 @@ pub struct ProbeArgs {
     /// Random-action episodes behind the model fits.
     #[arg(long, default_value_t = 20_000, value_parser = clap::value_parser!(u64).range(100..))]
     pub fit_episodes: u64,
+    /// What to measure (comma-separated): `sensitivity` (the oracle under action noise and a
+    /// shifted start), `fits` (held-out model fits), `neighbours` (the nearest-neighbour policy
+    /// of the state; one-object presets only).
+    #[arg(long, value_enum, value_delimiter = ',', default_value = "sensitivity,fits")]
+    pub parts: Vec<Part>,
+    /// Training episodes (of the first tuning seed) behind the neighbour policy; every grid
+    /// action is simulated on each.
+    #[arg(long, default_value_t = 5_000, value_parser = clap::value_parser!(u64).range(1..=1_000_000))]
+    pub neighbour_episodes: u64,
+    /// Grid points per friction / restitution axis for the neighbour policy (the third attribute
+    /// gets 2 × this + 1), as the best constant action's search.
+    #[arg(long, default_value_t = 4, value_parser = clap::value_parser!(u64).range(1..=16))]
+    pub neighbour_grid: u64,
     /// Output folder.
     #[arg(long, default_value = "runs/probe")]
     pub out: PathBuf,
     #[arg(long, default_value_t = std::thread::available_parallelism().map_or(1, |n| n.get()))]
     pub jobs: usize,
+}
+
+/// A part of the probe.
+#[derive(Clone, Copy, Debug, PartialEq, Eq, ValueEnum)]
+pub enum Part {
+    Sensitivity,
+    Fits,
+    Neighbours,
 }
 
 /// The report as Markdown: a sensitivity table over seeds and a fit table per object.
@@ -75,14 +97,16 @@ pub fn markdown(r: &ProbeReport) -> String {
             x.start_shifted_mean
         );
     }
-    let _ = writeln!(
-        s,
-        "\nHeld-out error per output (MSE / variance of the target: 0 exact, 1 no better than its mean), {} random-action episodes of tuning seed {}:\n",
-        r.fit_episodes,
-        paprl_lab::experiment::TUNING_SEEDS[0]
-    );
-    let _ = writeln!(s, "| object | model | rows (train / held out) | per output |");
-    let _ = writeln!(s, "| --- | --- | --- | --- |");
+    if !r.fits.is_empty() {
+        let _ = writeln!(
+            s,
+            "\nHeld-out error per output (MSE / variance of the target: 0 exact, 1 no better than its mean), {} random-action episodes of tuning seed {}:\n",
+            r.fit_episodes,
+            paprl_lab::experiment::TUNING_SEEDS[0]
+        );
+        let _ = writeln!(s, "| object | model | rows (train / held out) | per output |");
+        let _ = writeln!(s, "| --- | --- | --- | --- |");
+    }
     for f in &r.fits {
         let per: Vec<String> = f.per_output.iter().map(|(n, v)| format!("{n} {v:.2}")).collect();
         let _ = writeln!(
@@ -95,6 +119,24 @@ pub fn markdown(r: &ProbeReport) -> String {
             f.held_out_rows,
             per.join(", ")
         );
+    }
+    if let Some(n) = &r.neighbours {
+        let _ = writeln!(
+            s,
+            "\nNearest-neighbour policy of the state: each of {} grid actions simulated on {} episodes of seed {} ({} reached the object); each episode above takes the action with the best mean over its k nearest training states ({}, standardised):\n",
+            n.actions,
+            n.train_episodes,
+            n.train_seed,
+            n.train_states,
+            n.features.join(", ")
+        );
+        let _ = writeln!(s, "| k | mean reward | basket |");
+        let _ = writeln!(s, "| --- | --- | --- |");
+        for row in &n.rows {
+            let k =
+                if row.k == n.train_states { format!("{} (all: the best constant)", row.k) } else { row.k.to_string() };
+            let _ = writeln!(s, "| {k} | {:.3} | {:.3} |", row.mean, row.basket);
+        }
     }
     s
 }
@@ -123,10 +165,18 @@ pub async fn run(a: ProbeArgs) -> anyhow::Result<()> {
             trials: a.trials as usize,
             fit_episodes: a.fit_episodes,
             threads: a.jobs.max(1),
+            sensitivity: a.parts.contains(&Part::Sensitivity),
+            fits: a.parts.contains(&Part::Fits),
+            neighbours: a.parts.contains(&Part::Neighbours).then(|| NeighbourOptions {
+                train_episodes: a.neighbour_episodes,
+                grid: a.neighbour_grid as usize,
+                ..NeighbourOptions::default()
+            }),
             ..ProbeOptions::default()
         };
         let exp = Options { jobs: a.jobs.max(1), ..Options::new(a.out.clone()) };
-        eprintln!("probing {} (oracle on {} seeds' final window, then model fits) …", preset.name, preset.seeds);
+        let parts: Vec<String> = a.parts.iter().map(|p| format!("{p:?}").to_lowercase()).collect();
+        eprintln!("probing {} ({} on {} seeds' final window) …", preset.name, parts.join(", "), preset.seeds);
         let p = preset.clone();
         let report = tokio::task::spawn_blocking(move || -> anyhow::Result<ProbeReport> {
             let scene = paprl_env::scene::SceneSpec::load(&p.scene)?;
