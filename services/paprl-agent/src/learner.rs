@@ -334,11 +334,7 @@ impl Learner {
             .map(|k| {
                 let q = self.imported(&self.own_q.arch, &member_prefix(k, "q."), tensors, true)?;
                 let transition = if self.dqn {
-                    Mlp::new(
-                        self.transition.arch.clone(),
-                        self.cfg.lr,
-                        &mut seed::rng(0, seed::stream::PLACEHOLDER, 0),
-                    )?
+                    self.placeholder(&self.transition.arch)?
                 } else {
                     let prefix = member_prefix(k, ModelKind::Transition.prefix());
                     self.imported(&self.transition.arch, &prefix, tensors, true)?
@@ -362,8 +358,13 @@ impl Learner {
         Ok(())
     }
 
-    /// A new model of `arch` holding `tensors` under `prefix` (its initial weights are
-    /// overwritten, so their seed does not matter); the learner itself is untouched.
+    /// A model of `arch` whose weights nothing reads before they are overwritten (or ever, for
+    /// a DQN member's transition slot), so their fixed seed does not matter.
+    fn placeholder(&self, arch: &Arch) -> Result<Mlp, AgentError> {
+        Ok(Mlp::new(arch.clone(), self.cfg.lr, &mut seed::rng(0, seed::stream::PLACEHOLDER, 0))?)
+    }
+
+    /// A new model of `arch` holding `tensors` under `prefix`; the learner itself is untouched.
     fn imported(
         &self,
         arch: &Arch,
@@ -371,7 +372,7 @@ impl Learner {
         tensors: &HashMap<String, NamedTensor>,
         with_optimizer: bool,
     ) -> Result<Mlp, AgentError> {
-        let mut m = Mlp::new(arch.clone(), self.cfg.lr, &mut seed::rng(0, seed::stream::PLACEHOLDER, 0))?;
+        let mut m = self.placeholder(arch)?;
         m.import(prefix, tensors, with_optimizer)?;
         Ok(m)
     }
