@@ -477,7 +477,8 @@ fn finish(mut ep: paprl_env::episode::Episode, action: &[f64], pipeline: &mut Ph
 /// `k` of `opts.ks` (one above the training states counts as all of them): trained on episodes
 /// `0..opts.train_episodes` of `train_seed`, scored on episodes `window` of each of
 /// `test_seeds`. Deterministic: no draws, ties go to the earlier grid point and the nearer (then
-/// earlier) training episode.
+/// earlier) training episode. `tick` is called once per training simulation (each grid action
+/// of each training episode) and once per scored episode: `train_episodes × actions + scored`.
 pub fn neighbour_policy(
     template: &Template,
     train_seed: u64,
@@ -485,6 +486,7 @@ pub fn neighbour_policy(
     test_seeds: &[u64],
     window: Range<u64>,
     threads: usize,
+    tick: &(dyn Fn() + Sync),
 ) -> Result<NeighbourPolicy, LabError> {
     let NeighbourOptions { train_episodes, grid, ref ks } = *opts;
     use paprl_env::episode::{Advance, Episode};
@@ -500,12 +502,23 @@ pub fn neighbour_policy(
     let trained: Vec<([f64; STATE_DIM], Vec<f64>)> = par_map(0..train_episodes, threads, &|e, pipeline| {
         let draw = BallDraw::for_episode(&template.scene, train_seed, e);
         let mut ep = Episode::new(template, &draw);
-        match ep.advance(pipeline) {
+        let out = match ep.advance(pipeline) {
             Advance::Done => None,
-            Advance::Decide { pre_state, .. } => {
-                Some((pre_state, grid_actions.iter().map(|a| finish(ep.clone(), a, pipeline).0).collect()))
-            }
+            Advance::Decide { pre_state, .. } => Some((
+                pre_state,
+                grid_actions
+                    .iter()
+                    .map(|a| {
+                        tick();
+                        finish(ep.clone(), a, pipeline).0
+                    })
+                    .collect(),
+            )),
+        };
+        if out.is_none() {
+            (0..g).for_each(|_| tick());
         }
+        out
     })
     .into_iter()
     .flatten()
@@ -547,6 +560,7 @@ pub fn neighbour_policy(
     let mut count = 0usize;
     for &seed_value in test_seeds {
         let per = par_map(window.clone(), threads, &|e, pipeline| {
+            tick();
             let draw = BallDraw::for_episode(&template.scene, seed_value, e);
             let mut ep = Episode::new(template, &draw);
             let pre_state = match ep.advance(pipeline) {
@@ -683,11 +697,13 @@ impl Default for ProbeOptions {
 
 /// Probes a preset's final-window world: sensitivity on the reported seeds' final window (the
 /// episodes the statistics use), model fits on random-action episodes of the first tuning seed,
-/// the simulator-trained transition models from `pretrained`.
+/// the simulator-trained transition models from `pretrained`, and the neighbour policy when
+/// asked for on a one-object preset (`neighbour_tick` as [`neighbour_policy`]'s).
 pub fn probe_preset(
     preset: &crate::preset::Preset,
     opts: &ProbeOptions,
     pretrained: &dyn Fn(ClassName) -> Option<Mlp>,
+    neighbour_tick: &(dyn Fn() + Sync),
 ) -> Result<ProbeReport, LabError> {
     let t0 = std::time::Instant::now();
     let scene = paprl_env::scene::SceneSpec::load(&preset.scene)?;
@@ -714,7 +730,7 @@ pub fn probe_preset(
     };
     let neighbours = match &opts.neighbours {
         Some(n) if template.objects.len() == 1 => {
-            Some(neighbour_policy(&template, tuning, n, &seeds, window.0..window.1, opts.threads)?)
+            Some(neighbour_policy(&template, tuning, n, &seeds, window.0..window.1, opts.threads, neighbour_tick)?)
         }
         _ => None,
     };
@@ -791,7 +807,12 @@ mod tests {
         let t = Template::new(&s, &[0]);
         let grid = action_grid(ClassName::RotatingWall, 2);
         let opts = |ks: Vec<usize>| NeighbourOptions { train_episodes: 30, grid: 2, ks };
-        let n = neighbour_policy(&t, 100, &opts(vec![1, usize::MAX]), &[3], 0..12, 2).unwrap();
+        let ticks = std::sync::atomic::AtomicU64::new(0);
+        let tick = || {
+            ticks.fetch_add(1, std::sync::atomic::Ordering::Relaxed);
+        };
+        let n = neighbour_policy(&t, 100, &opts(vec![1, usize::MAX]), &[3], 0..12, 2, &tick).unwrap();
+        assert_eq!(ticks.into_inner(), 30 * grid.len() as u64 + 12, "a tick per simulation and per scored episode");
         assert_eq!(n.actions, grid.len());
         assert_eq!(n.rows.iter().map(|r| r.k).collect::<Vec<_>>(), vec![1, n.train_states]);
         assert!(n.train_states > 20, "too few training episodes reached the wall: {n:?}");
@@ -805,7 +826,7 @@ mod tests {
         let (expected, _) = score_constant(&t, std::slice::from_ref(&grid[best.1]), &[3], 0..12, 1);
         assert!((n.rows[1].mean - expected).abs() < 1e-12, "{} against {expected}", n.rows[1].mean);
 
-        let own = neighbour_policy(&t, 100, &opts(vec![1]), &[100], 0..30, 1).unwrap();
+        let own = neighbour_policy(&t, 100, &opts(vec![1]), &[100], 0..30, 1, &|| {}).unwrap();
         let mut pipeline = PhysicsPipeline::new();
         let per_episode_best = (0..30)
             .map(|e| {
@@ -822,10 +843,11 @@ mod tests {
             "each episode's best action cannot lose to one constant on the same episodes"
         );
 
-        let one_thread = neighbour_policy(&t, 100, &opts(vec![1, usize::MAX]), &[3], 0..12, 1).unwrap();
+        let one_thread = neighbour_policy(&t, 100, &opts(vec![1, usize::MAX]), &[3], 0..12, 1, &|| {}).unwrap();
         assert_eq!(one_thread, n);
         let two = builtin("two-rotating").unwrap();
-        let err = neighbour_policy(&Template::new(&two, &[0, 1]), 100, &opts(vec![1]), &[3], 0..5, 1).unwrap_err();
+        let err =
+            neighbour_policy(&Template::new(&two, &[0, 1]), 100, &opts(vec![1]), &[3], 0..5, 1, &|| {}).unwrap_err();
         assert!(err.to_string().contains("one-object"), "{err}");
     }
 

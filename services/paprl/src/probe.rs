@@ -180,10 +180,37 @@ pub async fn run(a: ProbeArgs) -> anyhow::Result<()> {
         let p = preset.clone();
         let report = tokio::task::spawn_blocking(move || -> anyhow::Result<ProbeReport> {
             let scene = paprl_env::scene::SceneSpec::load(&p.scene)?;
-            let (models, _) = pretrained_models(&scene, p.learn.hidden, &exp)?;
+            // Only the fits score the simulator-trained models; the other parts need none.
+            let models =
+                if opts.fits { pretrained_models(&scene, p.learn.hidden, &exp)?.0 } else { Default::default() };
             let hidden = p.learn.hidden;
             let lookup = |c: ClassName| models.get(&c).and_then(|t| transition_model(t, hidden).ok());
-            Ok(probe_preset(&p, &opts, &lookup)?)
+            let slots = paprl_lab::experiment::final_slots(&p, scene.slots.len());
+            let only = (slots.len() == 1).then(|| scene.slots.get(slots[0])).flatten();
+            let bar = opts.neighbours.as_ref().zip(only).map(|(n, slot)| {
+                let actions = paprl_lab::probe::action_grid(slot.class, n.grid).len() as u64;
+                let total = n.train_episodes * actions + p.seeds * p.last.min(p.episodes);
+                let bar = crate::progress::bar(total, "simulations");
+                bar.set_message(format!("{}: neighbour policy", p.name));
+                bar
+            });
+            let tick = || {
+                if let Some(b) = &bar {
+                    b.inc(1);
+                }
+            };
+            let report = probe_preset(&p, &opts, &lookup, &tick)?;
+            if let Some(b) = &bar {
+                b.finish_and_clear();
+            }
+            if opts.neighbours.is_some() && report.neighbours.is_none() {
+                eprintln!(
+                    "{}: no neighbour policy (it is measured on one-object presets; this one has {} objects)",
+                    p.name,
+                    report.objects.len()
+                );
+            }
+            Ok(report)
         })
         .await??;
         let md = markdown(&report);
