@@ -524,23 +524,23 @@ pub fn neighbour_policy(
     .flatten()
     .collect();
     let n = trained.len();
-    let features: Vec<String> = NEIGHBOUR_FEATURES.iter().map(|&i| STATE_NAMES[i].to_string()).collect();
+    let policy = |rows: Vec<NeighbourRow>| NeighbourPolicy {
+        train_seed,
+        train_episodes,
+        train_states: n,
+        grid,
+        actions: g,
+        features: NEIGHBOUR_FEATURES.iter().map(|&i| STATE_NAMES[i].to_string()).collect(),
+        test_seeds: test_seeds.to_vec(),
+        window: (window.start, window.end),
+        rows,
+    };
     // A k above the training states means all of them.
     let mut ks: Vec<usize> = ks.iter().map(|&k| k.min(n)).filter(|&k| k >= 1).collect();
     ks.sort_unstable();
     ks.dedup();
     if n == 0 || ks.is_empty() {
-        return Ok(NeighbourPolicy {
-            train_seed,
-            train_episodes,
-            train_states: n,
-            grid,
-            actions: g,
-            features,
-            test_seeds: test_seeds.to_vec(),
-            window: (window.start, window.end),
-            rows: Vec::new(),
-        });
+        return Ok(policy(Vec::new()));
     }
     // Standardise each feature over the training states (a constant feature drops out).
     let (mean, scale): (Vec<f64>, Vec<f64>) = NEIGHBOUR_FEATURES
@@ -610,17 +610,7 @@ pub fn neighbour_policy(
         .enumerate()
         .map(|(j, &k)| NeighbourRow { k, mean: sums[j] / c, basket: baskets[j] as f64 / c })
         .collect();
-    Ok(NeighbourPolicy {
-        train_seed,
-        train_episodes,
-        train_states: n,
-        grid,
-        actions: g,
-        features,
-        test_seeds: test_seeds.to_vec(),
-        window: (window.start, window.end),
-        rows,
-    })
+    Ok(policy(rows))
 }
 
 /// Everything [`probe_preset`] measured.
