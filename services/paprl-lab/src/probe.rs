@@ -459,9 +459,9 @@ pub struct NeighbourRow {
     pub basket: f64,
 }
 
-/// Entries of the pre-state the neighbour distance uses: all but the mass, which against the
-/// static and kinematic objects of a scene does not change the ball's path.
-const NEIGHBOUR_FEATURES: [usize; 8] = [0, 1, 2, 3, 4, 5, 6, 7];
+/// Entries of the pre-state the neighbour distance uses by default: all but the mass, which
+/// against the static and kinematic objects of a scene does not change the ball's path.
+pub const NEIGHBOUR_FEATURES: [usize; 8] = [0, 1, 2, 3, 4, 5, 6, 7];
 
 /// Runs `ep` to its end with `action` for the object now deciding and no action for any later one.
 fn finish(mut ep: paprl_env::episode::Episode, action: &[f64], pipeline: &mut PhysicsPipeline) -> (f64, bool) {
@@ -488,7 +488,12 @@ pub fn neighbour_policy(
     threads: usize,
     tick: &(dyn Fn() + Sync),
 ) -> Result<NeighbourPolicy, LabError> {
-    let NeighbourOptions { train_episodes, grid, ref ks } = *opts;
+    let NeighbourOptions { train_episodes, grid, ref ks, ref features } = *opts;
+    if features.is_empty() || features.iter().any(|&i| i >= STATE_DIM) {
+        return Err(LabError::Preset(format!(
+            "neighbour features {features:?} must be a non-empty list of pre-state indices below {STATE_DIM}"
+        )));
+    }
     use paprl_env::episode::{Advance, Episode};
     if template.objects.len() != 1 {
         return Err(LabError::Preset(format!(
@@ -530,7 +535,7 @@ pub fn neighbour_policy(
         train_states: n,
         grid,
         actions: g,
-        features: NEIGHBOUR_FEATURES.iter().map(|&i| STATE_NAMES[i].to_string()).collect(),
+        features: features.iter().map(|&i| STATE_NAMES[i].to_string()).collect(),
         test_seeds: test_seeds.to_vec(),
         window: (window.start, window.end),
         rows,
@@ -543,7 +548,7 @@ pub fn neighbour_policy(
         return Ok(policy(Vec::new()));
     }
     // Standardise each feature over the training states (a constant feature drops out).
-    let (mean, scale): (Vec<f64>, Vec<f64>) = NEIGHBOUR_FEATURES
+    let (mean, scale): (Vec<f64>, Vec<f64>) = features
         .iter()
         .map(|&i| {
             let m = trained.iter().map(|(s, _)| s[i]).sum::<f64>() / n as f64;
@@ -552,7 +557,7 @@ pub fn neighbour_policy(
         })
         .unzip();
     let norm = |s: &[f64; STATE_DIM]| -> Vec<f64> {
-        NEIGHBOUR_FEATURES.iter().enumerate().map(|(j, &i)| (s[i] - mean[j]) * scale[j]).collect()
+        features.iter().enumerate().map(|(j, &i)| (s[i] - mean[j]) * scale[j]).collect()
     };
     let points: Vec<Vec<f64>> = trained.iter().map(|(s, _)| norm(s)).collect();
     let mut sums = vec![0.0f64; ks.len()];
@@ -642,6 +647,8 @@ pub struct NeighbourOptions {
     pub grid: usize,
     /// Neighbour counts to score; one above the training states means all of them.
     pub ks: Vec<usize>,
+    /// Pre-state indices (`features::STATE_NAMES`) the distance uses.
+    pub features: Vec<usize>,
 }
 
 impl Default for NeighbourOptions {
@@ -650,6 +657,7 @@ impl Default for NeighbourOptions {
             train_episodes: 5_000,
             grid: 4,
             ks: vec![1, 2, 5, 10, 20, 50, 100, 200, 500, 1000, 2000, usize::MAX],
+            features: NEIGHBOUR_FEATURES.to_vec(),
         }
     }
 }
@@ -796,7 +804,7 @@ mod tests {
         let s = builtin("single-rotating").unwrap();
         let t = Template::new(&s, &[0]);
         let grid = action_grid(ClassName::RotatingWall, 2);
-        let opts = |ks: Vec<usize>| NeighbourOptions { train_episodes: 30, grid: 2, ks };
+        let opts = |ks: Vec<usize>| NeighbourOptions { train_episodes: 30, grid: 2, ks, ..NeighbourOptions::default() };
         let ticks = std::sync::atomic::AtomicU64::new(0);
         let tick = || {
             ticks.fetch_add(1, std::sync::atomic::Ordering::Relaxed);
@@ -839,6 +847,8 @@ mod tests {
         let err =
             neighbour_policy(&Template::new(&two, &[0, 1]), 100, &opts(vec![1]), &[3], 0..5, 1, &|| {}).unwrap_err();
         assert!(err.to_string().contains("one-object"), "{err}");
+        let none = NeighbourOptions { features: vec![], ..opts(vec![1]) };
+        assert!(neighbour_policy(&t, 100, &none, &[3], 0..5, 1, &|| {}).is_err(), "no features is refused");
     }
 
     /// The constant search returns a grid point at least as good as the box's midpoint, and

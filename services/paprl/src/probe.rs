@@ -44,11 +44,24 @@ pub struct ProbeArgs {
     /// gets 2 × this + 1), as the best constant action's search.
     #[arg(long, default_value_t = 4, value_parser = clap::value_parser!(u64).range(1..=16))]
     pub neighbour_grid: u64,
+    /// Pre-state entries the neighbour distance uses (comma-separated, of x, y, vx, vy, omega,
+    /// theta, f, e, m); default: all but the mass.
+    #[arg(long, value_delimiter = ',', value_parser = state_entry)]
+    pub neighbour_features: Vec<usize>,
     /// Output folder.
     #[arg(long, default_value = "runs/probe")]
     pub out: PathBuf,
     #[arg(long, default_value_t = std::thread::available_parallelism().map_or(1, |n| n.get()))]
     pub jobs: usize,
+}
+
+/// A pre-state entry by name, as its index.
+fn state_entry(name: &str) -> Result<usize, String> {
+    use paprl_core::features::STATE_NAMES;
+    STATE_NAMES
+        .iter()
+        .position(|n| *n == name)
+        .ok_or_else(|| format!("'{name}' is no pre-state entry; one of {}", STATE_NAMES.join(", ")))
 }
 
 /// A part of the probe.
@@ -170,6 +183,11 @@ pub async fn run(a: ProbeArgs) -> anyhow::Result<()> {
             neighbours: a.parts.contains(&Part::Neighbours).then(|| NeighbourOptions {
                 train_episodes: a.neighbour_episodes,
                 grid: a.neighbour_grid as usize,
+                features: if a.neighbour_features.is_empty() {
+                    paprl_lab::probe::NEIGHBOUR_FEATURES.to_vec()
+                } else {
+                    a.neighbour_features.clone()
+                },
                 ..NeighbourOptions::default()
             }),
             ..ProbeOptions::default()
