@@ -4,6 +4,7 @@
 use std::path::PathBuf;
 
 use clap::Args;
+use paprl_core::features::{STATE_DIM, STATE_NAMES};
 use serde::{Deserialize, Serialize};
 
 use crate::error::AgentError;
@@ -99,6 +100,13 @@ pub struct LearnConfig {
     /// minibatches, and a candidate's score is the members' mean. 1 is the paper's single model.
     #[arg(long, env = "PAPRL_ENSEMBLE", default_value_t = 1)]
     pub ensemble: usize,
+    /// The entries of the ball's pre-interaction state the models see, by name
+    /// (`x,y,vx,vy,omega,theta,f,e,m`, comma-separated); the others reach no model: they are
+    /// fed as 0 and the first layer's weights on them are held at 0, so a model trained this
+    /// way is a model of the listed entries alone. Empty (the default): all nine, the paper's.
+    /// Applies to the transition model and DQN's Q (the inputs that hold the pre-state).
+    #[arg(long, env = "PAPRL_STATE_FEATURES", value_delimiter = ',')]
+    pub state_features: Vec<String>,
     /// The class reward model c.Q to inherit: another agent's checkpoint
     /// (`STATE_DIR/agent.safetensors`), whose own o.Q becomes this object's c.Q. Without it c.Q
     /// is a freshly initialised, frozen network (until the registry supplies one).
@@ -124,6 +132,7 @@ impl Default for LearnConfig {
             trust_rule: TrustRule::Guarded,
             reward_input: RewardInput::Predicted,
             ensemble: 1,
+            state_features: Vec::new(),
             class_model: None,
         }
     }
@@ -147,6 +156,7 @@ impl LearnConfig {
                 self.ensemble
             )));
         }
+        self.hidden_state_entries()?;
         if self.hidden > paprl_core::model_file::MAX_HIDDEN {
             return Err(AgentError::Config(format!(
                 "--hidden {} is above {}, the widest a registry accepts",
@@ -197,10 +207,34 @@ impl LearnConfig {
         .into_iter()
         .flat_map(|(k, v)| [k.to_string(), v])
         .collect();
+        if !self.state_features.is_empty() {
+            v.extend(["--state-features".into(), self.state_features.join(",")]);
+        }
         if let Some(p) = &self.class_model {
             v.extend(["--class-model".into(), p.display().to_string()]);
         }
         v
+    }
+
+    /// Indices of the pre-state entries `--state-features` leaves out (empty: it lists all
+    /// or is empty); an unknown or repeated name is refused with the allowed ones.
+    pub fn hidden_state_entries(&self) -> Result<Vec<usize>, AgentError> {
+        if self.state_features.is_empty() {
+            return Ok(Vec::new());
+        }
+        let mut seen = [false; STATE_DIM];
+        for name in &self.state_features {
+            let i = STATE_NAMES.iter().position(|n| n == name).ok_or_else(|| {
+                AgentError::Config(format!(
+                    "--state-features {name:?} is not an entry of the pre-state; allowed: {}",
+                    STATE_NAMES.join(",")
+                ))
+            })?;
+            if std::mem::replace(&mut seen[i], true) {
+                return Err(AgentError::Config(format!("--state-features lists {name:?} twice")));
+            }
+        }
+        Ok((0..STATE_DIM).filter(|&i| !seen[i]).collect())
     }
 
     /// ε after `learned` episodes: linear from `epsilon_start` to `epsilon_end`.
@@ -236,6 +270,7 @@ mod tests {
             trust_rule: TrustRule::Paper,
             reward_input: RewardInput::Observed,
             ensemble: 3,
+            state_features: vec!["x".into(), "e".into()],
             ..LearnConfig::default()
         };
         let mut argv = vec!["t".to_string()];
@@ -261,5 +296,20 @@ mod tests {
             let e = LearnConfig { ensemble: n, ..LearnConfig::default() }.validate().unwrap_err();
             assert!(e.to_string().contains(want), "{e}");
         }
+    }
+
+    #[test]
+    fn state_features_name_the_entries_left_out_and_refuse_unknown_or_repeated_names() {
+        let c = |names: &[&str]| LearnConfig {
+            state_features: names.iter().map(|n| n.to_string()).collect(),
+            ..LearnConfig::default()
+        };
+        assert_eq!(c(&[]).hidden_state_entries().unwrap(), Vec::<usize>::new());
+        assert_eq!(c(&["x", "e"]).hidden_state_entries().unwrap(), vec![1, 2, 3, 4, 5, 6, 8]);
+        assert_eq!(c(&STATE_NAMES).hidden_state_entries().unwrap(), Vec::<usize>::new());
+        let e = c(&["x", "speed"]).validate().unwrap_err().to_string();
+        assert!(e.contains("\"speed\" is not an entry") && e.contains("x,y,vx,vy,omega,theta,f,e,m"), "{e}");
+        let e = c(&["e", "e"]).validate().unwrap_err().to_string();
+        assert!(e.contains("lists \"e\" twice"), "{e}");
     }
 }

@@ -52,6 +52,9 @@ pub struct Learner {
     /// Last minibatch losses (transition, reward), normalised units.
     last_loss: (Option<f32>, Option<f32>),
     buffers: Buffers,
+    /// Pre-state entries no model sees (`--state-features`): fed as 0, and the first layer's
+    /// weights on them held at 0 in every model whose input holds the pre-state.
+    hidden_entries: Vec<usize>,
 }
 
 /// One more member of an ensemble: its own transition model (unused by dqn) and reward model
@@ -144,14 +147,46 @@ impl Learner {
             updates: 0,
             last_loss: (None, None),
             buffers: Buffers::default(),
+            hidden_entries: cfg.hidden_state_entries()?,
             cfg,
         };
+        l.mask_models()?;
         if let (Some(path), false) = (l.cfg.class_model.clone(), dqn) {
             let file = crate::checkpoint::read(&path).map_err(|e| AgentError::Config(format!("--class-model {e}")))?;
             l.inherit_reward(&file.tensors, &path.display().to_string())
                 .map_err(|e| AgentError::Config(format!("--class-model {}: {e}", path.display())))?;
         }
         Ok(l)
+    }
+
+    /// Zeroes the first-layer weights on the hidden pre-state entries of every model whose
+    /// input holds the pre-state (the transition models; dqn's Qs). No-op without a mask, so
+    /// the default learner is the paper's bit for bit.
+    fn mask_models(&mut self) -> Result<(), AgentError> {
+        let cols = &self.hidden_entries;
+        if cols.is_empty() {
+            return Ok(());
+        }
+        self.transition.zero_input_columns(cols)?;
+        for m in &mut self.extra {
+            m.transition.zero_input_columns(cols)?;
+        }
+        if self.dqn {
+            self.own_q.zero_input_columns(cols)?;
+            self.extra.iter_mut().try_for_each(|m| m.q.zero_input_columns(cols))?;
+        }
+        Ok(())
+    }
+
+    /// `pre` with the hidden entries set to 0: what every model is fed and the replay keeps.
+    fn seen(&self, pre: &[f64]) -> Vec<f64> {
+        let mut v = pre.to_vec();
+        for &i in &self.hidden_entries {
+            if let Some(x) = v.get_mut(i) {
+                *x = 0.0;
+            }
+        }
+        v
     }
 
     fn q(&self, own: bool) -> &Mlp {
@@ -319,6 +354,12 @@ impl Learner {
                 meta.config.ensemble, self.cfg.ensemble
             )));
         }
+        if meta.config.hidden_state_entries()? != self.hidden_entries {
+            return Err(AgentError::Model(format!(
+                "checkpoint's models see the pre-state entries {:?}; this agent's --state-features are {:?}",
+                meta.config.state_features, self.cfg.state_features
+            )));
+        }
         let replay = Replay::import(self.cfg.replay, meta.replay_next, tensors)?;
         // Import into copies first so that a bad file changes nothing.
         let own_q = self.imported(&self.own_q.arch, "q.", tensors, true)?;
@@ -423,7 +464,9 @@ impl Learner {
         }
         self.transition = t;
         self.extra.iter_mut().zip(members).for_each(|(m, t)| m.transition = t);
-        Ok(())
+        // A model that read the entries this object hides would otherwise take their 0 as a
+        // real value; with its weights there zeroed it is projected onto what this one sees.
+        self.mask_models()
     }
 
     /// The reward model in use, as a model file (`q.*` tensors) another object can inherit.
@@ -444,7 +487,7 @@ impl Policy for Learner {
             self.action_box.sample(&mut explore)
         } else {
             let candidates = candidates::sample(&self.action_box, self.cfg.candidates, self.seed, episode);
-            let pre: Vec<f32> = pre_state.iter().map(|&x| x as f32).collect();
+            let pre: Vec<f32> = self.seen(pre_state).iter().map(|&x| x as f32).collect();
             self.score(&pre, &candidates, self.trust.in_use() == InUse::Own);
             candidates::action(&self.action_box, &candidates, candidates::argmax(&self.buffers.q))
         };
@@ -452,6 +495,13 @@ impl Policy for Learner {
     }
 
     fn learn(&mut self, t: &Transition) {
+        let masked;
+        let t = if self.hidden_entries.is_empty() {
+            t
+        } else {
+            masked = Transition { pre_state: self.seen(&t.pre_state), ..t.clone() };
+            &masked
+        };
         if !self.dqn {
             let own = self.trust.in_use() == InUse::Own;
             let (in_use, other) = (self.error(t, own), self.error(t, !own));
@@ -580,6 +630,73 @@ mod tests {
             let mut c = Learner::new(ClassName::RotatingWall, dqn, 10, cfg()).unwrap();
             assert_ne!(drive(&mut c, 60), drive(&mut a, 60), "the seed does nothing");
         }
+    }
+
+    #[test]
+    fn state_features_hide_the_other_entries_from_every_model() {
+        // Two learners, one fed pre-states whose hidden entries (all but x and e) are changed:
+        // with the mask they act and end alike, and the first layer's weights on those entries
+        // stay 0; without it the same change changes the actions.
+        let shifted = |t: &Transition, hidden: &[usize]| {
+            let mut u = t.clone();
+            // Not a constant shift, which the input normaliser would undo.
+            hidden.iter().for_each(|&i| u.pre_state[i] = (t.episode as f64 * 0.37 + i as f64).cos() * 3.0);
+            u
+        };
+        let run = |l: &mut Learner, shift: bool| {
+            let hidden =
+                LearnConfig { state_features: vec!["x".into(), "e".into()], ..cfg() }.hidden_state_entries().unwrap();
+            let mut actions = Vec::new();
+            for e in 0..60 {
+                let mut t = transition(e, vec![0.0; ACTION_DIM]);
+                if shift {
+                    t = shifted(&t, &hidden);
+                }
+                let d = l.act(e, &t.pre_state);
+                let t = Transition { action: d.action.clone(), ..transition(e, d.action.clone()) };
+                l.learn(&if shift { shifted(&t, &hidden) } else { t });
+                actions.push(d.action);
+            }
+            actions
+        };
+        // Greedy from the first episode, so every action comes from the models.
+        let greedy = LearnConfig { epsilon_start: 0.0, epsilon_end: 0.0, ..cfg() };
+        let masked = LearnConfig { state_features: vec!["x".into(), "e".into()], ..greedy.clone() };
+        for dqn in [false, true] {
+            let mut a = Learner::new(ClassName::RotatingWall, dqn, 4, masked.clone()).unwrap();
+            let mut b = Learner::new(ClassName::RotatingWall, dqn, 4, masked.clone()).unwrap();
+            assert_eq!(run(&mut a, false), run(&mut b, true), "dqn {dqn}");
+            assert_eq!(a.tensors().unwrap(), b.tensors().unwrap(), "dqn {dqn}");
+            let name = if dqn { "q.fc0.weight" } else { "transition.fc0.weight" };
+            let w = a.tensors().unwrap().into_iter().find(|t| t.name == name).unwrap();
+            let (rows, cols) = (w.shape[0], w.shape[1]);
+            assert_eq!(cols, STATE_DIM + ACTION_DIM);
+            for r in 0..rows {
+                for c in 0..cols {
+                    let hidden = ![0, 7].contains(&c) && c < STATE_DIM;
+                    assert_eq!(w.data[r * cols + c] == 0.0, hidden, "{name}[{r}, {c}] = {}", w.data[r * cols + c]);
+                }
+            }
+            let mut c = Learner::new(ClassName::RotatingWall, dqn, 4, greedy.clone()).unwrap();
+            let mut d = Learner::new(ClassName::RotatingWall, dqn, 4, greedy.clone()).unwrap();
+            assert_ne!(run(&mut c, false), run(&mut d, true), "dqn {dqn}: the change changes nothing unmasked");
+        }
+        // A transition model that read every entry is projected onto x and e when plugged in,
+        // and a checkpoint of one mask does not restore into an agent of another.
+        let full = Learner::new(ClassName::RotatingWall, false, 5, cfg()).unwrap();
+        let tensors: HashMap<String, NamedTensor> =
+            full.transition.export("transition.", false).unwrap().into_iter().map(|t| (t.name.clone(), t)).collect();
+        let mut m = Learner::new(ClassName::RotatingWall, false, 6, masked.clone()).unwrap();
+        m.inherit_transition(&tensors, "test").unwrap();
+        let w = m.transition.export("transition.", false).unwrap().into_iter().find(|t| t.name.ends_with("fc0.weight"));
+        let w = w.unwrap();
+        assert!(w.data.chunks_exact(12).all(|r| r[1..7].iter().chain(&r[8..9]).all(|&x| x == 0.0)));
+        assert!(w.data.chunks_exact(12).any(|r| r[0] != 0.0 && r[7] != 0.0));
+        let mut full = full;
+        let before = full.tensors().unwrap();
+        let e = full.restore_state(&m.checkpoint_state().unwrap().unwrap()).unwrap_err().to_string();
+        assert!(e.contains("--state-features are []"), "{e}");
+        assert_eq!(full.tensors().unwrap(), before);
     }
 
     #[test]

@@ -294,6 +294,24 @@ impl Mlp {
         Ok(out)
     }
 
+    /// Sets the first layer's weights on input columns `cols` to 0, so the model's output does
+    /// not depend on those inputs whatever a caller feeds there; fed 0 there, those weights
+    /// also get no gradient and stay 0 through training (the state-feature mask, `learner.rs`).
+    pub fn zero_input_columns(&mut self, cols: &[usize]) -> Result<()> {
+        if cols.is_empty() {
+            return Ok(());
+        }
+        let (rows, input) = (self.arch.hidden, self.arch.input);
+        let mut w = tensor_to_vec(self.vars[0].as_tensor())?;
+        for r in 0..rows {
+            for &c in cols.iter().filter(|&&c| c < input) {
+                w[r * input + c] = 0.0;
+            }
+        }
+        self.vars[0].set(&Tensor::from_vec(w, (rows, input), &Device::Cpu)?)?;
+        self.refresh_fast()
+    }
+
     /// Loads what [`export`](Self::export) wrote; every tensor must be present with its shape
     /// and finite, or nothing changes.
     pub fn import(

@@ -12,6 +12,7 @@ use std::sync::Arc;
 
 use paprl_agent::agent::{Agent, AgentHandle, LocalLink};
 use paprl_agent::build_policy;
+use paprl_agent::config::LearnConfig;
 use paprl_agent::model::NamedTensor;
 use paprl_agent::policy::Publication;
 use paprl_agent::registry_client::{Fetched, inherit_fetched};
@@ -699,9 +700,14 @@ pub fn commit() -> String {
 /// (PaP-offline's one-time cost, in the reward-free simulator, seed 0, default size per class).
 pub fn pretrained_models(
     scene: &SceneSpec,
-    hidden: usize,
+    learn: &LearnConfig,
     opts: &Options,
 ) -> Result<(BTreeMap<ClassName, Vec<NamedTensor>>, f64), LabError> {
+    let hidden = learn.hidden;
+    let hidden_entries = learn.hidden_state_entries()?;
+    // A model that sees fewer entries is another model: its own cache file.
+    let sees =
+        if hidden_entries.is_empty() { String::new() } else { format!("-sees-{}", learn.state_features.join("-")) };
     let mut out = BTreeMap::new();
     let mut seconds = 0.0;
     let classes: std::collections::BTreeSet<ClassName> = scene.slots.iter().map(|s| s.class).collect();
@@ -714,9 +720,11 @@ pub fn pretrained_models(
             hidden,
             seed: 0,
             threads: opts.jobs.max(1),
+            hidden_entries: hidden_entries.clone(),
         };
-        let path =
-            opts.cache.join(format!("pretrain-{class}-e{}-h{hidden}-seed{}.safetensors", spec.episodes, spec.seed));
+        let path = opts
+            .cache
+            .join(format!("pretrain-{class}-e{}-h{hidden}-seed{}{sees}.safetensors", spec.episodes, spec.seed));
         if let Ok(f) = paprl_agent::checkpoint::read(&path) {
             let mut t: Vec<NamedTensor> = f.tensors.into_values().collect();
             t.sort_by(|a, b| a.name.cmp(&b.name));
@@ -748,7 +756,7 @@ pub fn run_preset(
     preset.check_against(scene.slots.len())?;
     std::fs::create_dir_all(&opts.out).map_err(LabError::io(format!("creating {}", opts.out.display())))?;
     let (pretrained, pretrain_seconds) = if preset.methods.contains(&ExpMethod::PapOffline) {
-        pretrained_models(&scene, preset.learn.hidden, opts)?
+        pretrained_models(&scene, &preset.learn, opts)?
     } else {
         (BTreeMap::new(), 0.0)
     };

@@ -25,6 +25,9 @@ pub struct PretrainSpec {
     pub hidden: usize,
     pub seed: u64,
     pub threads: usize,
+    /// Pre-state entries the model must not see (`LearnConfig::hidden_state_entries`): fed as
+    /// 0 in training and its weights on them zeroed, as an object with that mask trains it.
+    pub hidden_entries: Vec<usize>,
 }
 
 /// The trained model and how it was made.
@@ -60,13 +63,21 @@ pub fn pretrain(spec: &PretrainSpec, on_epoch: impl FnMut()) -> Result<Pretraine
         )));
     }
     let t1 = Instant::now();
-    let (model, report) = train_transition(&data.x, &data.y, spec.hidden, spec.epochs, spec.seed, on_epoch)?;
+    let mut x = data.x;
+    let din = ModelKind::Transition.input_dim();
+    for row in x.chunks_exact_mut(din) {
+        spec.hidden_entries.iter().filter(|&&i| i < din).for_each(|&i| row[i] = 0.0);
+    }
+    let (mut model, report) = train_transition(&x, &data.y, spec.hidden, spec.epochs, spec.seed, on_epoch)?;
+    // Those inputs were 0 (normalised 0) throughout, so their weights never mattered; zeroed,
+    // the model ignores whatever a consumer feeds there.
+    model.zero_input_columns(&spec.hidden_entries).map_err(paprl_agent::AgentError::from)?;
     let tensors = model.export(ModelKind::Transition.prefix(), false).map_err(paprl_agent::AgentError::from)?;
     Ok(Pretrained {
         class: spec.class,
         size,
         hidden: spec.hidden,
-        interactions: data.len(),
+        interactions: data.y.len() / ModelKind::Transition.output_dim(),
         simulated_steps: data.steps,
         simulate_secs,
         train_secs: t1.elapsed().as_secs_f64(),

@@ -54,6 +54,10 @@ pub struct ExperimentArgs {
     /// by their mean (default: the preset's, 1 — the paper's single model).
     #[arg(long, value_parser = clap::value_parser!(u64).range(1..=paprl_agent::config::MAX_ENSEMBLE as u64))]
     pub ensemble: Option<u64>,
+    /// The pre-state entries every learner's models see, comma-separated
+    /// (`x,y,vx,vy,omega,theta,f,e,m`; default: the preset's, all nine — the paper's).
+    #[arg(long, value_delimiter = ',')]
+    pub state_features: Option<Vec<String>>,
     /// Output folder (default: runs/<preset>/; with several presets, DIR/<preset>/).
     #[arg(long)]
     pub out: Option<PathBuf>,
@@ -93,6 +97,9 @@ fn presets(a: &ExperimentArgs) -> anyhow::Result<Vec<Preset>> {
         }
         if let Some(k) = a.ensemble {
             p.learn.ensemble = k as usize;
+        }
+        if let Some(f) = &a.state_features {
+            p.learn.state_features = f.clone();
         }
         if let Some(r) = a.trust_rule {
             p.learn.trust_rule = r;

@@ -24,6 +24,11 @@ pub struct PretrainArgs {
     /// Hidden width; an agent plugs in only a model of its own width (`--hidden`).
     #[arg(long, default_value_t = paprl_agent::config::DEFAULT_HIDDEN)]
     pub hidden: usize,
+    /// The pre-state entries the model sees (comma-separated names, as the agent's
+    /// `--state-features`; an agent should plug in a model trained with its own list).
+    /// Empty: all nine.
+    #[arg(long, value_delimiter = ',')]
+    pub state_features: Vec<String>,
     #[arg(long, default_value_t = 0)]
     pub seed: u64,
     #[arg(long, default_value_t = std::thread::available_parallelism().map_or(1, |n| n.get()))]
@@ -44,7 +49,10 @@ pub fn parse_class(s: &str) -> Result<ClassName, String> {
 }
 
 pub async fn run(a: PretrainArgs) -> anyhow::Result<()> {
+    let learn = paprl_agent::config::LearnConfig { state_features: a.state_features.clone(), ..Default::default() };
+    let hidden_entries = learn.hidden_state_entries()?;
     let spec = PretrainSpec {
+        hidden_entries,
         class: a.class,
         size: a.size,
         episodes: a.episodes,

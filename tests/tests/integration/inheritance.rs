@@ -130,6 +130,7 @@ async fn pretrain_publishes_a_transition_model_objects_can_plug_in() {
         hidden: paprl_agent::config::DEFAULT_HIDDEN,
         seed: 0,
         threads: 2,
+        hidden_entries: Vec::new(),
     };
     let model =
         tokio::task::spawn_blocking(move || paprl_lab::pretrain::pretrain(&spec, || {})).await.unwrap().unwrap();
