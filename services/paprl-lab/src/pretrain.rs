@@ -118,3 +118,43 @@ impl Pretrained {
         Ok(publish_model(&mut c, token, &record, &self.tensors).await?)
     }
 }
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use paprl_agent::model::{Arch, Mlp, Scratch};
+
+    #[test]
+    fn a_model_pretrained_on_some_entries_ignores_the_others() {
+        let spec = |hidden_entries: Vec<usize>| PretrainSpec {
+            class: ClassName::RotatingWall,
+            size: None,
+            episodes: 400,
+            epochs: 2,
+            hidden: 8,
+            seed: 3,
+            threads: 2,
+            hidden_entries,
+        };
+        // x and e seen; every other entry of the pre-state hidden.
+        let hidden = vec![1, 2, 3, 4, 5, 6, 8];
+        let m = pretrain(&spec(hidden.clone()), || {}).unwrap();
+        let full = pretrain(&spec(Vec::new()), || {}).unwrap();
+        let tensors: std::collections::HashMap<_, _> = m.tensors.iter().map(|t| (t.name.clone(), t.clone())).collect();
+        let mut model =
+            Mlp::new(Arch { input: 12, hidden: 8, output: 6 }, 1e-3, &mut paprl_core::seed::rng(0, 0, 0)).unwrap();
+        model.import(ModelKind::Transition.prefix(), &tensors, false).unwrap();
+        // The same rows but for the hidden entries give the same prediction.
+        let row: Vec<f32> = (0..12).map(|i| 0.1 * i as f32).collect();
+        let mut other = row.clone();
+        hidden.iter().for_each(|&i| other[i] = 5.0 - i as f32);
+        let predict = |r: &[f32]| {
+            let (mut rows, mut out) = (r.to_vec(), Vec::new());
+            model.predict(&mut rows, &mut out, &mut Scratch::default());
+            out
+        };
+        assert_eq!(predict(&row), predict(&other));
+        assert_ne!(m.tensors, full.tensors, "the hidden entries changed nothing in training");
+        assert_eq!(m.interactions, full.interactions);
+    }
+}

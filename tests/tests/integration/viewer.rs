@@ -243,23 +243,25 @@ async fn a_page_that_never_reads_never_slows_the_world() {
         .await
         .expect("the world ran its episodes while a page was stalled");
     assert_eq!(results.len(), N as usize);
-    // Now the page reads: it missed episodes, and the stream said how many.
-    let mut body = String::new();
+    // Now the page reads: it missed episodes, and the stream said how many. Megabytes arrive
+    // in reads of a few KiB (the small receive window), so each complete event is parsed once
+    // as it arrives: re-parsing the whole body after every read was quadratic and, on a loaded
+    // 2-core machine, outlasted the deadline before the gap arrived.
+    let (mut pending, mut evs) = (Vec::<u8>::new(), Vec::<Value>::new());
     let started = Instant::now();
     let mut buf = vec![0u8; 1 << 16];
-    loop {
-        let evs = sse_episodes(&body);
-        if evs.iter().any(|e| e["dropped"].as_u64().unwrap_or(0) > 0) || started.elapsed() > TIMEOUT {
-            break;
-        }
+    while !evs.iter().any(|e| e["dropped"].as_u64().unwrap_or(0) > 0) && started.elapsed() < 4 * TIMEOUT {
         // A generous wait per read: on a loaded machine the server's writer may be starved
         // for seconds, and ending the loop early reads as "nothing was dropped".
         match tokio::time::timeout(Duration::from_secs(30), stalled.read(&mut buf)).await {
-            Ok(Ok(n)) if n > 0 => body.push_str(&String::from_utf8_lossy(&buf[..n])),
+            Ok(Ok(n)) if n > 0 => pending.extend_from_slice(&buf[..n]),
             _ => break,
         }
+        if let Some(end) = pending.windows(2).rposition(|w| w == b"\n\n") {
+            let complete: Vec<u8> = pending.drain(..end + 2).collect();
+            evs.extend(sse_episodes(&String::from_utf8_lossy(&complete)));
+        }
     }
-    let evs = sse_episodes(&body);
     let dropped: u64 = evs.iter().map(|e| e["dropped"].as_u64().unwrap_or(0)).sum();
     assert!(dropped > 0, "a stalled page should have missed episodes ({} events read)", evs.len());
     assert!(evs.len() < N as usize);
