@@ -16,6 +16,7 @@ use paprl_agent::config::LearnConfig;
 use paprl_agent::model::NamedTensor;
 use paprl_agent::policy::Publication;
 use paprl_agent::registry_client::{Fetched, inherit_fetched};
+use paprl_core::features::{STATE_DIM, STATE_NAMES};
 use paprl_core::{ClassName, ModelKind};
 use paprl_env::scene::SceneSpec;
 use paprl_env::template::Template;
@@ -705,9 +706,14 @@ pub fn pretrained_models(
 ) -> Result<(BTreeMap<ClassName, Vec<NamedTensor>>, f64), LabError> {
     let hidden = learn.hidden;
     let hidden_entries = learn.hidden_state_entries()?;
-    // A model that sees fewer entries is another model: its own cache file.
-    let sees =
-        if hidden_entries.is_empty() { String::new() } else { format!("-sees-{}", learn.state_features.join("-")) };
+    // A model that sees fewer entries is another model: its own cache file, named by the entries
+    // it sees in the state's order (so `e,x` and `x,e` share one).
+    let sees = if hidden_entries.is_empty() {
+        String::new()
+    } else {
+        let seen = (0..STATE_DIM).filter(|i| !hidden_entries.contains(i)).map(|i| STATE_NAMES[i]);
+        format!("-sees-{}", seen.collect::<Vec<_>>().join("-"))
+    };
     let mut out = BTreeMap::new();
     let mut seconds = 0.0;
     let classes: std::collections::BTreeSet<ClassName> = scene.slots.iter().map(|s| s.class).collect();
