@@ -224,7 +224,7 @@ impl LearnConfig {
         }
         let mut seen = [false; STATE_DIM];
         for name in &self.state_features {
-            let i = STATE_NAMES.iter().position(|n| n == name).ok_or_else(|| {
+            let i = paprl_core::features::state_index(name).ok_or_else(|| {
                 AgentError::Config(format!(
                     "--state-features {name:?} is not an entry of the pre-state; allowed: {}",
                     STATE_NAMES.join(",")

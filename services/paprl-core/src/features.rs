@@ -11,6 +11,11 @@ pub const SCHEMA_VERSION: u32 = 1;
 pub const STATE_DIM: usize = 9;
 pub const STATE_NAMES: [&str; STATE_DIM] = ["x", "y", "vx", "vy", "omega", "theta", "f", "e", "m"];
 
+/// The index of the pre-state entry called `name` in [`STATE_NAMES`] (flags name entries so).
+pub fn state_index(name: &str) -> Option<usize> {
+    STATE_NAMES.iter().position(|n| *n == name)
+}
+
 /// Post-interaction ball state: `[vx', vy', ω', θ', x', y']`, taken when the interaction ends.
 pub const POST_STATE_DIM: usize = 6;
 pub const POST_STATE_NAMES: [&str; POST_STATE_DIM] = ["vx", "vy", "omega", "theta", "x", "y"];

@@ -57,11 +57,8 @@ pub struct ProbeArgs {
 
 /// A pre-state entry by name, as its index.
 fn state_entry(name: &str) -> Result<usize, String> {
-    use paprl_core::features::STATE_NAMES;
-    STATE_NAMES
-        .iter()
-        .position(|n| *n == name)
-        .ok_or_else(|| format!("'{name}' is no pre-state entry; one of {}", STATE_NAMES.join(", ")))
+    use paprl_core::features::{STATE_NAMES, state_index};
+    state_index(name).ok_or_else(|| format!("'{name}' is no pre-state entry; one of {}", STATE_NAMES.join(", ")))
 }
 
 /// A part of the probe.
@@ -180,15 +177,17 @@ pub async fn run(a: ProbeArgs) -> anyhow::Result<()> {
             threads: a.jobs.max(1),
             sensitivity: a.parts.contains(&Part::Sensitivity),
             fits: a.parts.contains(&Part::Fits),
-            neighbours: a.parts.contains(&Part::Neighbours).then(|| NeighbourOptions {
-                train_episodes: a.neighbour_episodes,
-                grid: a.neighbour_grid as usize,
-                features: if a.neighbour_features.is_empty() {
-                    paprl_lab::probe::NEIGHBOUR_FEATURES.to_vec()
-                } else {
-                    a.neighbour_features.clone()
-                },
-                ..NeighbourOptions::default()
+            neighbours: a.parts.contains(&Part::Neighbours).then(|| {
+                let mut n = NeighbourOptions {
+                    train_episodes: a.neighbour_episodes,
+                    grid: a.neighbour_grid as usize,
+                    ..NeighbourOptions::default()
+                };
+                // Without the flag, the library's default list.
+                if !a.neighbour_features.is_empty() {
+                    n.features = a.neighbour_features.clone();
+                }
+                n
             }),
             ..ProbeOptions::default()
         };
