@@ -144,7 +144,7 @@ fn spawn_omega() -> [f64; 2] {
     [-1.0, 1.0]
 }
 
-pub const BUILTIN_NAMES: [&str; 5] = ["single-rotating", "single-arc", "two-rotating", "two-arc", "mixed"];
+pub const BUILTIN_NAMES: [&str; 6] = ["single-rotating", "single-arc", "two-rotating", "two-arc", "mixed", "wide-arc"];
 
 impl SceneSpec {
     /// A built-in scene by name, or a TOML file by path.
@@ -320,6 +320,10 @@ pub fn builtin(name: &str) -> Option<SceneSpec> {
             [16.5, 17.5],
             vec![slot(Wall, 5.0, 15.0, 3.5), slot(Arc, 10.0, 10.0, 1.8), slot(Wall, 14.0, 5.0, 4.0)],
         ),
+        // Beyond the paper's set-ups: `single-arc` with the arc's radius doubled (and the spawn
+        // range with it, ±0.7 radii about the centre as there). Chosen on tuning seeds as the
+        // radius where the learners gain most (docs/results.md, "A wider arc").
+        "wide-arc" => scene(name, [7.2, 12.8], [5.0, 6.0], vec![slot(Arc, 10.0, 9.0, 4.0)]),
         _ => return None,
     })
 }

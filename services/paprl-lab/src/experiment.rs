@@ -255,6 +255,15 @@ pub fn reference(
     window_reference(scene, &slots, seed, first..end, preset.oracle_budget, cache_dir, threads)
 }
 
+/// A scene's name and a checksum of everything in it, for cache keys: an edited scene file that
+/// keeps its name is another scene, and its references must be computed anew.
+pub fn scene_key(scene: &SceneSpec) -> String {
+    // serde_json writes each f64 exactly and the fields in declaration order, so the same scene
+    // always gives the same bytes.
+    let bytes = serde_json::to_vec(scene).unwrap_or_default();
+    format!("{}-{:08x}", scene.name, crc32fast::hash(&bytes))
+}
+
 /// The oracle and random references of `slots` on episodes `range` of `seed`, cached in
 /// `cache_dir` keyed by scene, seed, episodes, budget and membership.
 pub fn window_reference(
@@ -269,7 +278,7 @@ pub fn window_reference(
     let (first, end) = (range.start, range.end);
     let key = format!(
         "oracle-{}-seed{seed}-{first}-{end}-b{budget}-s{}.json",
-        scene.name,
+        scene_key(scene),
         slots.iter().map(|s| s.to_string()).collect::<Vec<_>>().join("_")
     );
     let path = cache_dir.join(key);
@@ -467,7 +476,7 @@ pub fn constant_reference(preset: &Preset, scene: &SceneSpec, opts: &Options) ->
     let (first, end) = (preset.episodes.saturating_sub(preset.last), preset.episodes);
     let key = format!(
         "constant-{}-s{}-t{}x{tuning_episodes}-g{grid}-seeds{}_{}-{first}-{end}.json",
-        scene.name,
+        scene_key(&scene),
         slots.iter().map(|s| s.to_string()).collect::<Vec<_>>().join("_"),
         TUNING_SEEDS.iter().map(|s| s.to_string()).collect::<Vec<_>>().join("_"),
         preset.first_seed,
@@ -702,6 +711,7 @@ pub fn commit() -> String {
 pub fn pretrained_models(
     scene: &SceneSpec,
     learn: &LearnConfig,
+    sizes: &BTreeMap<ClassName, f64>,
     opts: &Options,
 ) -> Result<(BTreeMap<ClassName, Vec<NamedTensor>>, f64), LabError> {
     let hidden = learn.hidden;
@@ -718,9 +728,11 @@ pub fn pretrained_models(
     let mut seconds = 0.0;
     let classes: std::collections::BTreeSet<ClassName> = scene.slots.iter().map(|s| s.class).collect();
     for class in classes {
+        // A model simulated at another size is another model: its own cache file.
+        let size = sizes.get(&class).map_or(String::new(), |r| format!("-size{r}"));
         let spec = crate::pretrain::PretrainSpec {
             class,
-            size: None,
+            size: sizes.get(&class).copied(),
             episodes: opts.pretrain_episodes,
             epochs: 40,
             hidden,
@@ -730,7 +742,7 @@ pub fn pretrained_models(
         };
         let path = opts
             .cache
-            .join(format!("pretrain-{class}-e{}-h{hidden}-seed{}{sees}.safetensors", spec.episodes, spec.seed));
+            .join(format!("pretrain-{class}{size}-e{}-h{hidden}-seed{}{sees}.safetensors", spec.episodes, spec.seed));
         if let Ok(f) = paprl_agent::checkpoint::read(&path) {
             let mut t: Vec<NamedTensor> = f.tensors.into_values().collect();
             t.sort_by(|a, b| a.name.cmp(&b.name));
@@ -762,7 +774,7 @@ pub fn run_preset(
     preset.check_against(scene.slots.len())?;
     std::fs::create_dir_all(&opts.out).map_err(LabError::io(format!("creating {}", opts.out.display())))?;
     let (pretrained, pretrain_seconds) = if preset.methods.contains(&ExpMethod::PapOffline) {
-        pretrained_models(&scene, &preset.learn, opts)?
+        pretrained_models(&scene, &preset.learn, &preset.pretrain_size, opts)?
     } else {
         (BTreeMap::new(), 0.0)
     };

@@ -3,7 +3,10 @@
 //! new experiment needs no Rust. The paper's set-ups ship in the repository's `presets/` folder
 //! and are compiled in; `--preset-file` loads any other.
 
+use std::collections::BTreeMap;
+
 use paprl_agent::{LearnConfig, Method};
+use paprl_core::ClassName;
 use serde::{Deserialize, Serialize};
 
 use crate::error::LabError;
@@ -131,10 +134,15 @@ pub struct Preset {
     /// Hyperparameters of every learning agent (the same for every method).
     #[serde(default)]
     pub learn: LearnConfig,
+    /// The size (wall length or arc radius, metres) each class's transition model is pre-trained
+    /// at for PaP-offline, where it is not the class's default (wall 5 m, arc 2 m): a scene
+    /// whose objects are of another size wants its class model simulated at that size.
+    #[serde(default, skip_serializing_if = "BTreeMap::is_empty")]
+    pub pretrain_size: BTreeMap<ClassName, f64>,
 }
 
 /// The presets that ship with PaPRL (`presets/*.toml`).
-pub const BUILTIN: [(&str, &str); 7] = [
+pub const BUILTIN: [(&str, &str); 8] = [
     ("fig3-single-rotating", include_str!("../../../presets/fig3-single-rotating.toml")),
     ("fig3-single-arc", include_str!("../../../presets/fig3-single-arc.toml")),
     ("fig3-two-rotating", include_str!("../../../presets/fig3-two-rotating.toml")),
@@ -142,6 +150,7 @@ pub const BUILTIN: [(&str, &str); 7] = [
     ("mixed", include_str!("../../../presets/mixed.toml")),
     ("fig4-add-remove", include_str!("../../../presets/fig4-add-remove.toml")),
     ("transfer", include_str!("../../../presets/transfer.toml")),
+    ("fig3-wide-arc", include_str!("../../../presets/fig3-wide-arc.toml")),
 ];
 
 impl Preset {
@@ -179,6 +188,13 @@ impl Preset {
             return Err("methods must name at least one method".into());
         }
         self.learn.validate().map_err(|e| format!("[learn]: {e}"))?;
+        for (&class, &size) in &self.pretrain_size {
+            // The simulator's world is the one pre-training builds: refuse here, at load, what
+            // it would refuse after the runs started.
+            paprl_env::simulator::solo_scene(class, size)
+                .validate()
+                .map_err(|e| format!("[pretrain_size] {class} = {size}: {e}"))?;
+        }
         let mut last = 0;
         for c in &self.schedule {
             if c.after == 0 || c.after >= self.episodes || c.after < last {

@@ -198,7 +198,11 @@ pub async fn run(a: ProbeArgs) -> anyhow::Result<()> {
         let report = tokio::task::spawn_blocking(move || -> anyhow::Result<ProbeReport> {
             let scene = paprl_env::scene::SceneSpec::load(&p.scene)?;
             // Only the fits score the simulator-trained models; the other parts need none.
-            let models = if opts.fits { pretrained_models(&scene, &p.learn, &exp)?.0 } else { Default::default() };
+            let models = if opts.fits {
+                pretrained_models(&scene, &p.learn, &p.pretrain_size, &exp)?.0
+            } else {
+                Default::default()
+            };
             let hidden = p.learn.hidden;
             let lookup = |c: ClassName| models.get(&c).and_then(|t| transition_model(t, hidden).ok());
             let slots = paprl_lab::experiment::final_slots(&p, scene.slots.len());
