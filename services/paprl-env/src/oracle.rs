@@ -27,7 +27,10 @@ pub struct Found {
     pub leaves: usize,
 }
 
-fn random_action(template: &Template, index: usize, rng: &mut ChaCha8Rng) -> Vec<f64> {
+/// The random policy's action for object `index`: uniform over its class's box. [`evaluate`]
+/// draws it from the episode's oracle stream after the search, so that anyone replaying the
+/// reference (the experiment's single-pass references) draws the same actions.
+pub fn random_action(template: &Template, index: usize, rng: &mut ChaCha8Rng) -> Vec<f64> {
     template.objects[index].class.action_box().sample(rng)
 }
 

@@ -289,10 +289,10 @@ pub fn window_reference(
     }
     let t0 = std::time::Instant::now();
     let template = Template::new(scene, slots);
-    let r = paprl_env::oracle::evaluate_range(&template, seed, first..end, budget, threads, &|| {});
     let perturb =
         crate::probe::Perturbation { action_noise: ROBUST_NOISE, start_shift: START_SHIFT, trials: ROBUST_TRIALS };
-    let robust = crate::probe::sensitivity(&template, seed, first..end, budget, &perturb, threads);
+    // One oracle search per episode serves the oracle, the random policy and the robust oracle.
+    let r = crate::probe::window_reference(&template, seed, first..end, budget, &perturb, threads);
     let reference = Reference {
         scene: scene.name.clone(),
         seed,
@@ -300,12 +300,12 @@ pub fn window_reference(
         end,
         budget,
         slots: slots.to_vec(),
-        oracle_mean: r.oracle_mean(),
-        oracle_basket: r.oracle_rate(),
-        random_mean: r.random_mean(),
-        random_basket: r.random_rate(),
-        robust_oracle_mean: robust.robust_oracle_mean,
-        start_shifted_mean: robust.start_shifted_mean,
+        oracle_mean: r.oracle_mean,
+        oracle_basket: r.oracle_basket,
+        random_mean: r.random_mean,
+        random_basket: r.random_basket,
+        robust_oracle_mean: r.sensitivity.robust_oracle_mean,
+        start_shifted_mean: r.sensitivity.start_shifted_mean,
         seconds: t0.elapsed().as_secs_f64(),
     };
     std::fs::create_dir_all(cache_dir).map_err(LabError::io(format!("creating {}", cache_dir.display())))?;
@@ -476,7 +476,7 @@ pub fn constant_reference(preset: &Preset, scene: &SceneSpec, opts: &Options) ->
     let (first, end) = (preset.episodes.saturating_sub(preset.last), preset.episodes);
     let key = format!(
         "constant-{}-s{}-t{}x{tuning_episodes}-g{grid}-seeds{}_{}-{first}-{end}.json",
-        scene_key(&scene),
+        scene_key(scene),
         slots.iter().map(|s| s.to_string()).collect::<Vec<_>>().join("_"),
         TUNING_SEEDS.iter().map(|s| s.to_string()).collect::<Vec<_>>().join("_"),
         preset.first_seed,
@@ -605,6 +605,9 @@ pub fn orderings(summaries: &[MethodSummary]) -> Vec<Ordering> {
 pub fn run_path(dir: &Path, preset: &str, method: ExpMethod, seed: u64) -> PathBuf {
     dir.join(format!("{preset}__{method}__{seed}.csv"))
 }
+
+/// The prefix of a progress label that names a stage rather than a run (see [`run_preset`]).
+pub const STAGE: &str = "stage: ";
 
 /// How to run a preset.
 #[derive(Clone, Debug)]
@@ -763,7 +766,8 @@ pub fn pretrained_models(
 
 /// Runs (or skips, when their CSV exists) every method × seed of `preset` on `opts.jobs`
 /// threads, computes the references and statistics, writes `summary.json` and the plots.
-/// `progress(label, episodes_done_in_that_run)` is called as runs advance.
+/// `progress(label, episodes_done_in_that_run)` is called as runs advance; a label that starts
+/// with [`STAGE`] announces a stage after the runs (the references), with 0.
 pub fn run_preset(
     preset: &Preset,
     opts: &Options,
@@ -828,9 +832,22 @@ pub fn run_preset(
     let mut references = BTreeMap::new();
     let mut constant = None;
     if preset.oracle_budget > 0 {
-        for &seed in &seeds {
+        for (i, &seed) in seeds.iter().enumerate() {
+            // Minutes per seed the first time on a new scene (the oracle's search), nothing once cached: say which.
+            progress(
+                &format!(
+                    "{STAGE}references on world seed {seed} ({} of {}; the oracle's search, cached after the first time)",
+                    i + 1,
+                    seeds.len()
+                ),
+                0,
+            );
             references.insert(seed, reference(preset, &scene, seed, &opts.cache, opts.jobs)?);
         }
+        progress(
+            &format!("{STAGE}the best constant action (a grid on the tuning seeds, cached after the first time)"),
+            0,
+        );
         constant = Some(constant_reference(preset, &scene, opts)?);
     }
     // Cached references cost nothing now; what this invocation spent is what is reported.
@@ -852,6 +869,7 @@ pub fn run_preset(
     let phases = if preset.schedule.is_empty() {
         Vec::new()
     } else {
+        progress(&format!("{STAGE}references of every phase (cached after the first time)"), 0);
         phase_summaries(preset, &scene, &all_curves, &opts.cache, opts.jobs)?
     };
     let reference_seconds = t1.elapsed().as_secs_f64();
@@ -928,6 +946,23 @@ mod tests {
         assert_eq!(final_slots(&p, 3), vec![0]);
         let single = Preset::builtin("fig3-single-arc").unwrap();
         assert_eq!(phases(&single, 1), vec![Phase { start: 0, end: 5000, slots: vec![0] }]);
+    }
+
+    /// An edited scene that keeps its name gets its own cached references: the key follows
+    /// every field, not the name alone, and the same scene always gives the same key.
+    #[test]
+    fn cache_keys_follow_the_scene_not_its_name() {
+        let scene = SceneSpec::load("single-arc").unwrap();
+        assert_eq!(scene_key(&scene), scene_key(&SceneSpec::load("single-arc").unwrap()));
+        assert!(scene_key(&scene).starts_with("single-arc-"));
+        let mut wider = scene.clone();
+        wider.slots[0].size = 4.0;
+        let mut moved = scene.clone();
+        moved.basket.x0 += 1e-9;
+        for other in [&wider, &moved] {
+            assert_eq!(other.name, scene.name);
+            assert_ne!(scene_key(other), scene_key(&scene));
+        }
     }
 
     /// A re-summarising pass reports the timing read back from `summary.json`, and the cached

@@ -276,4 +276,22 @@ mod tests {
         .unwrap();
         assert!(p.check_against(3).unwrap_err().to_string().contains("slot 1 joins but is taken"));
     }
+
+    /// `[pretrain_size]` names a class and a size the simulator can build; anything else is
+    /// refused at load with the class, the size and why.
+    #[test]
+    fn pretrain_sizes_are_checked_at_load() {
+        let wide = Preset::builtin("fig3-wide-arc").unwrap();
+        assert_eq!(wide.pretrain_size.get(&ClassName::ArcWall), Some(&4.0));
+        assert!(Preset::builtin("fig3-single-arc").unwrap().pretrain_size.is_empty());
+        let base = "name = 'x'\nscene = 'single-arc'\nepisodes = 10\nmethods = ['pap-offline']\n[pretrain_size]\n";
+        let e = Preset::from_toml(&format!("{base}arc-wall = -1.0\n"), "x.toml").unwrap_err().to_string();
+        assert!(e.contains("[pretrain_size] arc-wall = -1") && e.contains("size"), "{e}");
+        let e = Preset::from_toml(&format!("{base}arc-wall = 50.0\n"), "x.toml").unwrap_err().to_string();
+        assert!(e.contains("arc-wall = 50"), "{e}");
+        let e = Preset::from_toml(&format!("{base}ball = 1.0\n"), "x.toml").unwrap_err().to_string();
+        assert!(e.contains("ball"), "{e}");
+        let ok = Preset::from_toml(&format!("{base}rotating-wall = 3.0\n"), "x.toml").unwrap();
+        assert_eq!(ok.pretrain_size.get(&ClassName::RotatingWall), Some(&3.0));
+    }
 }

@@ -86,6 +86,18 @@ pub struct Perturbation {
     pub trials: usize,
 }
 
+/// What one episode of [`perturbed`] found.
+struct One {
+    basket: bool,
+    reward: f64,
+    noisy_basket: usize,
+    noisy_reward: f64,
+    shifted_basket: usize,
+    shifted_reward: f64,
+    /// The random policy on the same episode (when asked for).
+    random: Option<(f64, bool)>,
+}
+
 /// The oracle on episodes `range` of `seed_value`, then its actions replayed `trials` times with
 /// action noise and `trials` times with the ball's start shifted.
 pub fn sensitivity(
@@ -96,19 +108,67 @@ pub fn sensitivity(
     perturb: &Perturbation,
     threads: usize,
 ) -> Sensitivity {
-    let Perturbation { action_noise, start_shift, trials } = *perturb;
-    struct One {
-        basket: bool,
-        reward: f64,
-        noisy_basket: usize,
-        noisy_reward: f64,
-        shifted_basket: usize,
-        shifted_reward: f64,
+    summarise_perturbed(&perturbed(template, seed_value, range, budget, perturb, threads, false), perturb)
+}
+
+/// The references of a preset's window from one oracle search per episode: the oracle and the
+/// random policy exactly as [`oracle::evaluate_range`] gives them (the same draws, and the means
+/// summed in its order, so the figures are the same to the last bit), and [`sensitivity`] on the
+/// same searches — instead of searching every episode twice.
+#[derive(Clone, Debug, PartialEq)]
+pub struct WindowReference {
+    pub oracle_mean: f64,
+    pub oracle_basket: f64,
+    pub random_mean: f64,
+    pub random_basket: f64,
+    pub sensitivity: Sensitivity,
+}
+
+pub fn window_reference(
+    template: &Template,
+    seed_value: u64,
+    range: Range<u64>,
+    budget: usize,
+    perturb: &Perturbation,
+    threads: usize,
+) -> WindowReference {
+    let per = perturbed(template, seed_value, range, budget, perturb, threads, true);
+    // `evaluate_range` sums per thread (episodes t, t + threads, …) and then adds the threads'
+    // sums in order; the same order here gives the same f64.
+    let threads = threads.max(1);
+    let ordered_sum = |f: &dyn Fn(&One) -> f64| {
+        (0..threads).fold(0.0, |total, t| total + per.iter().skip(t).step_by(threads).fold(0.0, |part, o| part + f(o)))
+    };
+    let n = per.len().max(1) as f64;
+    let random = |o: &One| o.random.unwrap_or((0.0, false));
+    WindowReference {
+        oracle_mean: ordered_sum(&|o| o.reward) / n,
+        oracle_basket: per.iter().filter(|o| o.basket).count() as f64 / n,
+        random_mean: ordered_sum(&|o| random(o).0) / n,
+        random_basket: per.iter().filter(|o| random(o).1).count() as f64 / n,
+        sensitivity: summarise_perturbed(&per, perturb),
     }
-    let per = par_map(range, threads, &|e, _| {
+}
+
+fn perturbed(
+    template: &Template,
+    seed_value: u64,
+    range: Range<u64>,
+    budget: usize,
+    perturb: &Perturbation,
+    threads: usize,
+    with_random: bool,
+) -> Vec<One> {
+    let Perturbation { action_noise, start_shift, trials } = *perturb;
+    par_map(range, threads, &|e, pipeline| {
         let draw = BallDraw::for_episode(&template.scene, seed_value, e);
         let mut rng = seed::rng(seed_value, seed::stream::ORACLE, e);
         let found = oracle::search(template, &draw, budget, &mut rng);
+        // Drawn from the oracle's stream right after its search, as `evaluate_range` does.
+        let random = with_random.then(|| {
+            let o = run_episode(template, &draw, pipeline, |k, _| Some(oracle::random_action(template, k, &mut rng)));
+            (o.reward, o.in_basket())
+        });
         let mut probe = seed::rng(seed_value, seed::stream::PROBE, e);
         let mut one = One {
             basket: found.in_basket,
@@ -117,6 +177,7 @@ pub fn sensitivity(
             noisy_reward: 0.0,
             shifted_basket: 0,
             shifted_reward: 0.0,
+            random,
         };
         for _ in 0..trials {
             let noisy: Vec<Option<Vec<f64>>> = found
@@ -147,7 +208,11 @@ pub fn sensitivity(
             one.shifted_reward += o.reward;
         }
         one
-    });
+    })
+}
+
+fn summarise_perturbed(per: &[One], perturb: &Perturbation) -> Sensitivity {
+    let Perturbation { action_noise, start_shift, trials } = *perturb;
     let n = per.len().max(1) as f64;
     let t = (trials.max(1) * per.len().max(1)) as f64;
     let successes: Vec<&One> = per.iter().filter(|o| o.basket).collect();
@@ -776,6 +841,28 @@ mod tests {
         assert!(g.iter().any(|a| a[2] == 0.0), "the spin axis has its midpoint");
         let v = par_map(3..40, 3, &|e, _| e * 2);
         assert_eq!(v, (3..40).map(|e| e * 2).collect::<Vec<_>>());
+    }
+
+    /// The single-pass references are the two-pass ones, bit for bit: the oracle and the random
+    /// policy as `evaluate_range` gives them (on 1 and 3 threads, whose sums run in different
+    /// orders) and the sensitivity as `sensitivity` gives it.
+    #[test]
+    fn one_search_per_episode_gives_the_references_of_two() {
+        for (scene, slots) in [("single-arc", vec![0]), ("two-rotating", vec![0, 1])] {
+            let t = Template::new(&builtin(scene).unwrap(), &slots);
+            let perturb = Perturbation { action_noise: 0.02, start_shift: 0.001, trials: 2 };
+            for threads in [1, 3] {
+                let one = window_reference(&t, 5, 7..17, 30, &perturb, threads);
+                let r = oracle::evaluate_range(&t, 5, 7..17, 30, threads, &|| {});
+                assert_eq!(
+                    (one.oracle_mean, one.oracle_basket, one.random_mean, one.random_basket),
+                    (r.oracle_mean(), r.oracle_rate(), r.random_mean(), r.random_rate()),
+                    "{scene} on {threads} threads"
+                );
+                assert_eq!(one.sensitivity, sensitivity(&t, 5, 7..17, 30, &perturb, threads));
+                assert!(r.random_basket < r.oracle_basket, "{scene}: nothing to tell the policies apart");
+            }
+        }
     }
 
     /// Zero noise and zero shift replay the oracle exactly: everything it put in the basket

@@ -5,6 +5,7 @@
 use std::path::PathBuf;
 
 use clap::Args;
+use paprl_lab::experiment::STAGE;
 use paprl_lab::experiment::{Options, PresetReport, run_preset};
 use paprl_lab::preset::{BUILTIN, ExpMethod, Preset};
 
@@ -349,7 +350,12 @@ pub async fn run(a: ExperimentArgs) -> anyhow::Result<()> {
         bar.set_message(preset.name.clone());
         let b = bar.clone();
         let p = preset.clone();
-        let report = tokio::task::spawn_blocking(move || run_preset(&p, &opts, &|_, _| b.inc(1))).await??;
+        let on = move |label: &str, _: u64| match label.strip_prefix(STAGE) {
+            Some(stage) => b.stage(format!("{}: {stage}", p.name)),
+            None => b.inc(1),
+        };
+        let p = preset.clone();
+        let report = tokio::task::spawn_blocking(move || run_preset(&p, &opts, &on)).await??;
         bar.finish_and_clear();
         print!("{}", table(&report));
         println!("wrote {}/ (CSV per run, summary.json, {}.png, {}.svg)", out.display(), preset.name, preset.name);

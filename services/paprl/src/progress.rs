@@ -102,6 +102,15 @@ impl Progress {
         }
     }
 
+    /// Announces a stage of the work that the count does not measure (the references after
+    /// the runs): the bar shows it as its message; plain output writes it as a line of its own.
+    pub fn stage(&self, text: String) {
+        match self {
+            Progress::Bar(b) => b.set_message(text),
+            Progress::Plain(_) => eprintln!("{text}"),
+        }
+    }
+
     /// Ends the display (the plain form has already written its last line at 100 %).
     pub fn finish_and_clear(&self) {
         if let Progress::Bar(b) = self {
