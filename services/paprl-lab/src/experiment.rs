@@ -292,7 +292,7 @@ pub fn window_reference(
     let perturb =
         crate::probe::Perturbation { action_noise: ROBUST_NOISE, start_shift: START_SHIFT, trials: ROBUST_TRIALS };
     // One oracle search per episode serves the oracle, the random policy and the robust oracle.
-    let r = crate::probe::window_reference(&template, seed, first..end, budget, &perturb, threads);
+    let r = crate::probe::references_in_one_pass(&template, seed, first..end, budget, &perturb, threads);
     let reference = Reference {
         scene: scene.name.clone(),
         seed,

@@ -116,7 +116,7 @@ pub fn sensitivity(
 /// summed in its order, so the figures are the same to the last bit), and [`sensitivity`] on the
 /// same searches — instead of searching every episode twice.
 #[derive(Clone, Debug, PartialEq)]
-pub struct WindowReference {
+pub struct OnePass {
     pub oracle_mean: f64,
     pub oracle_basket: f64,
     pub random_mean: f64,
@@ -124,14 +124,14 @@ pub struct WindowReference {
     pub sensitivity: Sensitivity,
 }
 
-pub fn window_reference(
+pub fn references_in_one_pass(
     template: &Template,
     seed_value: u64,
     range: Range<u64>,
     budget: usize,
     perturb: &Perturbation,
     threads: usize,
-) -> WindowReference {
+) -> OnePass {
     let per = perturbed(template, seed_value, range, budget, perturb, threads, true);
     // `evaluate_range` sums per thread (episodes t, t + threads, …) and then adds the threads'
     // sums in order; the same order here gives the same f64.
@@ -141,7 +141,7 @@ pub fn window_reference(
     };
     let n = per.len().max(1) as f64;
     let random = |o: &One| o.random.unwrap_or((0.0, false));
-    WindowReference {
+    OnePass {
         oracle_mean: ordered_sum(&|o| o.reward) / n,
         oracle_basket: per.iter().filter(|o| o.basket).count() as f64 / n,
         random_mean: ordered_sum(&|o| random(o).0) / n,
@@ -852,7 +852,7 @@ mod tests {
             let t = Template::new(&builtin(scene).unwrap(), &slots);
             let perturb = Perturbation { action_noise: 0.02, start_shift: 0.001, trials: 2 };
             for threads in [1, 3] {
-                let one = window_reference(&t, 5, 7..17, 30, &perturb, threads);
+                let one = references_in_one_pass(&t, 5, 7..17, 30, &perturb, threads);
                 let r = oracle::evaluate_range(&t, 5, 7..17, 30, threads, &|| {});
                 assert_eq!(
                     (one.oracle_mean, one.oracle_basket, one.random_mean, one.random_basket),
