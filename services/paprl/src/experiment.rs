@@ -5,8 +5,7 @@
 use std::path::PathBuf;
 
 use clap::Args;
-use paprl_lab::experiment::STAGE;
-use paprl_lab::experiment::{Options, PresetReport, run_preset};
+use paprl_lab::experiment::{Options, PresetReport, STAGE, run_preset};
 use paprl_lab::preset::{BUILTIN, ExpMethod, Preset};
 
 #[derive(Args, Debug)]
@@ -348,10 +347,9 @@ pub async fn run(a: ExperimentArgs) -> anyhow::Result<()> {
         let total = preset.episodes * preset.seeds * preset.methods.len() as u64;
         let bar = crate::progress::bar(total, "episodes");
         bar.set_message(preset.name.clone());
-        let b = bar.clone();
-        let p = preset.clone();
+        let (b, name) = (bar.clone(), preset.name.clone());
         let on = move |label: &str, _: u64| match label.strip_prefix(STAGE) {
-            Some(stage) => b.stage(format!("{}: {stage}", p.name)),
+            Some(stage) => b.stage(format!("{name}: {stage}")),
             None => b.inc(1),
         };
         let p = preset.clone();

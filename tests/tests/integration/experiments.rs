@@ -5,7 +5,7 @@
 use std::collections::BTreeMap;
 
 use paprl_lab::experiment::{
-    CSV_HEADER, Options, RunInputs, csv_rows, final_slots, run_in_process, run_path, run_preset,
+    CSV_HEADER, Options, RunInputs, STAGE, csv_rows, final_slots, run_in_process, run_path, run_preset,
 };
 use paprl_lab::preset::{BUILTIN, Change, ExpMethod, Preset};
 
@@ -89,7 +89,20 @@ async fn every_preset_runs_end_to_end_on_a_tiny_budget() {
         };
         let opts = options();
         let p2 = p.clone();
-        let report = tokio::task::spawn_blocking(move || run_preset(&p2, &opts, &|_, _| {})).await.unwrap().unwrap();
+        // The stages after the runs are announced, in order: one per seed, then the constant.
+        let stages = std::sync::Arc::new(std::sync::Mutex::new(Vec::new()));
+        let seen = stages.clone();
+        let on = move |label: &str, _: u64| {
+            if let Some(s) = label.strip_prefix(STAGE) {
+                seen.lock().unwrap().push(s.to_string());
+            }
+        };
+        let report = tokio::task::spawn_blocking(move || run_preset(&p2, &opts, &on)).await.unwrap().unwrap();
+        let stages = stages.lock().unwrap().clone();
+        assert!(stages[0].starts_with("references on world seed 0 (1 of 2;"), "{name}: {stages:?}");
+        assert!(stages[1].starts_with("references on world seed 1 (2 of 2;"), "{name}: {stages:?}");
+        assert!(stages[2].starts_with("the best constant action"), "{name}: {stages:?}");
+        assert_eq!(stages.len(), 3 + usize::from(!p.schedule.is_empty()), "{name}: {stages:?}");
         assert_eq!(report.methods.len(), p.methods.len(), "{name}");
         for m in &report.methods {
             assert_eq!(m.final_mean_per_seed.len(), 2, "{name} {}", m.method);
