@@ -833,7 +833,8 @@ pub fn run_preset(
     let mut constant = None;
     if preset.oracle_budget > 0 {
         for (i, &seed) in seeds.iter().enumerate() {
-            // Minutes per seed the first time on a new scene (the oracle's search), nothing once cached: say which.
+            // Up to a minute or more per seed the first time on a new scene (the oracle's
+            // search), nothing once cached: say which stage the run is in.
             progress(
                 &format!(
                     "{STAGE}references on world seed {seed} ({} of {}; the oracle's search, cached after the first time)",
