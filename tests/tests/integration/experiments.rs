@@ -99,10 +99,11 @@ async fn every_preset_runs_end_to_end_on_a_tiny_budget() {
         };
         let report = tokio::task::spawn_blocking(move || run_preset(&p2, &opts, &on)).await.unwrap().unwrap();
         let stages = stages.lock().unwrap().clone();
+        // The count first, so that a missing stage fails with the list rather than an index.
+        assert_eq!(stages.len(), 3 + usize::from(!p.schedule.is_empty()), "{name}: {stages:?}");
         assert!(stages[0].starts_with("references on world seed 0 (1 of 2;"), "{name}: {stages:?}");
         assert!(stages[1].starts_with("references on world seed 1 (2 of 2;"), "{name}: {stages:?}");
         assert!(stages[2].starts_with("the best constant action"), "{name}: {stages:?}");
-        assert_eq!(stages.len(), 3 + usize::from(!p.schedule.is_empty()), "{name}: {stages:?}");
         assert_eq!(report.methods.len(), p.methods.len(), "{name}");
         for m in &report.methods {
             assert_eq!(m.final_mean_per_seed.len(), 2, "{name} {}", m.method);
