@@ -100,6 +100,10 @@ pub struct LearnConfig {
     /// minibatches, and a candidate's score is the members' mean. 1 is the paper's single model.
     #[arg(long, env = "PAPRL_ENSEMBLE", default_value_t = 1)]
     pub ensemble: usize,
+    /// Decoupled weight decay λ of every model the object trains (AdamW's: each step also
+    /// multiplies the weights by `1 − lr·λ`). 0 (the default) is the paper's plain Adam.
+    #[arg(long, env = "PAPRL_WEIGHT_DECAY", default_value_t = 0.0)]
+    pub weight_decay: f64,
     /// The entries of the ball's pre-interaction state the models see, by name
     /// (`x,y,vx,vy,omega,theta,f,e,m`, comma-separated); the others reach no model: they are
     /// fed as 0 and the first layer's weights on them are held at 0, so a model trained this
@@ -132,6 +136,7 @@ impl Default for LearnConfig {
             trust_rule: TrustRule::Guarded,
             reward_input: RewardInput::Predicted,
             ensemble: 1,
+            weight_decay: 0.0,
             state_features: Vec::new(),
             class_model: None,
         }
@@ -166,6 +171,13 @@ impl LearnConfig {
         }
         if !(self.lr.is_finite() && self.lr > 0.0) {
             return Err(AgentError::Config(format!("--lr {} must be finite and > 0", self.lr)));
+        }
+        if !(self.weight_decay.is_finite() && self.weight_decay >= 0.0 && self.lr * self.weight_decay < 1.0) {
+            return Err(AgentError::Config(format!(
+                "--weight-decay {} must be finite, ≥ 0 and below 1 / --lr ({}): each step multiplies the weights by 1 − lr·λ",
+                self.weight_decay,
+                1.0 / self.lr
+            )));
         }
         for (n, v) in [
             ("epsilon-start", self.epsilon_start),
@@ -203,6 +215,7 @@ impl LearnConfig {
             ("--trust-rule", rule.to_string()),
             ("--reward-input", self.reward_input.as_str().to_string()),
             ("--ensemble", self.ensemble.to_string()),
+            ("--weight-decay", self.weight_decay.to_string()),
         ]
         .into_iter()
         .flat_map(|(k, v)| [k.to_string(), v])
@@ -270,6 +283,7 @@ mod tests {
             trust_rule: TrustRule::Paper,
             reward_input: RewardInput::Observed,
             ensemble: 3,
+            weight_decay: 0.1 + 0.2,
             state_features: vec!["x".into(), "e".into()],
             ..LearnConfig::default()
         };
@@ -296,6 +310,15 @@ mod tests {
             let e = LearnConfig { ensemble: n, ..LearnConfig::default() }.validate().unwrap_err();
             assert!(e.to_string().contains(want), "{e}");
         }
+        // λ = 1 / lr would zero every weight at each step; below it, and 0, are fine.
+        for wd in [-0.1, f64::NAN, f64::INFINITY, 1000.0, 5000.0] {
+            let e = LearnConfig { weight_decay: wd, ..LearnConfig::default() }.validate().unwrap_err();
+            assert!(
+                e.to_string().contains(&format!("--weight-decay {wd} must be finite, ≥ 0 and below 1 / --lr (1000)")),
+                "{e}"
+            );
+        }
+        LearnConfig { weight_decay: 999.0, ..LearnConfig::default() }.validate().unwrap();
     }
 
     #[test]

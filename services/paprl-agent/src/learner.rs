@@ -118,7 +118,11 @@ impl Learner {
     pub fn new(class: ClassName, dqn: bool, seed_value: u64, cfg: LearnConfig) -> Result<Learner, AgentError> {
         cfg.validate()?;
         // Member k draws its initial weights at index k of the streams (member 0 at 0).
-        let init = |arch: Arch, stream: u64, k: u64| Mlp::new(arch, cfg.lr, &mut seed::rng(seed_value, stream, k));
+        let init = |arch: Arch, stream: u64, k: u64| {
+            Ok::<_, candle_core::Error>(
+                Mlp::new(arch, cfg.lr, &mut seed::rng(seed_value, stream, k))?.with_weight_decay(cfg.weight_decay),
+            )
+        };
         let transition = init(transition_arch(cfg.hidden), seed::stream::INIT_TRANSITION, 0)?;
         let own_q = init(q_arch(dqn, cfg.hidden), seed::stream::INIT_OWN_Q, 0)?;
         let class_q = init(q_arch(dqn, cfg.hidden), seed::stream::INIT_CLASS_Q, 0)?;
@@ -402,7 +406,10 @@ impl Learner {
     /// A model of `arch` whose weights nothing reads before they are overwritten (or ever, for
     /// a DQN member's transition slot), so their fixed seed does not matter.
     fn placeholder(&self, arch: &Arch) -> Result<Mlp, AgentError> {
-        Ok(Mlp::new(arch.clone(), self.cfg.lr, &mut seed::rng(0, seed::stream::PLACEHOLDER, 0))?)
+        // The learning rate and weight decay travel with it: an imported or restored own model
+        // trains on after this.
+        Ok(Mlp::new(arch.clone(), self.cfg.lr, &mut seed::rng(0, seed::stream::PLACEHOLDER, 0))?
+            .with_weight_decay(self.cfg.weight_decay))
     }
 
     /// A new model of `arch` holding `tensors` under `prefix`; the learner itself is untouched.
@@ -817,6 +824,41 @@ mod tests {
         z.restore_state(&x.checkpoint_state().unwrap().unwrap()).unwrap();
         assert_eq!(z.tensors().unwrap(), x.tensors().unwrap());
         assert_eq!(drive(&mut z, 5), drive(&mut x, 5));
+    }
+
+    #[test]
+    fn weight_decay_reaches_every_model_and_a_restored_one() {
+        let decayed = LearnConfig { weight_decay: 0.5, ensemble: 2, ..cfg() };
+        let run = |l: &mut Learner, episodes: std::ops::Range<u64>| {
+            for e in episodes {
+                let pre: Vec<f64> = (0..STATE_DIM).map(|i| (i as f64 + e as f64 * 0.1).sin()).collect();
+                let d = l.act(e, &pre);
+                l.learn(&transition(e, d.action));
+            }
+        };
+        for dqn in [false, true] {
+            let mut plain =
+                Learner::new(ClassName::RotatingWall, dqn, 3, LearnConfig { ensemble: 2, ..cfg() }).unwrap();
+            let mut a = Learner::new(ClassName::RotatingWall, dqn, 3, decayed.clone()).unwrap();
+            run(&mut plain, 0..30);
+            run(&mut a, 0..30);
+            // Every trained tensor (each member's models; the frozen c.Q aside) differs.
+            let (p, d) = (plain.tensors().unwrap(), a.tensors().unwrap());
+            let trained = |n: &str| !n.starts_with("class_q.") && (n.ends_with(".weight") || n.ends_with(".bias"));
+            let pairs: Vec<_> = p.iter().zip(&d).filter(|(t, _)| trained(&t.name)).collect();
+            assert_eq!(pairs.len(), if dqn { 2 * 6 } else { 4 * 6 }, "two members' models, six tensors each");
+            for (tp, td) in pairs {
+                assert_eq!(tp.name, td.name);
+                assert_ne!(tp, td, "{}: λ changed nothing (dqn {dqn})", tp.name);
+            }
+            // A learner restored from a checkpoint trains on with its own λ: it stays with `a`.
+            let state = a.checkpoint_state().unwrap().unwrap();
+            let mut b = Learner::new(ClassName::RotatingWall, dqn, 3, decayed.clone()).unwrap();
+            b.restore_state(&state).unwrap();
+            run(&mut a, 30..50);
+            run(&mut b, 30..50);
+            assert_eq!(a.tensors().unwrap(), b.tensors().unwrap(), "dqn {dqn}");
+        }
     }
 
     #[test]

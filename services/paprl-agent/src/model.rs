@@ -9,7 +9,8 @@
 //! Two details are ours rather than candle-nn's, each for a reason:
 //! - weights are initialised from our seeded RNG, because candle's CPU RNG cannot be seeded;
 //! - Adam is a few lines here, because candle-nn's `AdamW` keeps its moments private and a
-//!   checkpoint must carry them.
+//!   checkpoint must carry them. Its optional decoupled weight decay is AdamW's (Loshchilov &
+//!   Hutter), the same update as candle-nn's: `θ ← θ·(1 − lr·λ) − lr·m̂/(√v̂ + ε)`.
 //!
 //! Inference over thousands of candidates runs through [`FastMlp`], the same weights through
 //! the dense kernels of `kernel.rs` (AVX-512 where the CPU has it, matrixmultiply's sgemm
@@ -96,6 +97,9 @@ pub struct NamedTensor {
 /// Adam (β₁ 0.9, β₂ 0.999, ε 1e-8) over a fixed, ordered list of variables.
 struct Adam {
     lr: f64,
+    /// Decoupled weight decay λ; 0 is plain Adam (and skips the multiply, so its bits are
+    /// exactly those of the code before λ existed).
+    weight_decay: f64,
     t: u64,
     m: Vec<Tensor>,
     v: Vec<Tensor>,
@@ -110,6 +114,7 @@ impl Adam {
         let zeros = |v: &Var| v.as_tensor().zeros_like();
         Ok(Adam {
             lr,
+            weight_decay: 0.0,
             t: 0,
             m: vars.iter().map(zeros).collect::<Result<_>>()?,
             v: vars.iter().map(zeros).collect::<Result<_>>()?,
@@ -125,7 +130,12 @@ impl Adam {
             let m = ((&self.m[i] * Self::B1)? + (g * (1.0 - Self::B1))?)?;
             let v = ((&self.v[i] * Self::B2)? + (g.sqr()? * (1.0 - Self::B2))?)?;
             let update = ((&m / bc1)? / ((&v / bc2)?.sqrt()? + Self::EPS)?)?;
-            var.set(&(var.as_tensor() - (update * self.lr)?)?)?;
+            let theta = if self.weight_decay > 0.0 {
+                (var.as_tensor() * (1.0 - self.lr * self.weight_decay))?
+            } else {
+                var.as_tensor().clone()
+            };
+            var.set(&(theta - (update * self.lr)?)?)?;
             self.m[i] = m;
             self.v[i] = v;
         }
@@ -187,6 +197,14 @@ impl Mlp {
         };
         m.refresh_fast()?;
         Ok(m)
+    }
+
+    /// The same model trained with decoupled weight decay `weight_decay` (λ ≥ 0, `lr·λ < 1`,
+    /// checked by `LearnConfig::validate`): every step also shrinks each weight and bias by
+    /// the factor `1 − lr·λ`, pulling the fitted function toward a smoother one.
+    pub fn with_weight_decay(mut self, weight_decay: f64) -> Mlp {
+        self.adam.weight_decay = weight_decay;
+        self
     }
 
     /// Candle forward pass on normalised rows `[batch, in]` → `[batch, out]`.
@@ -502,6 +520,37 @@ mod tests {
         m.predict_with_prefix(&prefix, &mut rest.clone(), &mut got, &mut Scratch::default());
         let worst = got.iter().zip(&want).map(|(a, b)| (a - b).abs()).fold(0.0f32, f32::max);
         assert!(worst < 1e-4, "max difference {worst}");
+    }
+
+    #[test]
+    fn weight_decay_shrinks_the_weights_and_zero_is_plain_adam() {
+        let mut rng = ChaCha8Rng::seed_from_u64(3);
+        let x: Vec<f32> = (0..256 * 12).map(|_| rng.random_range(-1.0..1.0)).collect();
+        let y: Vec<f32> =
+            x.chunks_exact(12).flat_map(|r| (0..6).map(|j| r[j] - r[j + 6]).collect::<Vec<_>>()).collect();
+        let (mut plain, mut zero, mut decayed) = (mlp(5), mlp(5).with_weight_decay(0.0), mlp(5).with_weight_decay(2.0));
+        for _ in 0..100 {
+            plain.train_raw(&x, &y).unwrap();
+            zero.train_raw(&x, &y).unwrap();
+            decayed.train_raw(&x, &y).unwrap();
+        }
+        assert_eq!(
+            plain.export("", true).unwrap(),
+            zero.export("", true).unwrap(),
+            "λ = 0 must be plain Adam, bit for bit"
+        );
+        let norm = |m: &Mlp| -> f64 {
+            m.vars
+                .iter()
+                .map(|v| tensor_to_vec(v.as_tensor()).unwrap().iter().map(|w| f64::from(*w).powi(2)).sum::<f64>())
+                .sum()
+        };
+        let (p, d) = (norm(&plain), norm(&decayed));
+        // 100 steps at lr 1e-3 and λ = 2 shrink by (1 − 0.002)¹⁰⁰ ≈ 0.82 on top of Adam's steps.
+        assert!(d < 0.95 * p, "squared norm {d} with decay, {p} without");
+        let (mut out, mut rows) = (Vec::new(), x[..12].to_vec());
+        decayed.predict(&mut rows, &mut out, &mut Scratch::default());
+        assert!(out.iter().all(|v| v.is_finite()));
     }
 
     #[test]

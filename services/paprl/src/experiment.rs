@@ -58,6 +58,10 @@ pub struct ExperimentArgs {
     /// (`x,y,vx,vy,omega,theta,f,e,m`; default: the preset's, all nine — the paper's).
     #[arg(long, value_delimiter = ',')]
     pub state_features: Option<Vec<String>>,
+    /// Decoupled weight decay λ of every learner's models (default: the preset's, 0 — the
+    /// paper's plain Adam); checked with the preset's learning rate (lr·λ below 1).
+    #[arg(long)]
+    pub weight_decay: Option<f64>,
     /// Output folder (default: runs/<preset>/; with several presets, DIR/<preset>/).
     #[arg(long)]
     pub out: Option<PathBuf>,
@@ -100,6 +104,9 @@ fn presets(a: &ExperimentArgs) -> anyhow::Result<Vec<Preset>> {
         }
         if let Some(f) = &a.state_features {
             p.learn.state_features = f.clone();
+        }
+        if let Some(w) = a.weight_decay {
+            p.learn.weight_decay = w;
         }
         if let Some(r) = a.trust_rule {
             p.learn.trust_rule = r;
