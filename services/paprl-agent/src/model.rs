@@ -13,10 +13,10 @@
 //!   Hutter), the same update as candle-nn's: `θ ← θ·(1 − lr·λ) − lr·m̂/(√v̂ + ε)`.
 //!
 //! Inference over thousands of candidates runs through [`FastMlp`], the same weights through
-//! the dense kernels of `kernel.rs` (AVX-512 where the CPU has it, matrixmultiply's sgemm
-//! otherwise) on cache-sized chunks with bias and ReLU fused — idiomatic candle spends most of
-//! its time on element-wise temporaries there. Both kernels are tested equal to candle's
-//! forward within 1e-5.
+//! the dense kernels of `kernel.rs` (AVX-512 or AVX2 + FMA where the CPU has them,
+//! matrixmultiply's sgemm otherwise) on cache-sized chunks with bias and ReLU fused —
+//! idiomatic candle spends most of its time on element-wise temporaries there. Every kernel is
+//! tested equal to candle's forward within 1e-5.
 
 use candle_core::{Device, Tensor, Var};
 use paprl_core::model_file;
@@ -546,7 +546,8 @@ mod tests {
                 .sum()
         };
         let (p, d) = (norm(&plain), norm(&decayed));
-        // 100 steps at lr 1e-3 and λ = 2 shrink by (1 − 0.002)¹⁰⁰ ≈ 0.82 on top of Adam's steps.
+        // 100 steps at lr 1e-3 and λ = 2 multiply the weights by (1 − 0.002)¹⁰⁰ ≈ 0.82 (their
+        // squared norm by 0.67) on top of Adam's steps; without the decay nothing pulls them in.
         assert!(d < 0.95 * p, "squared norm {d} with decay, {p} without");
         let (mut out, mut rows) = (Vec::new(), x[..12].to_vec());
         decayed.predict(&mut rows, &mut out, &mut Scratch::default());
