@@ -117,6 +117,21 @@ pub struct AgentArgs {
 pub const DEFAULT_LISTEN: &str = "127.0.0.1:0";
 
 impl AgentArgs {
+    /// Every flag value checked, for every method, before anything binds or logs that it
+    /// serves: a value that can never be valid is the user's mistake whether or not this
+    /// method reads it (`--method random --weight-decay nan` used to be ignored silently, and a
+    /// learning agent logged "serving" a moment before refusing it).
+    pub fn check(&self) -> Result<(), crate::AgentError> {
+        self.learn.validate()?;
+        if self.method == Method::Fixed {
+            crate::policy::FixedPolicy::new(
+                self.class,
+                self.action.clone().map_or_else(|| self.class.action_box().midpoint(), |f| f.0),
+            )?;
+        }
+        Ok(())
+    }
+
     pub fn policy(&self) -> Result<Box<dyn Policy>, crate::AgentError> {
         build_policy(self.method, self.class, self.server.seed, &self.learn, self.action.clone().map(|f| f.0))
     }
@@ -501,6 +516,7 @@ async fn deliver_publications(
 
 /// The whole `paprl-agent` process.
 pub async fn main_with(args: AgentArgs) -> Result<(), AgentError> {
+    args.check()?;
     let (listener, local) = args.server.start().await?;
     tracing::info!(listen = %local, config = ?args, "paprl-agent serving");
     run(listener, args, paprl_core::server::shutdown_signal()).await
@@ -519,6 +535,30 @@ mod tests {
         assert!(logged.contains("<redacted>"));
         assert_eq!(args.token.unwrap().expose(), "s3cr3t-t0ken");
         assert_eq!(args.server.listen(), DEFAULT_LISTEN, "the agent's own default listen address");
+    }
+
+    /// A bad flag value ends the process before it binds or serves, whatever the method. The
+    /// environment address is one nothing listens on: an agent that went on instead of
+    /// refusing would keep trying to join it until the timeout below.
+    #[tokio::test]
+    async fn a_bad_flag_is_refused_before_serving_whatever_the_method() {
+        let cases: [(&[&str], &str); 5] = [
+            (&["--method", "pap", "--weight-decay", "nan"], "--weight-decay"),
+            (&["--method", "random", "--weight-decay", "nan"], "--weight-decay"),
+            (&["--method", "fixed", "--hidden", "0"], "--hidden"),
+            (&["--method", "random", "--epsilon-end", "2"], "--epsilon-end"),
+            (&["--method", "fixed", "--action", "0.5,0.5,99"], "--action"),
+        ];
+        for (flags, named) in cases {
+            let argv =
+                ["paprl-agent", "--class", "arc-wall", "--env", "127.0.0.1:9"].into_iter().chain(flags.iter().copied());
+            let args = AgentArgs::try_parse_from(argv).unwrap();
+            let r = tokio::time::timeout(Duration::from_secs(30), main_with(args)).await;
+            let e = r.unwrap_or_else(|_| panic!("{flags:?}: the agent went on instead of refusing")).unwrap_err();
+            assert!(e.to_string().contains(named), "{flags:?}: {e}");
+        }
+        let ok = AgentArgs::try_parse_from(["paprl-agent", "--class", "arc-wall", "--method", "fixed"]).unwrap();
+        ok.check().unwrap();
     }
 
     #[test]
