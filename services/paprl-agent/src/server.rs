@@ -117,21 +117,6 @@ pub struct AgentArgs {
 pub const DEFAULT_LISTEN: &str = "127.0.0.1:0";
 
 impl AgentArgs {
-    /// Every flag value checked, for every method, before anything binds or logs that it
-    /// serves: a value that can never be valid is the user's mistake whether or not this
-    /// method reads it (`--method random --weight-decay nan` used to be ignored silently, and a
-    /// learning agent logged "serving" a moment before refusing it).
-    pub fn check(&self) -> Result<(), crate::AgentError> {
-        self.learn.validate()?;
-        if self.method == Method::Fixed {
-            crate::policy::FixedPolicy::new(
-                self.class,
-                self.action.clone().map_or_else(|| self.class.action_box().midpoint(), |f| f.0),
-            )?;
-        }
-        Ok(())
-    }
-
     pub fn policy(&self) -> Result<Box<dyn Policy>, crate::AgentError> {
         build_policy(self.method, self.class, self.server.seed, &self.learn, self.action.clone().map(|f| f.0))
     }
@@ -300,6 +285,17 @@ pub async fn run(
     args: AgentArgs,
     shutdown: impl Future<Output = ()> + Send + 'static,
 ) -> Result<(), AgentError> {
+    let policy = args.policy()?;
+    run_with(listener, args, policy, shutdown).await
+}
+
+/// [`run`] with the policy already built from `args`.
+async fn run_with(
+    listener: TcpListener,
+    args: AgentArgs,
+    policy: Box<dyn Policy>,
+    shutdown: impl Future<Output = ()> + Send + 'static,
+) -> Result<(), AgentError> {
     let local = listener.local_addr()?;
     let advertise = match &args.advertise {
         Some(a) => expand_advertise(a, local.port()),
@@ -308,7 +304,7 @@ pub async fn run(
     if advertise.starts_with("0.0.0.0") || advertise.starts_with("[::]") {
         tracing::warn!(%advertise, "advertising an unspecified address; pass --advertise HOST:PORT the environment can dial");
     }
-    let mut agent = Agent::new(args.class, args.policy()?);
+    let mut agent = Agent::new(args.class, policy);
     if let Some(dir) = &args.state_dir {
         agent = agent.with_state_dir(dir.clone(), args.checkpoint_every)?;
     }
@@ -516,10 +512,14 @@ async fn deliver_publications(
 
 /// The whole `paprl-agent` process.
 pub async fn main_with(args: AgentArgs) -> Result<(), AgentError> {
-    args.check()?;
+    // Every flag value before a port is bound or "serving" logged: the learning flags whatever
+    // the method (a value that can never be valid is a mistake even where `random` or `fixed`
+    // does not read it), and the policy built — `--action` checked, a `--class-model` file read.
+    args.learn.validate()?;
+    let policy = args.policy()?;
     let (listener, local) = args.server.start().await?;
     tracing::info!(listen = %local, config = ?args, "paprl-agent serving");
-    run(listener, args, paprl_core::server::shutdown_signal()).await
+    run_with(listener, args, policy, paprl_core::server::shutdown_signal()).await
 }
 
 #[cfg(test)]
@@ -537,28 +537,32 @@ mod tests {
         assert_eq!(args.server.listen(), DEFAULT_LISTEN, "the agent's own default listen address");
     }
 
-    /// A bad flag value ends the process before it binds or serves, whatever the method. The
-    /// environment address is one nothing listens on: an agent that went on instead of
-    /// refusing would keep trying to join it until the timeout below.
+    /// A bad flag value ends the process before it binds or serves, whatever the method: no
+    /// port file is written. The environment address is one nothing listens on: an agent that
+    /// went on instead of refusing would keep trying to join it until the timeout below.
     #[tokio::test]
     async fn a_bad_flag_is_refused_before_serving_whatever_the_method() {
-        let cases: [(&[&str], &str); 5] = [
+        let cases: [(&[&str], &str); 6] = [
             (&["--method", "pap", "--weight-decay", "nan"], "--weight-decay"),
             (&["--method", "random", "--weight-decay", "nan"], "--weight-decay"),
             (&["--method", "fixed", "--hidden", "0"], "--hidden"),
             (&["--method", "random", "--epsilon-end", "2"], "--epsilon-end"),
             (&["--method", "fixed", "--action", "0.5,0.5,99"], "--action"),
+            (&["--method", "pap", "--class-model", "/nonexistent/c.safetensors"], "--class-model"),
         ];
+        let dir = tempfile::tempdir().unwrap();
+        let port_file = dir.path().join("port");
+        let port_file = port_file.to_str().unwrap();
         for (flags, named) in cases {
-            let argv =
-                ["paprl-agent", "--class", "arc-wall", "--env", "127.0.0.1:9"].into_iter().chain(flags.iter().copied());
+            let argv = ["paprl-agent", "--class", "arc-wall", "--env", "127.0.0.1:9", "--port-file", port_file]
+                .into_iter()
+                .chain(flags.iter().copied());
             let args = AgentArgs::try_parse_from(argv).unwrap();
             let r = tokio::time::timeout(Duration::from_secs(30), main_with(args)).await;
             let e = r.unwrap_or_else(|_| panic!("{flags:?}: the agent went on instead of refusing")).unwrap_err();
             assert!(e.to_string().contains(named), "{flags:?}: {e}");
+            assert!(!dir.path().join("port").exists(), "{flags:?}: refused only after binding a port");
         }
-        let ok = AgentArgs::try_parse_from(["paprl-agent", "--class", "arc-wall", "--method", "fixed"]).unwrap();
-        ok.check().unwrap();
     }
 
     #[test]
