@@ -285,15 +285,26 @@ pub async fn run(
     args: AgentArgs,
     shutdown: impl Future<Output = ()> + Send + 'static,
 ) -> Result<(), AgentError> {
-    let policy = args.policy()?;
-    run_with(listener, args, policy, shutdown).await
+    let agent = build_agent(&args)?;
+    run_with(listener, args, agent, shutdown).await
 }
 
-/// [`run`] with the policy already built from `args`.
+/// The agent `args` describe: its policy built (`--action` checked, a `--class-model` file
+/// read) and, with `--state-dir`, resumed from the checkpoint there — everything that can
+/// refuse the flags' values, so that [`main_with`] does it before binding a port.
+fn build_agent(args: &AgentArgs) -> Result<Agent, AgentError> {
+    let agent = Agent::new(args.class, args.policy()?);
+    match &args.state_dir {
+        Some(dir) => agent.with_state_dir(dir.clone(), args.checkpoint_every),
+        None => Ok(agent),
+    }
+}
+
+/// [`run`] with the agent already built from `args` ([`build_agent`]).
 async fn run_with(
     listener: TcpListener,
     args: AgentArgs,
-    policy: Box<dyn Policy>,
+    agent: Agent,
     shutdown: impl Future<Output = ()> + Send + 'static,
 ) -> Result<(), AgentError> {
     let local = listener.local_addr()?;
@@ -303,10 +314,6 @@ async fn run_with(
     };
     if advertise.starts_with("0.0.0.0") || advertise.starts_with("[::]") {
         tracing::warn!(%advertise, "advertising an unspecified address; pass --advertise HOST:PORT the environment can dial");
-    }
-    let mut agent = Agent::new(args.class, policy);
-    if let Some(dir) = &args.state_dir {
-        agent = agent.with_state_dir(dir.clone(), args.checkpoint_every)?;
     }
     let handle = AgentHandle::new(agent);
     let token = CancellationToken::new();
@@ -514,12 +521,13 @@ async fn deliver_publications(
 pub async fn main_with(args: AgentArgs) -> Result<(), AgentError> {
     // Every flag value before a port is bound or "serving" logged: the learning flags whatever
     // the method (a value that can never be valid is a mistake even where `random` or `fixed`
-    // does not read it), and the policy built — `--action` checked, a `--class-model` file read.
+    // does not read it), and the agent built — `--action` checked, a `--class-model` file read,
+    // a `--state-dir` checkpoint restored.
     args.learn.validate()?;
-    let policy = args.policy()?;
+    let agent = build_agent(&args)?;
     let (listener, local) = args.server.start().await?;
     tracing::info!(listen = %local, config = ?args, "paprl-agent serving");
-    run_with(listener, args, policy, paprl_core::server::shutdown_signal()).await
+    run_with(listener, args, agent, paprl_core::server::shutdown_signal()).await
 }
 
 #[cfg(test)]
@@ -563,6 +571,41 @@ mod tests {
             assert!(e.to_string().contains(named), "{flags:?}: {e}");
             assert!(!dir.path().join("port").exists(), "{flags:?}: refused only after binding a port");
         }
+    }
+
+    /// A `--state-dir` checkpoint this agent cannot resume from (another class's) ends the
+    /// process before it binds, naming the file, and is left as it was.
+    #[tokio::test]
+    async fn a_checkpoint_of_another_agent_is_refused_before_serving() {
+        let dir = tempfile::tempdir().unwrap();
+        let state = dir.path().join("state");
+        let other =
+            AgentArgs::try_parse_from(["paprl-agent", "--class", "rotating-wall", "--method", "random"]).unwrap();
+        let written = build_agent(&other).unwrap().with_state_dir(state.clone(), 1).unwrap();
+        written.checkpoint().unwrap();
+        drop(written);
+        let checkpoint = Agent::checkpoint_path(&state);
+        let before = std::fs::read(&checkpoint).unwrap();
+        let port_file = dir.path().join("port");
+        let args = AgentArgs::try_parse_from([
+            "paprl-agent",
+            "--class",
+            "arc-wall",
+            "--method",
+            "random",
+            "--env",
+            "127.0.0.1:9",
+            "--port-file",
+            port_file.to_str().unwrap(),
+            "--state-dir",
+            state.to_str().unwrap(),
+        ])
+        .unwrap();
+        let r = tokio::time::timeout(Duration::from_secs(30), main_with(args)).await;
+        let e = r.expect("the agent went on instead of refusing the checkpoint").unwrap_err().to_string();
+        assert!(e.contains("agent.safetensors") && e.contains("rotating-wall"), "{e}");
+        assert!(!port_file.exists(), "refused only after binding a port");
+        assert_eq!(std::fs::read(&checkpoint).unwrap(), before, "the refused checkpoint was changed");
     }
 
     #[test]
