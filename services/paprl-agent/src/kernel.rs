@@ -7,7 +7,10 @@
 //! pass leave much of a core's arithmetic unused (62 GFLOP/s and Decide 3.1 ms at 10,000
 //! candidates on a Sapphire Rapids Xeon; 44 GFLOP/s and 4.2 ms on a Zen 3 EPYC). The AVX-512
 //! kernel keeps 6 rows × 64 outputs in 24 registers, the AVX2 one 6 rows × 16 outputs in 12;
-//! both broadcast one input at a time, fuse bias and ReLU into the store, and pack nothing.
+//! both broadcast one input at a time, fuse bias and ReLU into the store, and pack nothing. For
+//! a layer of at most 16 outputs (a decision's output layers have 6 and 1) the AVX-512 kernel
+//! puts 16 rows along the register instead, transposing their inputs in registers, so that no
+//! lane idles.
 //!
 //! Which kernel runs is decided once per process from the CPU ([`Kernel::detect`]). Every
 //! output is the bias followed by one fused multiply-add per input, in input order, in both
@@ -264,6 +267,16 @@ mod avx512 {
         rows: usize,
         relu: bool,
     ) {
+        if layer.n_pad == LANES {
+            // SAFETY: as for this function.
+            let done = unsafe { narrow(layer, src, src_stride, dst, dst_stride, rows, relu) };
+            if done < rows {
+                // `done ≤ rows − 1`, so both offsets are inside the rows `forward` checked.
+                let (src, dst) = (&src[done * src_stride..], &mut dst[done * dst_stride..]);
+                row_blocks!(micro::<1>(layer, src, src_stride, dst, dst_stride, rows - done, relu, 0));
+            }
+            return;
+        }
         let mut col = 0;
         // Four registers (64 outputs) at a time, then whatever is left of n_pad.
         while col < layer.n_pad {
@@ -275,6 +288,184 @@ mod avx512 {
                 _ => row_blocks!(micro::<4>(layer, src, src_stride, dst, dst_stride, rows, relu, col)),
             }
             col += left.min(4) * LANES;
+        }
+    }
+
+    /// A layer of at most 16 outputs (a decision's output layers have 6 and 1) with the rows
+    /// along the register instead of the outputs, which would leave 10 or 15 of 16 lanes idle:
+    /// each block of 16 rows' inputs is transposed in registers, then one accumulator holds one
+    /// output of 16 rows. Every output is still the bias and then one fused multiply-add per
+    /// input in input order — the same bits as [`micro`]. Returns how many rows it did (whole
+    /// blocks); the caller does the rest with [`micro`].
+    #[target_feature(enable = "avx512f")]
+    unsafe fn narrow(
+        layer: &Dense,
+        src: &[f32],
+        src_stride: usize,
+        dst: &mut [f32],
+        dst_stride: usize,
+        rows: usize,
+        relu: bool,
+    ) -> usize {
+        // `N` outputs in `B` blocks of 16 rows: 2 blocks up to 8 outputs, so that at least two
+        // multiply-add chains interleave (the output layer of 1 is otherwise one long chain).
+        macro_rules! by_outputs {
+            ($($n:literal => $b:literal),*) => {
+                match layer.n {
+                    // SAFETY: as for this function.
+                    $($n => unsafe { narrow_blocks::<$n, $b>(layer, src, src_stride, dst, dst_stride, rows, relu) },)*
+                    _ => 0,
+                }
+            };
+        }
+        by_outputs!(1 => 2, 2 => 2, 3 => 2, 4 => 2, 5 => 2, 6 => 2, 7 => 2, 8 => 2,
+            9 => 1, 10 => 1, 11 => 1, 12 => 1, 13 => 1, 14 => 1, 15 => 1, 16 => 1)
+    }
+
+    #[inline(always)]
+    unsafe fn narrow_blocks<const N: usize, const B: usize>(
+        layer: &Dense,
+        src: &[f32],
+        src_stride: usize,
+        dst: &mut [f32],
+        dst_stride: usize,
+        rows: usize,
+        relu: bool,
+    ) -> usize {
+        let k = layer.k;
+        let block = B * LANES;
+        let (x, out) = (src.as_ptr(), dst.as_mut_ptr());
+        let mut r0 = 0;
+        // SAFETY: rows `r0 .. r0 + block ≤ rows` of `src` (k floats each) and `dst` (n floats
+        // each) exist (`Dense::forward` asserted it); `wt` is `[k, 16]` (n_pad = 16), `b` `[16]`.
+        unsafe {
+            let wt = layer.wt.as_ptr();
+            // Two named sets of accumulators, not an array indexed by block, so that both stay
+            // in registers.
+            let mut bias = [_mm512_setzero_ps(); N];
+            for (j, a) in bias.iter_mut().enumerate() {
+                *a = _mm512_set1_ps(layer.b[j]);
+            }
+            while r0 + block <= rows {
+                let (mut acc0, mut acc1) = (bias, bias);
+                let mut c = 0;
+                while c < k {
+                    let m = (k - c).min(LANES);
+                    tile_fma(x.add(r0 * src_stride + c), src_stride, m, wt.add(c * LANES), &mut acc0);
+                    if B == 2 {
+                        tile_fma(x.add((r0 + LANES) * src_stride + c), src_stride, m, wt.add(c * LANES), &mut acc1);
+                    }
+                    c += LANES;
+                }
+                store_columns(&acc0, out.add(r0 * dst_stride), dst_stride, relu);
+                if B == 2 {
+                    store_columns(&acc1, out.add((r0 + LANES) * dst_stride), dst_stride, relu);
+                }
+                r0 += block;
+            }
+        }
+        r0
+    }
+
+    /// One 16-input tile of 16 rows into `acc` (output `o` of the 16 rows in `acc[o]`): the tile
+    /// is transposed into registers, then input `j` of every row meets weight `wt[j, o]` — one
+    /// fused multiply-add per input, in input order, as in `micro`.
+    #[inline(always)]
+    unsafe fn tile_fma<const N: usize>(x: *const f32, stride: usize, m: usize, wt: *const f32, acc: &mut [__m512; N]) {
+        // SAFETY: as `tile_transposed`; `wt` holds `m` rows of 16 weights.
+        unsafe {
+            let cols = tile_transposed(x, stride, m);
+            // Spelled out so that `cols` is indexed by constants and stays in registers.
+            macro_rules! input {
+                ($($j:literal)*) => {$(
+                    if $j < m {
+                        for (o, a) in acc.iter_mut().enumerate() {
+                            // x · w, as `micro` multiplies it (the same product either way round).
+                            *a = _mm512_fmadd_ps(cols[$j], _mm512_set1_ps(*wt.add($j * LANES + o)), *a);
+                        }
+                    }
+                )*};
+            }
+            input!(0 1 2 3 4 5 6 7 8 9 10 11 12 13 14 15);
+        }
+    }
+
+    /// `acc[o]` (output `o` of 16 rows) into rows `stride` apart, ReLU first if asked.
+    #[inline(always)]
+    unsafe fn store_columns<const N: usize>(acc: &[__m512; N], out: *mut f32, stride: usize, relu: bool) {
+        // SAFETY: the caller passes 16 rows of at least N floats.
+        unsafe {
+            let zero = _mm512_setzero_ps();
+            let mut lanes = [[0.0f32; LANES]; N];
+            for (a, l) in acc.iter().zip(lanes.iter_mut()) {
+                let y = if relu { _mm512_max_ps(*a, zero) } else { *a };
+                _mm512_storeu_ps(l.as_mut_ptr(), y);
+            }
+            for r in 0..LANES {
+                for (j, l) in lanes.iter().enumerate() {
+                    *out.add(r * stride + j) = l[r];
+                }
+            }
+        }
+    }
+
+    /// Columns `0..m` (m ≤ 16) of 16 rows `stride` apart, transposed: `out[j]` is column `j`
+    /// (lanes past `m` of a short tile are zero and unused).
+    #[inline(always)]
+    unsafe fn tile_transposed(x: *const f32, stride: usize, m: usize) -> [__m512; LANES] {
+        // SAFETY: the caller passes 16 rows of at least m floats; masked lanes are neither read
+        // nor faulted on.
+        unsafe {
+            let mut r = [_mm512_setzero_ps(); LANES];
+            if m == LANES {
+                for (i, v) in r.iter_mut().enumerate() {
+                    *v = _mm512_loadu_ps(x.add(i * stride));
+                }
+            } else {
+                let mask: __mmask16 = ((1u32 << m) - 1) as u16;
+                for (i, v) in r.iter_mut().enumerate() {
+                    *v = _mm512_maskz_loadu_ps(mask, x.add(i * stride));
+                }
+            }
+            transpose16(&r)
+        }
+    }
+
+    /// `out[j][i] = r[i][j]` for a 16 × 16 tile: unpack pairs of rows, then gather 4-float
+    /// quarters (64 shuffles, no memory).
+    #[inline(always)]
+    unsafe fn transpose16(r: &[__m512; LANES]) -> [__m512; LANES] {
+        // SAFETY: the caller runs with avx512f (every caller is inside `dense`).
+        unsafe {
+            let zero = _mm512_setzero_ps();
+            // t[2p], t[2p+1]: rows 2p and 2p+1 interleaved (their columns 4q, 4q+1 / 4q+2, 4q+3 in quarter q).
+            let mut t = [zero; LANES];
+            for p in 0..8 {
+                t[2 * p] = _mm512_unpacklo_ps(r[2 * p], r[2 * p + 1]);
+                t[2 * p + 1] = _mm512_unpackhi_ps(r[2 * p], r[2 * p + 1]);
+            }
+            // u[4g + c], quarter q: column 4q + c of rows 4g .. 4g + 3.
+            let mut u = [zero; LANES];
+            for g in 0..4 {
+                let b = 4 * g;
+                u[b] = _mm512_shuffle_ps::<0x44>(t[b], t[b + 2]);
+                u[b + 1] = _mm512_shuffle_ps::<0xEE>(t[b], t[b + 2]);
+                u[b + 2] = _mm512_shuffle_ps::<0x44>(t[b + 1], t[b + 3]);
+                u[b + 3] = _mm512_shuffle_ps::<0xEE>(t[b + 1], t[b + 3]);
+            }
+            // Quarters of columns c, 4 + c, 8 + c, 12 + c from the four row groups.
+            let mut out = [zero; LANES];
+            for c in 0..4 {
+                let v = _mm512_shuffle_f32x4::<0x88>(u[c], u[4 + c]);
+                let v2 = _mm512_shuffle_f32x4::<0xDD>(u[c], u[4 + c]);
+                let w = _mm512_shuffle_f32x4::<0x88>(u[8 + c], u[12 + c]);
+                let w2 = _mm512_shuffle_f32x4::<0xDD>(u[8 + c], u[12 + c]);
+                out[c] = _mm512_shuffle_f32x4::<0x88>(v, w);
+                out[8 + c] = _mm512_shuffle_f32x4::<0xDD>(v, w);
+                out[4 + c] = _mm512_shuffle_f32x4::<0x88>(v2, w2);
+                out[12 + c] = _mm512_shuffle_f32x4::<0xDD>(v2, w2);
+            }
+            out
         }
     }
 
@@ -450,8 +641,8 @@ mod tests {
         let kernels: Vec<Kernel> = Kernel::ALL.into_iter().filter(|k| k.available()).collect();
         // Widths around the register (16) and block (64) edges, row counts around the 6-row
         // block; `relu` both ways.
-        for &(k, n) in &[(3, 64), (9, 64), (64, 64), (64, 6), (64, 1), (5, 17), (20, 128), (7, 80), (64, 16)] {
-            for &rows in &[1usize, 5, 6, 7, 13, 100] {
+        for &(k, n) in &[(3, 64), (9, 64), (64, 64), (64, 6), (64, 1), (5, 17), (20, 128), (7, 80), (64, 16), (70, 9)] {
+            for &rows in &[1usize, 5, 6, 7, 13, 33, 100] {
                 let w: Vec<f32> = (0..n * k).map(|_| next()).collect();
                 let b: Vec<f32> = (0..n).map(|_| next()).collect();
                 let x: Vec<f32> = (0..rows * k).map(|_| next()).collect();
@@ -497,23 +688,33 @@ mod tests {
             (state as f32 / u32::MAX as f32) * 4.0 - 2.0
         };
         let kernels: Vec<Kernel> = [Kernel::Avx2, Kernel::Avx512].into_iter().filter(|k| k.available()).collect();
-        for &(k, n) in &[(12, 32), (32, 32), (9, 64), (64, 64), (64, 6), (5, 17), (20, 128), (7, 80)] {
-            for &rows in &[1usize, 6, 7, 100] {
+        // Besides the hidden layers, the narrow ones (at most 16 outputs, which AVX-512 runs
+        // with the rows along the register): inputs around the 16-column tile, row counts
+        // around its 16- and 32-row blocks.
+        let shapes =
+            [(12, 32), (32, 32), (9, 64), (64, 64), (64, 6), (5, 17), (20, 128), (7, 80), (64, 1), (32, 6), (17, 16)];
+        let narrow = [(70, 9), (5, 3), (16, 8), (33, 12)];
+        for &(k, n) in shapes.iter().chain(&narrow) {
+            let row_counts: &[usize] = if n <= 16 { &[1, 6, 15, 16, 17, 31, 32, 33, 100] } else { &[1, 6, 7, 100] };
+            for &rows in row_counts {
                 let w: Vec<f32> = (0..n * k).map(|_| next()).collect();
                 let b: Vec<f32> = (0..n).map(|_| next()).collect();
-                let x: Vec<f32> = (0..rows * k).map(|_| next()).collect();
+                // Rows 3 floats apart beyond their k, the gap NaN: a kernel that read past a
+                // row's k inputs would turn outputs into NaN.
+                let stride = k + 3;
+                let x: Vec<f32> = (0..rows * stride).map(|e| if e % stride < k { next() } else { f32::NAN }).collect();
                 let layer = Dense::new(w.clone(), &b, k, n);
                 for relu in [false, true] {
                     let want: Vec<u32> = (0..rows * n)
                         .map(|e| {
                             let (r, j) = (e / n, e % n);
-                            let y = (0..k).fold(b[j], |acc, i| x[r * k + i].mul_add(w[j * k + i], acc));
+                            let y = (0..k).fold(b[j], |acc, i| x[r * stride + i].mul_add(w[j * k + i], acc));
                             (if relu { y.max(0.0) } else { y }).to_bits()
                         })
                         .collect();
                     for &kernel in &kernels {
                         let mut dst = vec![0.0f32; rows * n];
-                        layer.forward(kernel, &x, k, &mut dst, n, rows, relu);
+                        layer.forward(kernel, &x, stride, &mut dst, n, rows, relu);
                         let got: Vec<u32> = dst.iter().map(|v| v.to_bits()).collect();
                         assert!(
                             got == want,
