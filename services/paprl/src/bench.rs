@@ -1,7 +1,8 @@
 //! Benchmarks, not tests: `paprl bench physics` (headless episodes and physics steps per second
 //! on one core, per built-in scene, uniform-random actions), `paprl bench agent` (Decide latency
-//! in-process and over gRPC, training updates/s), `paprl bench experiment` (one experiment run's
-//! episodes/s in one process and over processes, and their ratio).
+//! in-process and over gRPC, training updates/s), `paprl bench layers` (each dense layer of a
+//! decision alone, with every kernel this CPU runs), `paprl bench experiment` (one experiment
+//! run's episodes/s in one process and over processes, and their ratio).
 
 use std::time::Instant;
 
@@ -20,8 +21,32 @@ pub enum BenchCmd {
     Physics(PhysicsBench),
     /// Decide latency (in-process and over loopback gRPC) and training updates/s of a PaP agent.
     Agent(AgentBench),
+    /// Each dense layer of a PaP decision alone, with every kernel this CPU runs: where Decide's
+    /// arithmetic time goes.
+    Layers(LayersBench),
     /// Episodes/s of one experiment run in one process and over processes (the two transports).
     Experiment(ExperimentBench),
+}
+
+#[derive(Args, Debug)]
+pub struct LayersBench {
+    /// Rows per layer call: the candidates a decision scores.
+    #[arg(long, default_value_t = 10_000, value_parser = clap::value_parser!(u64).range(1..=1_000_000))]
+    pub rows: u64,
+    /// Hidden width (default: the agents' own).
+    #[arg(long, default_value_t = paprl_agent::config::DEFAULT_HIDDEN, value_parser = parse_hidden)]
+    pub hidden: usize,
+    /// Timed repetitions per layer and kernel; the median is reported.
+    #[arg(long, default_value_t = 100, value_parser = clap::value_parser!(u64).range(1..=100_000))]
+    pub repeats: u64,
+}
+
+fn parse_hidden(s: &str) -> Result<usize, String> {
+    let max = paprl_core::model_file::MAX_HIDDEN;
+    match s.parse::<usize>() {
+        Ok(h) if (1..=max).contains(&h) => Ok(h),
+        _ => Err(format!("must be a whole number in [1, {max}]")),
+    }
 }
 
 #[derive(Args, Debug)]
@@ -73,8 +98,89 @@ pub async fn run(cmd: BenchCmd) -> anyhow::Result<()> {
     match cmd {
         BenchCmd::Physics(b) => tokio::task::spawn_blocking(move || physics(b)).await?,
         BenchCmd::Agent(b) => agent(b).await,
+        BenchCmd::Layers(b) => tokio::task::spawn_blocking(move || layers(b)).await?,
         BenchCmd::Experiment(b) => experiment(b).await,
     }
+}
+
+/// Times every layer of a decision's two MLPs on `rows` rows in the fast path's chunks, each
+/// kernel in turn within every repetition (so that all see the same machine load), and checks
+/// that the hand-written kernels agree bit for bit while it is at it.
+fn layers(b: LayersBench) -> anyhow::Result<()> {
+    use paprl_agent::kernel::{Dense, Kernel};
+    use paprl_agent::model::FAST_CHUNK_ROWS;
+
+    let h = b.hidden;
+    let rows = b.rows as usize;
+    // (name, inputs, outputs, ReLU): the transition model with the state folded into the first
+    // layer's bias (3 action columns), then the reward model on post-state ⊕ action.
+    let shapes = [
+        ("transition fc0", 3, h, true),
+        ("transition fc1", h, h, true),
+        ("transition fc2", h, 6, false),
+        ("reward fc0", 9, h, true),
+        ("reward fc1", h, h, true),
+        ("reward fc2", h, 1, false),
+    ];
+    let kernels: Vec<Kernel> = Kernel::ALL.into_iter().filter(|k| k.available()).collect();
+    let mut rng = seed::rng(7, seed::stream::BENCH, 1);
+    println!(
+        "dense layers of one decision: {rows} rows in chunks of {FAST_CHUNK_ROWS} (one buffer each way), hidden {h}, median of {} repetitions; kernel in use {}",
+        b.repeats,
+        Kernel::detect().name()
+    );
+    println!("{:<16} {:>9} {:<9} {:>9} {:>9}", "layer", "shape", "kernel", "p50 ms", "GFLOP/s");
+    let mut totals = vec![0.0; kernels.len()];
+    for (name, k, n, relu) in shapes {
+        let w: Vec<f32> = (0..n * k).map(|_| rng.random_range(-0.3..0.3)).collect();
+        let bias: Vec<f32> = (0..n).map(|_| rng.random_range(-0.1..0.1)).collect();
+        let layer = Dense::new(w, &bias, k, n);
+        // One chunk of inputs as the layer sees them (non-negative after a hidden layer's ReLU),
+        // and one chunk of outputs: the fast path reuses both buffers for every chunk, so they
+        // stay in cache as they do in a decision.
+        let chunk = FAST_CHUNK_ROWS.min(rows);
+        let src: Vec<f32> = (0..chunk * k).map(|_| rng.random_range(if k == h { 0.0 } else { -1.0 }..1.0)).collect();
+        let mut outs: Vec<Vec<f32>> = kernels.iter().map(|_| vec![0.0; chunk * n]).collect();
+        let mut times: Vec<Vec<f64>> = kernels.iter().map(|_| Vec::with_capacity(b.repeats as usize)).collect();
+        for rep in 0..=b.repeats {
+            for (ki, &kernel) in kernels.iter().enumerate() {
+                let t0 = Instant::now();
+                let mut start = 0;
+                while start < rows {
+                    let r = chunk.min(rows - start);
+                    layer.forward(kernel, &src, k, &mut outs[ki], n, r, relu);
+                    start += r;
+                }
+                // The first pass warms the caches and is not counted.
+                if rep > 0 {
+                    times[ki].push(t0.elapsed().as_secs_f64());
+                }
+            }
+        }
+        let hand: Vec<usize> = (0..kernels.len()).filter(|&i| kernels[i] != Kernel::Portable).collect();
+        if let Some(&first) = hand.first()
+            && hand.iter().any(|&i| outs[i] != outs[first])
+        {
+            anyhow::bail!("{name}: the hand-written kernels disagree");
+        }
+        let gflop = 2.0 * (rows * k * n) as f64 / 1e9;
+        for (ki, kernel) in kernels.iter().enumerate() {
+            times[ki].sort_by(f64::total_cmp);
+            let p50 = percentile(&times[ki], 0.5);
+            totals[ki] += p50;
+            println!(
+                "{name:<16} {:>9} {:<9} {:>9.3} {:>9.1}",
+                format!("{k}x{n}"),
+                kernel.name(),
+                p50 * 1e3,
+                gflop / p50
+            );
+        }
+    }
+    for (ki, kernel) in kernels.iter().enumerate() {
+        println!("{:<16} {:>9} {:<9} {:>9.3}", "all six", "", kernel.name(), totals[ki] * 1e3);
+    }
+    Ok(())
 }
 
 async fn experiment(b: ExperimentBench) -> anyhow::Result<()> {
