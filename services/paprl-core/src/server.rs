@@ -84,13 +84,21 @@ impl std::str::FromStr for Secret {
     }
 }
 
+/// `path` with `suffix` appended to its file name (`runs/a.1` + `.png` → `runs/a.1.png`), where
+/// `Path::with_extension` would replace what follows the last dot (`runs/a.png`).
+pub fn with_suffix(path: &Path, suffix: &str) -> PathBuf {
+    let mut s = path.as_os_str().to_owned();
+    s.push(suffix);
+    s.into()
+}
+
 /// Binds `addr` and, if `port_file` is given, writes the bound `host:port` there atomically
 /// (write to a temp file, then rename) so that a reader never sees a partial address.
 pub async fn bind(addr: &str, port_file: Option<&Path>) -> std::io::Result<(TcpListener, SocketAddr)> {
     let listener = TcpListener::bind(addr).await?;
     let local = listener.local_addr()?;
     if let Some(path) = port_file {
-        let tmp = path.with_extension("tmp");
+        let tmp = with_suffix(path, ".tmp");
         std::fs::write(&tmp, local.to_string())?;
         std::fs::rename(&tmp, path)?;
     }

@@ -195,7 +195,9 @@ pub fn read_rewards(path: &Path) -> Result<Vec<f64>, LabError> {
 /// Writes `text` to `path` atomically (a crash never leaves a half-written run that a later
 /// invocation would take as finished).
 pub fn write_atomic(path: &Path, text: &str) -> Result<(), LabError> {
-    let tmp = path.with_extension("tmp");
+    // `.tmp` after the whole name: `with_extension` would give `a.1.csv` and `a.1.json` (or
+    // `a.1` and `a.2`) the same temporary file.
+    let tmp = paprl_core::server::with_suffix(path, ".tmp");
     std::fs::write(&tmp, text).map_err(LabError::io(format!("writing {}", tmp.display())))?;
     std::fs::rename(&tmp, path).map_err(LabError::io(format!("renaming {}", tmp.display())))
 }

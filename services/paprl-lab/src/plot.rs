@@ -146,11 +146,11 @@ where
     Ok(())
 }
 
-/// Writes `{stem}.png` and `{stem}.svg`.
+/// Writes `{stem}.png` and `{stem}.svg` (a stem with a dot in it, `ta-wd0.3`, keeps it whole).
 pub fn write(fig: &Figure, stem: &Path) -> Result<(), LabError> {
     register_font();
-    let png = stem.with_extension("png");
-    let svg = stem.with_extension("svg");
+    let png = paprl_core::server::with_suffix(stem, ".png");
+    let svg = paprl_core::server::with_suffix(stem, ".svg");
     {
         let root = BitMapBackend::new(&png, (960, 600)).into_drawing_area();
         draw(&root, fig)?;
@@ -179,11 +179,12 @@ mod tests {
             references: vec![("oracle".into(), 0.95), ("random".into(), 0.2)],
             markers: vec![(500, "join".into())],
         };
-        let stem = dir.path().join("fig");
+        // A preset name may hold a dot; the files keep the whole of it.
+        let stem = dir.path().join("fig-wd0.3");
         write(&fig, &stem).unwrap();
-        let png = std::fs::metadata(stem.with_extension("png")).unwrap().len();
+        let png = std::fs::metadata(dir.path().join("fig-wd0.3.png")).unwrap().len();
         assert!(png > 10_000, "PNG of {png} bytes");
-        let svg = std::fs::read_to_string(stem.with_extension("svg")).unwrap();
+        let svg = std::fs::read_to_string(dir.path().join("fig-wd0.3.svg")).unwrap();
         let shapes = svg.matches("<polyline").count() + svg.matches("<polygon").count() + svg.matches("<path").count();
         assert!(shapes >= 4, "{shapes} paths in the SVG");
         assert!(svg.contains(">oracle 0.950<") || svg.contains("oracle 0.950"), "reference label missing");
