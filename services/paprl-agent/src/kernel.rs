@@ -340,13 +340,13 @@ mod avx512 {
         // each) exist (`Dense::forward` asserted it); `wt` is `[k, 16]` (n_pad = 16), `b` `[16]`.
         unsafe {
             let wt = layer.wt.as_ptr();
-            // Two named sets of accumulators, not an array indexed by block, so that both stay
-            // in registers.
             let mut bias = [_mm512_setzero_ps(); N];
             for (j, a) in bias.iter_mut().enumerate() {
                 *a = _mm512_set1_ps(layer.b[j]);
             }
             while r0 + block <= rows {
+                // Two named sets of accumulators, not an array indexed by block: indexed at run
+                // time, the compiler kept them on the stack.
                 let (mut acc0, mut acc1) = (bias, bias);
                 let mut c = 0;
                 while c < k {
@@ -431,8 +431,8 @@ mod avx512 {
         }
     }
 
-    /// `out[j][i] = r[i][j]` for a 16 × 16 tile: unpack pairs of rows, then gather 4-float
-    /// quarters (64 shuffles, no memory).
+    /// `out[j][i] = r[i][j]` for a 16 × 16 tile: unpack pairs of rows, then regroup 4-float
+    /// quarters (64 shuffles, no memory and no gather instruction).
     #[inline(always)]
     unsafe fn transpose16(r: &[__m512; LANES]) -> [__m512; LANES] {
         // SAFETY: the caller runs with avx512f (every caller is inside `dense`).
