@@ -107,10 +107,17 @@ fn member_prefix(k: usize, prefix: &str) -> String {
 
 /// `out` = the rows `[post ⊕ action]`, the reward model's inputs, from flat columns.
 fn post_action_rows(post: &[f32], actions: &[f32], out: &mut Vec<f32>) {
+    const ROW: usize = POST_STATE_DIM + ACTION_DIM;
+    let rows = (post.len() / POST_STATE_DIM).min(actions.len() / ACTION_DIM);
     out.clear();
-    for (s, a) in post.chunks_exact(POST_STATE_DIM).zip(actions.chunks_exact(ACTION_DIM)) {
-        out.extend_from_slice(s);
-        out.extend_from_slice(a);
+    out.resize(rows * ROW, 0.0);
+    // Fixed-size copies into a sized buffer: two `extend_from_slice` per row cost a tenth of a
+    // decision's time outside the kernel.
+    for ((o, s), a) in
+        out.chunks_exact_mut(ROW).zip(post.chunks_exact(POST_STATE_DIM)).zip(actions.chunks_exact(ACTION_DIM))
+    {
+        o[..POST_STATE_DIM].copy_from_slice(s);
+        o[POST_STATE_DIM..].copy_from_slice(a);
     }
 }
 
@@ -605,6 +612,23 @@ mod tests {
 
     fn cfg() -> LearnConfig {
         LearnConfig { candidates: 500, learning_starts: 4, ..LearnConfig::default() }
+    }
+
+    #[test]
+    fn post_action_rows_interleave_each_post_state_with_its_action() {
+        let n = 5;
+        let post: Vec<f32> = (0..n * POST_STATE_DIM).map(|i| i as f32).collect();
+        let actions: Vec<f32> = (0..n * ACTION_DIM).map(|i| -(i as f32) - 0.5).collect();
+        let mut out = vec![7.0; 3];
+        post_action_rows(&post, &actions, &mut out);
+        let want: Vec<f32> = (0..n)
+            .flat_map(|r| {
+                let s = &post[r * POST_STATE_DIM..(r + 1) * POST_STATE_DIM];
+                let a = &actions[r * ACTION_DIM..(r + 1) * ACTION_DIM];
+                s.iter().chain(a).copied().collect::<Vec<_>>()
+            })
+            .collect();
+        assert_eq!(out, want);
     }
 
     fn transition(episode: u64, a: Vec<f64>) -> Transition {

@@ -84,6 +84,41 @@ impl Normalizer {
             *x = *x * s + m;
         }
     }
+
+    /// [`apply`](Self::apply) on every whole row of `rows` (row-major, [`dim`](Self::dim)
+    /// columns), with the same bits.
+    pub fn apply_rows(&self, rows: &mut [f32]) {
+        per_column(rows, &self.mean, &self.std, |x, m, s| (x - m) / s);
+    }
+
+    /// [`invert`](Self::invert) on every whole row of `rows`, with the same bits.
+    pub fn invert_rows(&self, rows: &mut [f32]) {
+        per_column(rows, &self.mean, &self.std, |x, m, s| x * s + m);
+    }
+}
+
+/// Rows per block of [`per_column`]: the statistics repeated this many times form one flat
+/// block, so the loop runs across row boundaries and the compiler vectorises it (row by row,
+/// 3 or 9 columns stayed mostly scalar: about a third of a decision's time outside the kernel,
+/// `perf record` on `paprl bench agent`).
+const TILE_ROWS: usize = 16;
+
+/// `x ← f(x, mean[c], std[c])` for column `c` of every whole row of `rows` (`mean.len()`
+/// columns). Each element gets the same operations as a row-by-row loop, so the same bits.
+#[inline]
+fn per_column(rows: &mut [f32], mean: &[f32], std: &[f32], f: impl Fn(f32, f32, f32) -> f32) {
+    let dim = mean.len();
+    if dim == 0 {
+        return;
+    }
+    let tile = |v: &[f32]| -> Vec<f32> { v.iter().copied().cycle().take(dim * TILE_ROWS).collect() };
+    let (mean, std) = (tile(mean), tile(std));
+    let whole = rows.len() / dim * dim;
+    for block in rows[..whole].chunks_mut(mean.len()) {
+        for ((x, &m), &s) in block.iter_mut().zip(&mean).zip(&std) {
+            *x = f(*x, m, s);
+        }
+    }
 }
 
 /// A named tensor in plain form, for checkpoints and model files.
@@ -232,9 +267,9 @@ impl Mlp {
     pub fn train_raw(&mut self, x: &[f32], y: &[f32]) -> Result<f32> {
         let n = x.len() / self.arch.input;
         let mut xn = x.to_vec();
-        xn.chunks_exact_mut(self.arch.input).for_each(|r| self.input_norm.apply(r));
+        self.input_norm.apply_rows(&mut xn);
         let mut yn = y.to_vec();
-        yn.chunks_exact_mut(self.arch.output).for_each(|r| self.output_norm.apply(r));
+        self.output_norm.apply_rows(&mut yn);
         let xt = Tensor::from_vec(xn, (n, self.arch.input), &Device::Cpu)?;
         let yt = Tensor::from_vec(yn, (n, self.arch.output), &Device::Cpu)?;
         self.train_step(&xt, &yt)
@@ -242,9 +277,9 @@ impl Mlp {
 
     /// Raw rows in, raw outputs out, through the fast path (normalisers applied in place).
     pub fn predict(&self, rows: &mut [f32], out: &mut Vec<f32>, scratch: &mut Scratch) {
-        rows.chunks_exact_mut(self.arch.input).for_each(|r| self.input_norm.apply(r));
+        self.input_norm.apply_rows(rows);
         self.fast.forward(rows, out, scratch);
-        out.chunks_exact_mut(self.arch.output).for_each(|r| self.output_norm.invert(r));
+        self.output_norm.invert_rows(out);
     }
 
     /// [`predict`](Self::predict) for rows whose first `prefix.len()` inputs all equal `prefix`
@@ -255,14 +290,9 @@ impl Mlp {
         for ((x, m), s) in pre.iter_mut().zip(&self.input_norm.mean[..p]).zip(&self.input_norm.std[..p]) {
             *x = (*x - m) / s;
         }
-        let (mean, std) = (&self.input_norm.mean[p..], &self.input_norm.std[p..]);
-        for row in rest.chunks_exact_mut(self.arch.input - p) {
-            for ((x, m), s) in row.iter_mut().zip(mean).zip(std) {
-                *x = (*x - m) / s;
-            }
-        }
+        per_column(rest, &self.input_norm.mean[p..], &self.input_norm.std[p..], |x, m, s| (x - m) / s);
         self.fast.forward_with_prefix(&pre, rest, out, scratch);
-        out.chunks_exact_mut(self.arch.output).for_each(|r| self.output_norm.invert(r));
+        self.output_norm.invert_rows(out);
     }
 
     fn refresh_fast(&mut self) -> Result<()> {
@@ -486,6 +516,30 @@ mod tests {
 
     fn mlp(seed: u64) -> Mlp {
         Mlp::new(Arch { input: 12, hidden: 64, output: 6 }, 1e-3, &mut ChaCha8Rng::seed_from_u64(seed)).unwrap()
+    }
+
+    #[test]
+    fn row_wise_normalisers_give_the_bits_of_one_row_at_a_time() {
+        let mut rng = ChaCha8Rng::seed_from_u64(9);
+        for dim in [1, 3, 6, 9, 12] {
+            let rows: Vec<f32> = (0..50 * dim).map(|_| rng.random_range(-3.0..3.0)).collect();
+            let norm = Normalizer::fit(&rows, dim);
+            // Block edges (16 rows), a partial block, and two values of a partial row past the
+            // last whole one (left alone, as a row-by-row loop leaves them).
+            for n in [0, 1, 15, 16, 17, 33, 1000] {
+                let mut x: Vec<f32> = (0..n * dim + 2).map(|_| rng.random_range(-1e3..1e3)).collect();
+                x[0] = -0.0;
+                let (mut want_a, mut want_i) = (x.clone(), x.clone());
+                want_a.chunks_exact_mut(dim).for_each(|r| norm.apply(r));
+                want_i.chunks_exact_mut(dim).for_each(|r| norm.invert(r));
+                let (mut got_a, mut got_i) = (x.clone(), x);
+                norm.apply_rows(&mut got_a);
+                norm.invert_rows(&mut got_i);
+                let bits = |v: &[f32]| v.iter().map(|x| x.to_bits()).collect::<Vec<_>>();
+                assert_eq!(bits(&got_a), bits(&want_a), "apply, dim {dim}, {n} rows");
+                assert_eq!(bits(&got_i), bits(&want_i), "invert, dim {dim}, {n} rows");
+            }
+        }
     }
 
     #[test]
