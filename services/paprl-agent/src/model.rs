@@ -73,12 +73,14 @@ impl Normalizer {
         self.mean.len()
     }
 
+    /// One row normalised: the definition [`apply_rows`](Self::apply_rows) keeps, bit for bit.
     pub fn apply(&self, row: &mut [f32]) {
         for ((x, m), s) in row.iter_mut().zip(&self.mean).zip(&self.std) {
             *x = (*x - m) / s;
         }
     }
 
+    /// One row back to raw units: the definition [`invert_rows`](Self::invert_rows) keeps.
     pub fn invert(&self, row: &mut [f32]) {
         for ((x, m), s) in row.iter_mut().zip(&self.mean).zip(&self.std) {
             *x = *x * s + m;
@@ -287,9 +289,7 @@ impl Mlp {
     pub fn predict_with_prefix(&self, prefix: &[f32], rest: &mut [f32], out: &mut Vec<f32>, scratch: &mut Scratch) {
         let p = prefix.len();
         let mut pre = prefix.to_vec();
-        for ((x, m), s) in pre.iter_mut().zip(&self.input_norm.mean[..p]).zip(&self.input_norm.std[..p]) {
-            *x = (*x - m) / s;
-        }
+        per_column(&mut pre, &self.input_norm.mean[..p], &self.input_norm.std[..p], |x, m, s| (x - m) / s);
         per_column(rest, &self.input_norm.mean[p..], &self.input_norm.std[p..], |x, m, s| (x - m) / s);
         self.fast.forward_with_prefix(&pre, rest, out, scratch);
         self.output_norm.invert_rows(out);
