@@ -12,7 +12,9 @@
 //!   transition model scored on the same in-scene interactions;
 //! - **the neighbour policy** (one-object scenes): no model at all — every grid action simulated
 //!   on each training episode, each held-out episode acting as its nearest training states did
-//!   best — an estimate of what a policy of the observed state can earn from that much data.
+//!   best — an estimate of what a policy of the observed state can earn from that much data;
+//!   and its equal-data form, one random action per training episode (what a run observes),
+//!   each grid action scored by the mean reward of the nearest (state, action) pairs.
 //!
 //! Every draw comes from `seed::stream::PROBE`, keyed by episode, so a probe is reproducible and
 //! independent of the thread count.
@@ -507,9 +509,15 @@ pub struct NeighbourPolicy {
     pub train_states: usize,
     /// Grid points per friction / restitution axis (the third attribute gets `2 × grid + 1`).
     pub grid: usize,
-    /// Actions simulated per training episode.
+    /// Grid actions a decision chooses among (with `every-action` data each is also simulated
+    /// on every training episode).
     pub actions: usize,
-    /// The pre-state entries the distance uses, each standardised over the training states.
+    /// What each training episode holds. Reports written before this field existed are of
+    /// `every-action` data.
+    #[serde(default)]
+    pub data: NeighbourData,
+    /// The pre-state entries the distance uses, each standardised over the training states
+    /// (with `one-action` data the action's three attributes too, standardised the same way).
     pub features: Vec<String>,
     pub test_seeds: Vec<u64>,
     pub window: (u64, u64),
@@ -522,6 +530,75 @@ pub struct NeighbourRow {
     pub k: usize,
     pub mean: f64,
     pub basket: f64,
+}
+
+/// What each training episode of the neighbour policy holds.
+#[derive(Clone, Copy, Debug, Default, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(rename_all = "kebab-case")]
+pub enum NeighbourData {
+    /// Every grid action's exact outcome: 144 outcomes an episode at the default grid, far more
+    /// than a learner observes; a decision takes the grid action with the best mean over the
+    /// k nearest training states.
+    #[default]
+    EveryAction,
+    /// One action drawn uniformly from the box and its outcome: exactly as much as a run of as
+    /// many episodes observes (and spread more evenly than a learner's mostly greedy actions).
+    /// A decision scores each grid action by the mean reward of the k training pairs nearest
+    /// to (its state, that action), and takes the best.
+    OneAction,
+}
+
+impl NeighbourData {
+    pub fn as_str(self) -> &'static str {
+        match self {
+            NeighbourData::EveryAction => "every-action",
+            NeighbourData::OneAction => "one-action",
+        }
+    }
+}
+
+/// For each `k` of `ks` (ascending, each at most `points.len()`), the grid action (index into
+/// `grid`) whose `k` nearest training pairs have the best mean reward, the distance being the
+/// squared Euclidean one over `query ⊕ grid action` against `points ⊕ actions`, all already
+/// standardised. Ties go to the nearer (then earlier) training pair and the earlier grid point.
+fn nearest_pairs_choice(
+    points: &[Vec<f64>],
+    actions: &[Vec<f64>],
+    rewards: &[f64],
+    query: &[f64],
+    grid: &[Vec<f64>],
+    ks: &[usize],
+) -> Vec<usize> {
+    let state: Vec<f64> = points.iter().map(|p| p.iter().zip(query).map(|(a, b)| (a - b).powi(2)).sum()).collect();
+    let mut best = vec![(f64::NEG_INFINITY, 0usize); ks.len()];
+    let mut order: Vec<(f64, usize)> = Vec::with_capacity(points.len());
+    for (g, a) in grid.iter().enumerate() {
+        order.clear();
+        order.extend(
+            actions
+                .iter()
+                .zip(&state)
+                .enumerate()
+                .map(|(i, (b, d))| (d + b.iter().zip(a).map(|(x, y)| (x - y).powi(2)).sum::<f64>(), i)),
+        );
+        order.sort_unstable_by(|a, b| a.0.total_cmp(&b.0).then(a.1.cmp(&b.1)));
+        let mut sum = 0.0;
+        let mut next = 0;
+        for (j, &(_, i)) in order.iter().enumerate() {
+            sum += rewards[i];
+            while next < ks.len() && ks[next] == j + 1 {
+                let mean = sum / ks[next] as f64;
+                if mean > best[next].0 {
+                    best[next] = (mean, g);
+                }
+                next += 1;
+            }
+            if next == ks.len() {
+                break;
+            }
+        }
+    }
+    best.into_iter().map(|(_, g)| g).collect()
 }
 
 /// Entries of the pre-state the neighbour distance uses by default: all but the mass, which
@@ -539,11 +616,13 @@ fn finish(mut ep: paprl_env::episode::Episode, action: &[f64], pipeline: &mut Ph
 }
 
 /// The `k`-nearest-neighbour policy of [`NeighbourPolicy`] for a one-object template, for every
-/// `k` of `opts.ks` (one above the training states counts as all of them): trained on episodes
-/// `0..opts.train_episodes` of `train_seed`, scored on episodes `window` of each of
-/// `test_seeds`. Deterministic: no draws, ties go to the earlier grid point and the nearer (then
-/// earlier) training episode. `tick` is called once per training simulation (each grid action
-/// of each training episode) and once per scored episode: `train_episodes × actions + scored`.
+/// `k` of `opts.ks` (one above the training states counts as all of them; with `one-action`
+/// data, where every grid action would then score the same mean, `k`s of all are left out):
+/// trained on episodes `0..opts.train_episodes` of `train_seed`, scored on episodes `window` of
+/// each of `test_seeds`. Deterministic: the one-action draws come from `seed::stream::PROBE`
+/// keyed by training episode, ties go to the earlier grid point and the nearer (then earlier)
+/// training episode. `tick` is called once per training simulation (each grid action of each
+/// training episode, or its one action) and once per scored episode.
 pub fn neighbour_policy(
     template: &Template,
     train_seed: u64,
@@ -553,7 +632,7 @@ pub fn neighbour_policy(
     threads: usize,
     tick: &(dyn Fn() + Sync),
 ) -> Result<NeighbourPolicy, LabError> {
-    let NeighbourOptions { train_episodes, grid, ref ks, ref features } = *opts;
+    let NeighbourOptions { train_episodes, grid, ref ks, ref features, data } = *opts;
     if features.is_empty() || features.iter().any(|&i| i >= STATE_DIM) {
         return Err(LabError::Preset(format!(
             "neighbour features {features:?} must be a non-empty list of pre-state indices below {STATE_DIM}"
@@ -566,29 +645,42 @@ pub fn neighbour_policy(
             template.objects.len()
         )));
     }
-    let grid_actions = action_grid(template.objects[0].class, grid);
+    let class = template.objects[0].class;
+    let grid_actions = action_grid(class, grid);
     let g = grid_actions.len();
-    // Per training episode that reaches the object: its state and every grid action's reward.
-    let trained: Vec<([f64; STATE_DIM], Vec<f64>)> = par_map(0..train_episodes, threads, &|e, pipeline| {
+    // Per training episode that reaches the object: its state and its rewards — every grid
+    // action's, or the one drawn action's (with that action).
+    let trained: Vec<([f64; STATE_DIM], Vec<f64>, Vec<f64>)> = par_map(0..train_episodes, threads, &|e, pipeline| {
         let draw = BallDraw::for_episode(&template.scene, train_seed, e);
         let mut ep = Episode::new(template, &draw);
-        let out = match ep.advance(pipeline) {
-            Advance::Done => None,
-            Advance::Decide { pre_state, .. } => Some((
-                pre_state,
-                grid_actions
-                    .iter()
-                    .map(|a| {
-                        tick();
-                        finish(ep.clone(), a, pipeline).0
-                    })
-                    .collect(),
-            )),
+        let simulations = match data {
+            NeighbourData::EveryAction => g,
+            NeighbourData::OneAction => 1,
         };
-        if out.is_none() {
-            (0..g).for_each(|_| tick());
+        match ep.advance(pipeline) {
+            Advance::Done => {
+                (0..simulations).for_each(|_| tick());
+                None
+            }
+            Advance::Decide { pre_state, .. } => Some(match data {
+                NeighbourData::EveryAction => {
+                    let rewards = grid_actions
+                        .iter()
+                        .map(|a| {
+                            tick();
+                            finish(ep.clone(), a, pipeline).0
+                        })
+                        .collect();
+                    (pre_state, Vec::new(), rewards)
+                }
+                NeighbourData::OneAction => {
+                    let action = class.action_box().sample(&mut seed::rng(train_seed, seed::stream::PROBE, e));
+                    tick();
+                    let reward = finish(ep, &action, pipeline).0;
+                    (pre_state, action, vec![reward])
+                }
+            }),
         }
-        out
     })
     .into_iter()
     .flatten()
@@ -600,6 +692,7 @@ pub fn neighbour_policy(
         train_states: n,
         grid,
         actions: g,
+        data,
         features: features.iter().map(|&i| STATE_NAMES[i].to_string()).collect(),
         test_seeds: test_seeds.to_vec(),
         window: (window.start, window.end),
@@ -607,40 +700,22 @@ pub fn neighbour_policy(
     };
     // A k above the training states means all of them.
     let mut ks: Vec<usize> = ks.iter().map(|&k| k.min(n)).filter(|&k| k >= 1).collect();
+    if data == NeighbourData::OneAction {
+        ks.retain(|&k| k < n);
+    }
     ks.sort_unstable();
     ks.dedup();
     if n == 0 || ks.is_empty() {
         return Ok(policy(Vec::new()));
     }
-    // Standardise each feature over the training states (a constant feature drops out).
-    let (mean, scale): (Vec<f64>, Vec<f64>) = features
-        .iter()
-        .map(|&i| {
-            let m = trained.iter().map(|(s, _)| s[i]).sum::<f64>() / n as f64;
-            let v = trained.iter().map(|(s, _)| (s[i] - m).powi(2)).sum::<f64>() / n as f64;
-            (m, if v > 1e-18 { 1.0 / v.sqrt() } else { 0.0 })
-        })
-        .unzip();
-    let norm = |s: &[f64; STATE_DIM]| -> Vec<f64> {
-        features.iter().enumerate().map(|(j, &i)| (s[i] - mean[j]) * scale[j]).collect()
-    };
-    let points: Vec<Vec<f64>> = trained.iter().map(|(s, _)| norm(s)).collect();
-    let mut sums = vec![0.0f64; ks.len()];
-    let mut baskets = vec![0usize; ks.len()];
-    let mut count = 0usize;
-    for &seed_value in test_seeds {
-        let per = par_map(window.clone(), threads, &|e, pipeline| {
-            tick();
-            let draw = BallDraw::for_episode(&template.scene, seed_value, e);
-            let mut ep = Episode::new(template, &draw);
-            let pre_state = match ep.advance(pipeline) {
-                Advance::Done => {
-                    let o = ep.outcome().map_or((0.0, false), |o| (o.reward, o.in_basket()));
-                    return vec![o; ks.len()];
-                }
-                Advance::Decide { pre_state, .. } => pre_state,
-            };
-            let q = norm(&pre_state);
+    let states: Vec<Vec<f64>> = trained.iter().map(|(s, _, _)| features.iter().map(|&i| s[i]).collect()).collect();
+    let state_scale = Standardiser::over(&states);
+    let points: Vec<Vec<f64>> = states.iter().map(|s| state_scale.apply(s)).collect();
+    let pick = |s: &[f64; STATE_DIM]| -> Vec<f64> { features.iter().map(|&i| s[i]).collect() };
+    // Which grid action each k takes for a pre-state.
+    let choose: Box<dyn Fn(&[f64; STATE_DIM]) -> Vec<usize> + Sync> = match data {
+        NeighbourData::EveryAction => Box::new(|pre: &[f64; STATE_DIM]| {
+            let q = state_scale.apply(&pick(pre));
             let mut order: Vec<(f64, usize)> = points
                 .iter()
                 .enumerate()
@@ -650,21 +725,49 @@ pub fn neighbour_policy(
             // Running sums over the neighbours in order of distance; each k reads them in turn.
             let mut acc = vec![0.0f64; g];
             let mut out = Vec::with_capacity(ks.len());
-            let mut next = 0;
             for (j, &(_, i)) in order.iter().enumerate() {
-                for (a, r) in acc.iter_mut().zip(&trained[i].1) {
+                for (a, r) in acc.iter_mut().zip(&trained[i].2) {
                     *a += r;
                 }
-                while next < ks.len() && ks[next] == j + 1 {
-                    let best = (0..g).fold(0, |b, c| if acc[c] > acc[b] { c } else { b });
-                    out.push(finish(ep.clone(), &grid_actions[best], pipeline));
-                    next += 1;
+                while out.len() < ks.len() && ks[out.len()] == j + 1 {
+                    out.push((0..g).fold(0, |b, c| if acc[c] > acc[b] { c } else { b }));
                 }
-                if next == ks.len() {
+                if out.len() == ks.len() {
                     break;
                 }
             }
             out
+        }),
+        NeighbourData::OneAction => {
+            let taken: Vec<Vec<f64>> = trained.iter().map(|(_, a, _)| a.clone()).collect();
+            let action_scale = Standardiser::over(&taken);
+            let actions: Vec<Vec<f64>> = taken.iter().map(|a| action_scale.apply(a)).collect();
+            let rewards: Vec<f64> = trained.iter().map(|(_, _, r)| r[0]).collect();
+            let scored_grid: Vec<Vec<f64>> = grid_actions.iter().map(|a| action_scale.apply(a)).collect();
+            // The closure owns what it alone reads and borrows the rest.
+            let (ks, points, state_scale, pick) = (&ks, &points, &state_scale, &pick);
+            Box::new(move |pre: &[f64; STATE_DIM]| {
+                nearest_pairs_choice(points, &actions, &rewards, &state_scale.apply(&pick(pre)), &scored_grid, ks)
+            })
+        }
+    };
+    let mut sums = vec![0.0f64; ks.len()];
+    let mut baskets = vec![0usize; ks.len()];
+    let mut count = 0usize;
+    for &seed_value in test_seeds {
+        let per = par_map(window.clone(), threads, &|e, pipeline| {
+            tick();
+            let draw = BallDraw::for_episode(&template.scene, seed_value, e);
+            let mut ep = Episode::new(template, &draw);
+            match ep.advance(pipeline) {
+                Advance::Done => {
+                    let o = ep.outcome().map_or((0.0, false), |o| (o.reward, o.in_basket()));
+                    vec![o; ks.len()]
+                }
+                Advance::Decide { pre_state, .. } => {
+                    choose(&pre_state).into_iter().map(|c| finish(ep.clone(), &grid_actions[c], pipeline)).collect()
+                }
+            }
         });
         for one in per {
             count += 1;
@@ -681,6 +784,32 @@ pub fn neighbour_policy(
         .map(|(j, &k)| NeighbourRow { k, mean: sums[j] / c, basket: baskets[j] as f64 / c })
         .collect();
     Ok(policy(rows))
+}
+
+/// Per-column standardisation over a set of rows: `(x − mean) / std`; a constant column drops
+/// out (scale 0), so it adds nothing to a distance.
+struct Standardiser {
+    mean: Vec<f64>,
+    scale: Vec<f64>,
+}
+
+impl Standardiser {
+    fn over(rows: &[Vec<f64>]) -> Standardiser {
+        let n = rows.len().max(1) as f64;
+        let cols = rows.first().map_or(0, Vec::len);
+        let (mean, scale) = (0..cols)
+            .map(|j| {
+                let m = rows.iter().map(|r| r[j]).sum::<f64>() / n;
+                let v = rows.iter().map(|r| (r[j] - m).powi(2)).sum::<f64>() / n;
+                (m, if v > 1e-18 { 1.0 / v.sqrt() } else { 0.0 })
+            })
+            .unzip();
+        Standardiser { mean, scale }
+    }
+
+    fn apply(&self, row: &[f64]) -> Vec<f64> {
+        row.iter().zip(self.mean.iter().zip(&self.scale)).map(|(x, (m, s))| (x - m) * s).collect()
+    }
 }
 
 /// Everything [`probe_preset`] measured.
@@ -714,6 +843,7 @@ pub struct NeighbourOptions {
     pub ks: Vec<usize>,
     /// Pre-state indices (`features::STATE_NAMES`) the distance uses.
     pub features: Vec<usize>,
+    pub data: NeighbourData,
 }
 
 impl Default for NeighbourOptions {
@@ -723,6 +853,7 @@ impl Default for NeighbourOptions {
             grid: 4,
             ks: vec![1, 2, 5, 10, 20, 50, 100, 200, 500, 1000, 2000, usize::MAX],
             features: NEIGHBOUR_FEATURES.to_vec(),
+            data: NeighbourData::EveryAction,
         }
     }
 }
@@ -936,6 +1067,63 @@ mod tests {
         assert!(err.to_string().contains("one-object"), "{err}");
         let none = NeighbourOptions { features: vec![], ..opts(vec![1]) };
         assert!(neighbour_policy(&t, 100, &none, &[3], 0..5, 1, &|| {}).is_err(), "no features is refused");
+    }
+
+    /// The equal-data scorer on pairs with a known answer: the reward is 1 where the action's
+    /// attribute has the state's sign, so near a positive state the largest grid action pays,
+    /// near a negative one the smallest; with every pair as the neighbourhood each grid action
+    /// scores the same mean and the earliest wins.
+    #[test]
+    fn nearest_pairs_choose_the_action_that_paid_near_this_state() {
+        let (mut points, mut actions, mut rewards) = (Vec::new(), Vec::new(), Vec::new());
+        for i in 0..40 {
+            for j in 0..5 {
+                let s = if i % 2 == 0 { 1.0 } else { -1.0 } * (1.0 + i as f64 / 40.0);
+                let a = -1.0 + 0.5 * j as f64;
+                points.push(vec![s]);
+                actions.push(vec![a]);
+                rewards.push(if a * s > 0.0 { 1.0 } else { 0.0 });
+            }
+        }
+        let grid = vec![vec![-1.0], vec![0.0], vec![1.0]];
+        let n = points.len();
+        assert_eq!(nearest_pairs_choice(&points, &actions, &rewards, &[1.2], &grid, &[1, 5, n]), vec![2, 2, 0]);
+        assert_eq!(nearest_pairs_choice(&points, &actions, &rewards, &[-1.2], &grid, &[1, 5]), vec![0, 0]);
+        // Only the nearest pair counts at k = 1: a lone paying pair at the query decides it.
+        let mut lone = rewards.clone();
+        lone.iter_mut().for_each(|r| *r = 0.0);
+        let at = points.iter().zip(&actions).position(|(p, a)| p[0] == 1.2 && a[0] == 0.0).unwrap();
+        lone[at] = 1.0;
+        assert_eq!(nearest_pairs_choice(&points, &actions, &lone, &[1.2], &grid, &[1]), vec![1]);
+    }
+
+    /// The equal-data neighbour policy simulates one action per training episode, leaves out
+    /// the k of all (where every grid action would score alike), and does not depend on the
+    /// threads.
+    #[test]
+    fn the_one_action_neighbour_policy_sees_what_a_run_sees() {
+        let s = builtin("single-rotating").unwrap();
+        let t = Template::new(&s, &[0]);
+        let opts = NeighbourOptions {
+            train_episodes: 60,
+            grid: 2,
+            ks: vec![1, 5, usize::MAX],
+            data: NeighbourData::OneAction,
+            ..NeighbourOptions::default()
+        };
+        let ticks = std::sync::atomic::AtomicU64::new(0);
+        let tick = || {
+            ticks.fetch_add(1, std::sync::atomic::Ordering::Relaxed);
+        };
+        let two = neighbour_policy(&t, 100, &opts, &[3], 0..12, 2, &tick).unwrap();
+        assert_eq!(ticks.into_inner(), 60 + 12, "one simulation per training episode and one per scored episode");
+        assert_eq!(two.data, NeighbourData::OneAction);
+        assert_eq!(two.rows.iter().map(|r| r.k).collect::<Vec<_>>(), vec![1, 5]);
+        assert!(two.train_states > 40, "too few training episodes reached the wall: {two:?}");
+        assert_eq!(neighbour_policy(&t, 100, &opts, &[3], 0..12, 1, &|| {}).unwrap(), two);
+        let every = neighbour_policy(&t, 100, &NeighbourOptions { data: NeighbourData::EveryAction, ..opts }, &[3], 0..12, 2, &|| {})
+            .unwrap();
+        assert_ne!(every.rows, two.rows, "the two kinds of data give the same policy");
     }
 
     /// The constant search returns a grid point at least as good as the box's midpoint, and

@@ -9,7 +9,7 @@ use clap::{Args, ValueEnum};
 use paprl_core::ClassName;
 use paprl_lab::experiment::{Options, pretrained_models};
 use paprl_lab::preset::{BUILTIN, Preset};
-use paprl_lab::probe::{NeighbourOptions, ProbeOptions, ProbeReport, probe_preset, transition_model};
+use paprl_lab::probe::{NeighbourData, NeighbourOptions, ProbeOptions, ProbeReport, probe_preset, transition_model};
 
 #[derive(Args, Debug)]
 pub struct ProbeArgs {
@@ -37,7 +37,8 @@ pub struct ProbeArgs {
     #[arg(long, value_enum, value_delimiter = ',', default_value = "sensitivity,fits")]
     pub parts: Vec<Part>,
     /// Training episodes (of the first tuning seed) behind the neighbour policy; every grid
-    /// action is simulated on each.
+    /// action is simulated on each (`--neighbour-data every-action`) or one random action
+    /// (`one-action`).
     #[arg(long, default_value_t = 5_000, value_parser = clap::value_parser!(u64).range(1..=1_000_000))]
     pub neighbour_episodes: u64,
     /// Grid points per friction / restitution axis for the neighbour policy (the third attribute
@@ -48,6 +49,12 @@ pub struct ProbeArgs {
     /// theta, f, e, m); default: all but the mass.
     #[arg(long, value_delimiter = ',', value_parser = state_entry)]
     pub neighbour_features: Vec<usize>,
+    /// What each training episode of the neighbour policy holds: `every-action` (every grid
+    /// action's outcome, far more than a run observes) or `one-action` (one uniformly random
+    /// action's outcome, as much as a run of as many episodes observes; each grid action is then
+    /// scored by the nearest (state, action) pairs).
+    #[arg(long, value_enum, default_value = "every-action")]
+    pub neighbour_data: NeighbourDataArg,
     /// Output folder.
     #[arg(long, default_value = "runs/probe")]
     pub out: PathBuf,
@@ -59,6 +66,22 @@ pub struct ProbeArgs {
 fn state_entry(name: &str) -> Result<usize, String> {
     use paprl_core::features::{STATE_NAMES, state_index};
     state_index(name).ok_or_else(|| format!("'{name}' is no pre-state entry; one of {}", STATE_NAMES.join(", ")))
+}
+
+/// `--neighbour-data`, as the library's [`NeighbourData`].
+#[derive(Clone, Copy, Debug, PartialEq, Eq, ValueEnum)]
+pub enum NeighbourDataArg {
+    EveryAction,
+    OneAction,
+}
+
+impl From<NeighbourDataArg> for NeighbourData {
+    fn from(a: NeighbourDataArg) -> Self {
+        match a {
+            NeighbourDataArg::EveryAction => NeighbourData::EveryAction,
+            NeighbourDataArg::OneAction => NeighbourData::OneAction,
+        }
+    }
 }
 
 /// A part of the probe.
@@ -131,20 +154,31 @@ pub fn markdown(r: &ProbeReport) -> String {
         );
     }
     if let Some(n) = &r.neighbours {
-        let _ = writeln!(
-            s,
-            "\nNearest-neighbour policy of the state: each of {} grid actions simulated on {} episodes of seed {} ({} reached the object); each episode above takes the action with the best mean over its k nearest training states ({}, standardised):\n",
-            n.actions,
-            n.train_episodes,
-            n.train_seed,
-            n.train_states,
-            n.features.join(", ")
-        );
+        let _ = match n.data {
+            NeighbourData::EveryAction => writeln!(
+                s,
+                "\nNearest-neighbour policy of the state: each of {} grid actions simulated on {} episodes of seed {} ({} reached the object); each episode above takes the action with the best mean over its k nearest training states ({}, standardised):\n",
+                n.actions,
+                n.train_episodes,
+                n.train_seed,
+                n.train_states,
+                n.features.join(", ")
+            ),
+            NeighbourData::OneAction => writeln!(
+                s,
+                "\nNearest-neighbour policy of the state from one random action per episode (as much as a run observes): {} episodes of seed {} ({} reached the object); each episode above takes the one of {} grid actions whose k nearest training pairs ({} and the action, standardised) have the best mean reward:\n",
+                n.train_episodes,
+                n.train_seed,
+                n.train_states,
+                n.actions,
+                n.features.join(", ")
+            ),
+        };
         let _ = writeln!(s, "| k | mean reward | basket |");
         let _ = writeln!(s, "| --- | --- | --- |");
         for row in &n.rows {
-            let k =
-                if row.k == n.train_states { format!("{} (all: the best constant)", row.k) } else { row.k.to_string() };
+            let all = row.k == n.train_states && n.data == NeighbourData::EveryAction;
+            let k = if all { format!("{} (all: the best constant)", row.k) } else { row.k.to_string() };
             let _ = writeln!(s, "| {k} | {:.3} | {:.3} |", row.mean, row.basket);
         }
     }
@@ -181,6 +215,7 @@ pub async fn run(a: ProbeArgs) -> anyhow::Result<()> {
                 let mut n = NeighbourOptions {
                     train_episodes: a.neighbour_episodes,
                     grid: a.neighbour_grid as usize,
+                    data: a.neighbour_data.into(),
                     ..NeighbourOptions::default()
                 };
                 // Without the flag, the library's default list.
@@ -208,8 +243,11 @@ pub async fn run(a: ProbeArgs) -> anyhow::Result<()> {
             let slots = paprl_lab::experiment::final_slots(&p, scene.slots.len());
             let only = (slots.len() == 1).then(|| scene.slots.get(slots[0])).flatten();
             let bar = opts.neighbours.as_ref().zip(only).map(|(n, slot)| {
-                let actions = paprl_lab::probe::action_grid(slot.class, n.grid).len() as u64;
-                let total = n.train_episodes * actions + p.seeds * p.last.min(p.episodes);
+                let per_episode = match n.data {
+                    NeighbourData::EveryAction => paprl_lab::probe::action_grid(slot.class, n.grid).len() as u64,
+                    NeighbourData::OneAction => 1,
+                };
+                let total = n.train_episodes * per_episode + p.seeds * p.last.min(p.episodes);
                 let bar = crate::progress::bar(total, "simulations");
                 bar.set_message(format!("{}: neighbour policy", p.name));
                 bar
