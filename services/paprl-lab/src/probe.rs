@@ -713,7 +713,7 @@ pub fn neighbour_policy(
     let points: Vec<Vec<f64>> = states.iter().map(|s| state_scale.apply(s)).collect();
     let pick = |s: &[f64; STATE_DIM]| -> Vec<f64> { features.iter().map(|&i| s[i]).collect() };
     // Which grid action each k takes for a pre-state.
-    let choose: Box<dyn Fn(&[f64; STATE_DIM]) -> Vec<usize> + Sync> = match data {
+    let choose: Chooser = match data {
         NeighbourData::EveryAction => Box::new(|pre: &[f64; STATE_DIM]| {
             let q = state_scale.apply(&pick(pre));
             let mut order: Vec<(f64, usize)> = points
@@ -785,6 +785,9 @@ pub fn neighbour_policy(
         .collect();
     Ok(policy(rows))
 }
+
+/// For a pre-state, the grid action (its index) each `k` of the neighbour policy takes.
+type Chooser<'a> = Box<dyn Fn(&[f64; STATE_DIM]) -> Vec<usize> + Sync + 'a>;
 
 /// Per-column standardisation over a set of rows: `(x − mean) / std`; a constant column drops
 /// out (scale 0), so it adds nothing to a distance.
@@ -1121,8 +1124,8 @@ mod tests {
         assert_eq!(two.rows.iter().map(|r| r.k).collect::<Vec<_>>(), vec![1, 5]);
         assert!(two.train_states > 40, "too few training episodes reached the wall: {two:?}");
         assert_eq!(neighbour_policy(&t, 100, &opts, &[3], 0..12, 1, &|| {}).unwrap(), two);
-        let every = neighbour_policy(&t, 100, &NeighbourOptions { data: NeighbourData::EveryAction, ..opts }, &[3], 0..12, 2, &|| {})
-            .unwrap();
+        let every_action = NeighbourOptions { data: NeighbourData::EveryAction, ..opts };
+        let every = neighbour_policy(&t, 100, &every_action, &[3], 0..12, 2, &|| {}).unwrap();
         assert_ne!(every.rows, two.rows, "the two kinds of data give the same policy");
     }
 
