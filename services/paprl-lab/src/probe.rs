@@ -571,6 +571,8 @@ fn nearest_pairs_choice(
 ) -> Vec<usize> {
     let state: Vec<f64> = points.iter().map(|p| p.iter().zip(query).map(|(a, b)| (a - b).powi(2)).sum()).collect();
     let mut best = vec![(f64::NEG_INFINITY, 0usize); ks.len()];
+    let kmax = ks.last().copied().unwrap_or(0);
+    let nearer = |a: &(f64, usize), b: &(f64, usize)| a.0.total_cmp(&b.0).then(a.1.cmp(&b.1));
     let mut order: Vec<(f64, usize)> = Vec::with_capacity(points.len());
     for (g, a) in grid.iter().enumerate() {
         order.clear();
@@ -581,7 +583,13 @@ fn nearest_pairs_choice(
                 .enumerate()
                 .map(|(i, (b, d))| (d + b.iter().zip(a).map(|(x, y)| (x - y).powi(2)).sum::<f64>(), i)),
         );
-        order.sort_unstable_by(|a, b| a.0.total_cmp(&b.0).then(a.1.cmp(&b.1)));
+        // Only the nearest `kmax` are read: select them, then sort just those (a total order,
+        // so the same prefix as sorting them all).
+        if kmax < order.len() {
+            order.select_nth_unstable_by(kmax, nearer);
+            order.truncate(kmax);
+        }
+        order.sort_unstable_by(nearer);
         let mut sum = 0.0;
         let mut next = 0;
         for (j, &(_, i)) in order.iter().enumerate() {
