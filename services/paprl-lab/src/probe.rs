@@ -548,15 +548,6 @@ pub enum NeighbourData {
     OneAction,
 }
 
-impl NeighbourData {
-    pub fn as_str(self) -> &'static str {
-        match self {
-            NeighbourData::EveryAction => "every-action",
-            NeighbourData::OneAction => "one-action",
-        }
-    }
-}
-
 /// For each `k` of `ks` (ascending, each at most `points.len()`), the grid action (index into
 /// `grid`) whose `k` nearest training pairs have the best mean reward, the distance being the
 /// squared Euclidean one over `query ⊕ grid action` against `points ⊕ actions`, all already
