@@ -532,8 +532,8 @@ pub struct NeighbourRow {
     pub basket: f64,
 }
 
-/// What each training episode of the neighbour policy holds.
-#[derive(Clone, Copy, Debug, Default, PartialEq, Eq, Serialize, Deserialize)]
+/// What each training episode of the neighbour policy holds (`paprl probe --neighbour-data`).
+#[derive(Clone, Copy, Debug, Default, PartialEq, Eq, Serialize, Deserialize, clap::ValueEnum)]
 #[serde(rename_all = "kebab-case")]
 pub enum NeighbourData {
     /// Every grid action's exact outcome: 144 outcomes an episode at the default grid, far more

@@ -53,8 +53,8 @@ pub struct ProbeArgs {
     /// action's outcome, far more than a run observes) or `one-action` (one uniformly random
     /// action's outcome, as much as a run of as many episodes observes; each grid action is then
     /// scored by the nearest (state, action) pairs).
-    #[arg(long, value_enum, default_value = "every-action")]
-    pub neighbour_data: NeighbourDataArg,
+    #[arg(long, value_enum, default_value_t = NeighbourData::EveryAction)]
+    pub neighbour_data: NeighbourData,
     /// Output folder.
     #[arg(long, default_value = "runs/probe")]
     pub out: PathBuf,
@@ -66,22 +66,6 @@ pub struct ProbeArgs {
 fn state_entry(name: &str) -> Result<usize, String> {
     use paprl_core::features::{STATE_NAMES, state_index};
     state_index(name).ok_or_else(|| format!("'{name}' is no pre-state entry; one of {}", STATE_NAMES.join(", ")))
-}
-
-/// `--neighbour-data`, as the library's [`NeighbourData`].
-#[derive(Clone, Copy, Debug, PartialEq, Eq, ValueEnum)]
-pub enum NeighbourDataArg {
-    EveryAction,
-    OneAction,
-}
-
-impl From<NeighbourDataArg> for NeighbourData {
-    fn from(a: NeighbourDataArg) -> Self {
-        match a {
-            NeighbourDataArg::EveryAction => NeighbourData::EveryAction,
-            NeighbourDataArg::OneAction => NeighbourData::OneAction,
-        }
-    }
 }
 
 /// A part of the probe.
@@ -215,7 +199,7 @@ pub async fn run(a: ProbeArgs) -> anyhow::Result<()> {
                 let mut n = NeighbourOptions {
                     train_episodes: a.neighbour_episodes,
                     grid: a.neighbour_grid as usize,
-                    data: a.neighbour_data.into(),
+                    data: a.neighbour_data,
                     ..NeighbourOptions::default()
                 };
                 // Without the flag, the library's default list.
