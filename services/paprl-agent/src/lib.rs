@@ -4,12 +4,13 @@
 //!
 //! The learning method is composed of one concept per file: hyperparameters (`config`), the
 //! replay buffer (`replay`), the candidate search (`candidates`), the trust factor (`trust`),
-//! the MLPs (`model`) and their inference kernels (`kernel`), and the learner that composes them (`learner`). Policies behind one trait
+//! the MLPs (`model`, their training layers in `bias_op`) and their inference kernels (`kernel`), and the learner that composes them (`learner`). Policies behind one trait
 //! (`policy`), built from a method name in one place (`method`); checkpoint files
 //! (`checkpoint`) and what they carry (`state`); the registry client (`registry_client`);
 //! offline training of class transition models (`pretrain`).
 
 pub mod agent;
+pub mod bias_op;
 pub mod candidates;
 pub mod checkpoint;
 pub mod config;

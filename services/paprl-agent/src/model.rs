@@ -23,6 +23,7 @@ use paprl_core::model_file;
 use rand::Rng;
 use rand_chacha::ChaCha8Rng;
 
+use crate::bias_op::bias_relu;
 use crate::error::AgentError;
 use crate::kernel::{Dense, Kernel};
 
@@ -244,21 +245,30 @@ impl Mlp {
         self
     }
 
-    /// Candle forward pass on normalised rows `[batch, in]` → `[batch, out]`.
+    /// Candle forward pass on normalised rows `[batch, in]` → `[batch, out]`. Each layer's bias
+    /// and ReLU is one op with its own backward pass (`bias_op`), the same bits as candle's
+    /// `broadcast_add` and `relu` at a fraction of their cost in training.
     pub fn forward(&self, x: &Tensor) -> Result<Tensor> {
         let mut h = x.clone();
         for l in 0..3 {
-            h = h.matmul(&self.vars[2 * l].as_tensor().t()?)?.broadcast_add(self.vars[2 * l + 1].as_tensor())?;
-            if l < 2 {
-                h = h.relu()?;
-            }
+            let z = h.matmul(&self.vars[2 * l].as_tensor().t()?)?;
+            h = bias_relu(&z, self.vars[2 * l + 1].as_tensor(), l < 2)?;
         }
         Ok(h)
     }
 
     /// One Adam step on MSE between `forward(x)` and `y` (both normalised); returns the loss.
     pub fn train_step(&mut self, x: &Tensor, y: &Tensor) -> Result<f32> {
-        let loss = candle_nn::loss::mse(&self.forward(x)?, y)?;
+        self.train_step_with(x, y, Self::forward)
+    }
+
+    fn train_step_with(
+        &mut self,
+        x: &Tensor,
+        y: &Tensor,
+        forward: fn(&Self, &Tensor) -> Result<Tensor>,
+    ) -> Result<f32> {
+        let loss = candle_nn::loss::mse(&forward(self, x)?, y)?;
         let grads = loss.backward()?;
         self.adam.step(&self.vars, &grads)?;
         self.refresh_fast()?;
@@ -556,6 +566,43 @@ mod tests {
             assert_eq!(got.len(), want.len());
             let worst = got.iter().zip(&want).map(|(a, b)| (a - b).abs()).fold(0.0f32, f32::max);
             assert!(worst < 1e-5, "{kernel:?}: max |fast − candle| = {worst}");
+        }
+    }
+
+    /// Candle's own composition of a layer, which `forward` replaced with `bias_op`'s fused op.
+    fn candle_forward(m: &Mlp, x: &Tensor) -> Result<Tensor> {
+        let mut h = x.clone();
+        for l in 0..3 {
+            h = h.matmul(&m.vars[2 * l].as_tensor().t()?)?.broadcast_add(m.vars[2 * l + 1].as_tensor())?;
+            if l < 2 {
+                h = h.relu()?;
+            }
+        }
+        Ok(h)
+    }
+
+    #[test]
+    fn training_through_the_fused_layers_equals_candles_composition_bit_for_bit() {
+        // The committed results depend on it: every weight and Adam moment after many steps,
+        // at the default width and the paper's, with and without weight decay.
+        let mut rng = ChaCha8Rng::seed_from_u64(8);
+        for (hidden, decay) in [(32, 0.0), (64, 0.3)] {
+            let arch = Arch { input: 12, hidden, output: 6 };
+            let new =
+                || Mlp::new(arch.clone(), 1e-3, &mut ChaCha8Rng::seed_from_u64(6)).unwrap().with_weight_decay(decay);
+            let (mut fused, mut plain) = (new(), new());
+            for step in 0..60 {
+                let x: Vec<f32> = (0..64 * 12).map(|_| rng.random_range(-2.0..2.0)).collect();
+                let y: Vec<f32> = (0..64 * 6).map(|_| rng.random_range(-1.0..1.0)).collect();
+                let xt = Tensor::from_vec(x, (64, 12), &Device::Cpu).unwrap();
+                let yt = Tensor::from_vec(y, (64, 6), &Device::Cpu).unwrap();
+                let a = fused.train_step(&xt, &yt).unwrap();
+                let b = plain.train_step_with(&xt, &yt, candle_forward).unwrap();
+                assert_eq!(a.to_bits(), b.to_bits(), "loss, width {hidden}, step {step}");
+            }
+            assert_eq!(fused.export("", true).unwrap(), plain.export("", true).unwrap(), "width {hidden}");
+            // And the test is not comparing a model with itself: training moved the weights.
+            assert_ne!(fused.export("", false).unwrap(), new().export("", false).unwrap());
         }
     }
 
