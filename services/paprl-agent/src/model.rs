@@ -139,8 +139,9 @@ struct Adam {
     /// exactly those of the code before λ existed).
     weight_decay: f64,
     t: u64,
-    m: Vec<Tensor>,
-    v: Vec<Tensor>,
+    /// First and second moments, one per variable, in the variable's row-major order.
+    m: Vec<Vec<f32>>,
+    v: Vec<Vec<f32>>,
 }
 
 impl Adam {
@@ -148,34 +149,51 @@ impl Adam {
     const B2: f64 = 0.999;
     const EPS: f64 = 1e-8;
 
-    fn new(vars: &[Var], lr: f64) -> Result<Self> {
-        let zeros = |v: &Var| v.as_tensor().zeros_like();
-        Ok(Adam {
-            lr,
-            weight_decay: 0.0,
-            t: 0,
-            m: vars.iter().map(zeros).collect::<Result<_>>()?,
-            v: vars.iter().map(zeros).collect::<Result<_>>()?,
-        })
+    fn new(vars: &[Var], lr: f64) -> Self {
+        let zeros = |v: &Var| vec![0f32; v.as_tensor().elem_count()];
+        Adam { lr, weight_decay: 0.0, t: 0, m: vars.iter().map(zeros).collect(), v: vars.iter().map(zeros).collect() }
     }
 
+    /// One step, in one pass over each variable. It computes the bits that this update written
+    /// as candle tensor arithmetic computed before (the committed results depend on them, and
+    /// a test keeps that form to compare against): candle's `tensor * s` is `x·f32(s) + 0`,
+    /// `tensor / s` is `x·f32(1/s) + 0`, `tensor + s` is `x·1 + f32(s)`, each per element in
+    /// f32, so each appears here spelled out, `+ 0.0` included (it turns −0 into +0). As
+    /// tensors, the step built a dozen temporaries per variable, most of the optimiser's time.
     fn step(&mut self, vars: &[Var], grads: &candle_core::backprop::GradStore) -> Result<()> {
         self.t += 1;
         let bc1 = 1.0 - Self::B1.powi(self.t as i32);
         let bc2 = 1.0 - Self::B2.powi(self.t as i32);
+        let (b1, c1, b2, c2) = (Self::B1 as f32, (1.0 - Self::B1) as f32, Self::B2 as f32, (1.0 - Self::B2) as f32);
+        let (inv1, inv2, eps, lr) = ((1.0 / bc1) as f32, (1.0 / bc2) as f32, Self::EPS as f32, self.lr as f32);
+        let keep = (self.weight_decay > 0.0).then(|| (1.0 - self.lr * self.weight_decay) as f32);
         for (i, var) in vars.iter().enumerate() {
             let Some(g) = grads.get(var.as_tensor()) else { continue };
-            let m = ((&self.m[i] * Self::B1)? + (g * (1.0 - Self::B1))?)?;
-            let v = ((&self.v[i] * Self::B2)? + (g.sqr()? * (1.0 - Self::B2))?)?;
-            let update = ((&m / bc1)? / ((&v / bc2)?.sqrt()? + Self::EPS)?)?;
-            let theta = if self.weight_decay > 0.0 {
-                (var.as_tensor() * (1.0 - self.lr * self.weight_decay))?
-            } else {
-                var.as_tensor().clone()
-            };
-            var.set(&(theta - (update * self.lr)?)?)?;
-            self.m[i] = m;
-            self.v[i] = v;
+            let g = tensor_to_vec(g)?;
+            let mut theta = tensor_to_vec(var.as_tensor())?;
+            let (m, v) = (&mut self.m[i], &mut self.v[i]);
+            if g.len() != theta.len() || m.len() != theta.len() || v.len() != theta.len() {
+                return Err(candle_core::Error::Msg(format!(
+                    "Adam: variable {i} has {} values, its gradient {}, its moments {} and {}",
+                    theta.len(),
+                    g.len(),
+                    m.len(),
+                    v.len()
+                )));
+            }
+            for k in 0..theta.len() {
+                let gk = g[k];
+                let mk = (m[k] * b1 + 0.0) + (gk * c1 + 0.0);
+                let vk = (v[k] * b2 + 0.0) + ((gk * gk) * c2 + 0.0);
+                let update = (mk * inv1 + 0.0) / ((vk * inv2 + 0.0).sqrt() * 1.0 + eps);
+                let th = match keep {
+                    Some(d) => theta[k] * d + 0.0,
+                    None => theta[k],
+                };
+                theta[k] = th - (update * lr + 0.0);
+                (m[k], v[k]) = (mk, vk);
+            }
+            var.set(&Tensor::from_vec(theta, var.as_tensor().shape(), &Device::Cpu)?)?;
         }
         Ok(())
     }
@@ -224,7 +242,7 @@ impl Mlp {
             vars.push(Var::from_vec(w, (fan_out, fan_in), &Device::Cpu)?);
             vars.push(Var::from_vec(b, fan_out, &Device::Cpu)?);
         }
-        let adam = Adam::new(&vars, lr)?;
+        let adam = Adam::new(&vars, lr);
         let mut m = Mlp {
             input_norm: Normalizer::identity(arch.input),
             output_norm: Normalizer::identity(arch.output),
@@ -259,18 +277,21 @@ impl Mlp {
 
     /// One Adam step on MSE between `forward(x)` and `y` (both normalised); returns the loss.
     pub fn train_step(&mut self, x: &Tensor, y: &Tensor) -> Result<f32> {
-        self.train_step_with(x, y, Self::forward)
+        self.train_step_with(x, y, Self::forward, Adam::step)
     }
 
+    /// [`train_step`](Self::train_step) with another forward pass or optimiser step: the tests
+    /// compare the fused forms with candle's compositions this way.
     fn train_step_with(
         &mut self,
         x: &Tensor,
         y: &Tensor,
         forward: fn(&Self, &Tensor) -> Result<Tensor>,
+        step: fn(&mut Adam, &[Var], &candle_core::backprop::GradStore) -> Result<()>,
     ) -> Result<f32> {
         let loss = candle_nn::loss::mse(&forward(self, x)?, y)?;
         let grads = loss.backward()?;
-        self.adam.step(&self.vars, &grads)?;
+        step(&mut self.adam, &self.vars, &grads)?;
         self.refresh_fast()?;
         loss.to_scalar::<f32>()
     }
@@ -339,11 +360,12 @@ impl Mlp {
         out.push(norm(os, &self.output_norm.std));
         if with_optimizer {
             for (i, name) in Self::names(prefix).into_iter().enumerate() {
+                let shape = self.vars[i].as_tensor().dims().to_vec();
                 for (kind, t) in [("m", &self.adam.m[i]), ("v", &self.adam.v[i])] {
                     out.push(NamedTensor {
                         name: format!("{name}.adam_{kind}"),
-                        shape: t.dims().to_vec(),
-                        data: tensor_to_vec(t)?,
+                        shape: shape.clone(),
+                        data: t.clone(),
                     });
                 }
             }
@@ -421,9 +443,9 @@ impl Mlp {
         self.input_norm = Normalizer { mean: im, std: is };
         self.output_norm = Normalizer { mean: om, std: os };
         if let Some((ms, t)) = moments {
-            for (k, ((m, v), shape)) in ms.into_iter().zip(&shapes).enumerate() {
-                self.adam.m[k] = Tensor::from_vec(m, shape.as_slice(), &Device::Cpu)?;
-                self.adam.v[k] = Tensor::from_vec(v, shape.as_slice(), &Device::Cpu)?;
+            // `get` checked each moment's shape against its variable's.
+            for (k, (m, v)) in ms.into_iter().enumerate() {
+                (self.adam.m[k], self.adam.v[k]) = (m, v);
             }
             self.adam.t = t;
         }
@@ -581,10 +603,35 @@ mod tests {
         Ok(h)
     }
 
+    /// The Adam step as candle tensor arithmetic, the form `Adam::step` replaced.
+    fn candle_adam_step(a: &mut Adam, vars: &[Var], grads: &candle_core::backprop::GradStore) -> Result<()> {
+        a.t += 1;
+        let bc1 = 1.0 - Adam::B1.powi(a.t as i32);
+        let bc2 = 1.0 - Adam::B2.powi(a.t as i32);
+        for (i, var) in vars.iter().enumerate() {
+            let Some(g) = grads.get(var.as_tensor()) else { continue };
+            let shape = var.as_tensor().shape();
+            let m0 = Tensor::from_vec(a.m[i].clone(), shape, &Device::Cpu)?;
+            let v0 = Tensor::from_vec(a.v[i].clone(), shape, &Device::Cpu)?;
+            let m = ((&m0 * Adam::B1)? + (g * (1.0 - Adam::B1))?)?;
+            let v = ((&v0 * Adam::B2)? + (g.sqr()? * (1.0 - Adam::B2))?)?;
+            let update = ((&m / bc1)? / ((&v / bc2)?.sqrt()? + Adam::EPS)?)?;
+            let theta = if a.weight_decay > 0.0 {
+                (var.as_tensor() * (1.0 - a.lr * a.weight_decay))?
+            } else {
+                var.as_tensor().clone()
+            };
+            var.set(&(theta - (update * a.lr)?)?)?;
+            (a.m[i], a.v[i]) = (tensor_to_vec(&m)?, tensor_to_vec(&v)?);
+        }
+        Ok(())
+    }
+
     #[test]
-    fn training_through_the_fused_layers_equals_candles_composition_bit_for_bit() {
+    fn training_through_the_fused_layers_and_adam_equals_candles_composition_bit_for_bit() {
         // The committed results depend on it: every weight and Adam moment after many steps,
-        // at the default width and the paper's, with and without weight decay.
+        // at the default width and the paper's, with and without weight decay — the fused
+        // layers and the one-pass Adam step against candle's ops for both.
         let mut rng = ChaCha8Rng::seed_from_u64(8);
         for (hidden, decay) in [(32, 0.0), (64, 0.3)] {
             let arch = Arch { input: 12, hidden, output: 6 };
@@ -597,7 +644,7 @@ mod tests {
                 let xt = Tensor::from_vec(x, (64, 12), &Device::Cpu).unwrap();
                 let yt = Tensor::from_vec(y, (64, 6), &Device::Cpu).unwrap();
                 let a = fused.train_step(&xt, &yt).unwrap();
-                let b = plain.train_step_with(&xt, &yt, candle_forward).unwrap();
+                let b = plain.train_step_with(&xt, &yt, candle_forward, candle_adam_step).unwrap();
                 assert_eq!(a.to_bits(), b.to_bits(), "loss, width {hidden}, step {step}");
             }
             assert_eq!(fused.export("", true).unwrap(), plain.export("", true).unwrap(), "width {hidden}");
