@@ -692,23 +692,10 @@ fn previous_timing(path: &Path) -> Option<(f64, u64)> {
     (secs > 0.0 && eps > 0).then_some((secs, eps))
 }
 
-/// The commit the code runs from, when run from a git checkout, with `-modified` when tracked
-/// files differ from it. Read once per process, at the first call (the start of the first
-/// preset), so that commits made while a long run goes on are not what its summaries name.
+/// The commit the code was built from, with `-modified` when tracked files differed from it
+/// then (recorded by `build.rs`); "unknown (…)" for a build outside a git checkout.
 pub fn commit() -> String {
-    static COMMIT: std::sync::OnceLock<String> = std::sync::OnceLock::new();
-    COMMIT
-        .get_or_init(|| {
-            let git = |args: &[&str]| std::process::Command::new("git").args(args).output().ok();
-            let Some(head) = git(&["rev-parse", "--short=12", "HEAD"]).filter(|o| o.status.success()) else {
-                return "unknown (not a git checkout)".into();
-            };
-            let head = String::from_utf8_lossy(&head.stdout).trim().to_string();
-            // `git diff --quiet` exits 1 when the tracked files differ from HEAD.
-            let modified = git(&["diff", "--quiet", "HEAD", "--"]).is_some_and(|o| o.status.code() == Some(1));
-            if modified { format!("{head}-modified") } else { head }
-        })
-        .clone()
+    env!("PAPRL_BUILD_COMMIT").to_string()
 }
 
 /// The pre-trained transition model of every class in `scene`, from the cache or trained now
@@ -949,6 +936,23 @@ mod tests {
         assert_eq!(final_slots(&p, 3), vec![0]);
         let single = Preset::builtin("fig3-single-arc").unwrap();
         assert_eq!(phases(&single, 1), vec![Phase { start: 0, end: 5000, slots: vec![0] }]);
+    }
+
+    /// The summary names the commit the code was built from, whatever directory runs it: in
+    /// a git checkout (as the tests run) that is HEAD's abbreviated hash, as `git` says now.
+    #[test]
+    fn the_commit_is_the_builds_not_the_working_directorys() {
+        let dir = env!("CARGO_MANIFEST_DIR");
+        let head = std::process::Command::new("git").args(["-C", dir, "rev-parse", "--short=12", "HEAD"]).output();
+        let c = commit();
+        match head.ok().filter(|o| o.status.success()) {
+            // Built from this checkout: its HEAD, with or without `-modified`.
+            Some(o) => {
+                let head = String::from_utf8_lossy(&o.stdout).trim().to_string();
+                assert!(c == head || c == format!("{head}-modified"), "commit() = {c}, HEAD = {head}");
+            }
+            None => assert_eq!(c, "unknown (built outside a git checkout)"),
+        }
     }
 
     /// An edited scene that keeps its name gets its own cached references: the key follows

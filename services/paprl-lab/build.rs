@@ -1,0 +1,39 @@
+//! Records the commit this crate is built from (`PAPRL_BUILD_COMMIT`), so that a summary names
+//! the code that computed it wherever the binary runs — not whichever checkout, if any, the
+//! user happens to run it from.
+use std::path::Path;
+use std::process::Command;
+
+fn main() {
+    let dir = std::env::var("CARGO_MANIFEST_DIR").unwrap_or_else(|_| ".".into());
+    let git =
+        |args: &[&str]| Command::new("git").arg("-C").arg(&dir).args(args).output().ok().filter(|o| o.status.success());
+    let commit = match git(&["rev-parse", "--short=12", "HEAD"]) {
+        None => "unknown (built outside a git checkout)".to_string(),
+        Some(head) => {
+            let head = String::from_utf8_lossy(&head.stdout).trim().to_string();
+            // `git diff --quiet` exits 1 when tracked files differ from HEAD (then `git` above
+            // filters it out as a failure: so ask directly).
+            let modified = Command::new("git")
+                .arg("-C")
+                .arg(&dir)
+                .args(["diff", "--quiet", "HEAD", "--"])
+                .status()
+                .is_ok_and(|s| s.code() == Some(1));
+            if modified { format!("{head}-modified") } else { head }
+        }
+    };
+    println!("cargo:rustc-env=PAPRL_BUILD_COMMIT={commit}");
+    // Build again when HEAD moves or the index or any tracked source changes (a directory is
+    // scanned as a whole), so that the recorded commit and its `-modified` stay true.
+    if let Some(out) = git(&["rev-parse", "--absolute-git-dir"]) {
+        let git_dir = String::from_utf8_lossy(&out.stdout).trim().to_string();
+        for f in ["HEAD", "index", "refs"] {
+            println!("cargo:rerun-if-changed={}", Path::new(&git_dir).join(f).display());
+        }
+        let root = Path::new(&dir).join("../..");
+        for f in ["services", "tests", "proto", "presets", "Cargo.toml", "Cargo.lock"] {
+            println!("cargo:rerun-if-changed={}", root.join(f).display());
+        }
+    }
+}
