@@ -24,12 +24,14 @@ fn main() {
         }
     };
     println!("cargo:rustc-env=PAPRL_BUILD_COMMIT={commit}");
-    // Build again when HEAD moves or the index or any tracked source changes (a directory is
-    // scanned as a whole), so that the recorded commit and its `-modified` stay true.
+    // Build again when HEAD moves (a commit, a checkout) or a source changes (a directory is
+    // scanned as a whole), so that the recorded commit and its `-modified` stay true. Not on
+    // the index, which `git status` rewrites: that would rebuild the crate at every look.
     if let Some(out) = git(&["rev-parse", "--absolute-git-dir"]) {
         let git_dir = String::from_utf8_lossy(&out.stdout).trim().to_string();
-        for f in ["HEAD", "index", "refs"] {
-            println!("cargo:rerun-if-changed={}", Path::new(&git_dir).join(f).display());
+        // Only paths that exist: cargo reruns a build script at every build for a missing one.
+        for f in ["HEAD", "refs", "packed-refs"].map(|f| Path::new(&git_dir).join(f)).iter().filter(|p| p.exists()) {
+            println!("cargo:rerun-if-changed={}", f.display());
         }
         let root = Path::new(&dir).join("../..");
         for f in ["services", "tests", "proto", "presets", "Cargo.toml", "Cargo.lock"] {
