@@ -166,7 +166,7 @@ impl Adam {
         let bc2 = 1.0 - Self::B2.powi(self.t as i32);
         let (b1, c1, b2, c2) = (Self::B1 as f32, (1.0 - Self::B1) as f32, Self::B2 as f32, (1.0 - Self::B2) as f32);
         let (inv1, inv2, eps, lr) = ((1.0 / bc1) as f32, (1.0 / bc2) as f32, Self::EPS as f32, self.lr as f32);
-        let keep = (self.weight_decay > 0.0).then(|| (1.0 - self.lr * self.weight_decay) as f32);
+        let keep = (self.weight_decay > 0.0).then_some((1.0 - self.lr * self.weight_decay) as f32);
         for (i, var) in vars.iter().enumerate() {
             let Some(g) = grads.get(var.as_tensor()) else { continue };
             let g = tensor_to_vec(g)?;
