@@ -60,16 +60,7 @@ impl CustomOp2 for BiasAct {
     fn cpu_fwd(&self, s1: &CpuStorage, l1: &Layout, s2: &CpuStorage, l2: &Layout) -> Result<(CpuStorage, Shape)> {
         let (rows, n) = dims2(l1, l2, self.name())?;
         let (h, b) = (f32s(s1, l1, self.name())?, f32s(s2, l2, self.name())?);
-        let mut out = Vec::with_capacity(rows * n);
-        for row in h.chunks_exact(n) {
-            if self.relu {
-                // `max(0f32)`: candle's ReLU on f32, the same call.
-                out.extend(row.iter().zip(b).map(|(&x, &c)| (x + c).max(0f32)));
-            } else {
-                out.extend(row.iter().zip(b).map(|(&x, &c)| x + c));
-            }
-        }
-        Ok((CpuStorage::F32(out), Shape::from((rows, n))))
+        Ok((CpuStorage::F32(bias_act(h, b, self.relu)), Shape::from((rows, n))))
     }
 
     fn bwd(&self, h: &Tensor, b: &Tensor, _res: &Tensor, grad: &Tensor) -> Result<(Option<Tensor>, Option<Tensor>)> {
@@ -98,20 +89,7 @@ impl CustomOp3 for BiasActGrad {
             return Err(Error::Msg(format!("{}: gradient {:?} for output {:?}", self.name(), l3.dims(), l1.dims())));
         }
         let (h, b, g) = (f32s(s1, l1, self.name())?, f32s(s2, l2, self.name())?, f32s(s3, l3, self.name())?);
-        let mut out = Vec::with_capacity(rows * n);
-        for (hr, gr) in h.chunks_exact(n).zip(g.chunks_exact(n)) {
-            if self.relu {
-                // Candle's ReLU gradient: the mask `x ≥ 0` as 1.0 or 0.0, multiplied in, and
-                // the product added to a zero gradient.
-                out.extend(hr.iter().zip(b).zip(gr).map(|((&x, &c), &g)| {
-                    let mask = if x + c >= 0.0 { 1f32 } else { 0f32 };
-                    0f32 + g * mask
-                }));
-            } else {
-                out.extend(gr.iter().map(|&g| 0f32 + g));
-            }
-        }
-        Ok((CpuStorage::F32(out), Shape::from((rows, n))))
+        Ok((CpuStorage::F32(bias_act_grad(h, b, g, self.relu)), Shape::from((rows, n))))
     }
 }
 
@@ -124,13 +102,60 @@ impl CustomOp1 for RowSum {
         let &[_, n] = l.dims() else {
             return Err(Error::Msg(format!("{}: expects [rows, n], got {:?}", self.name(), l.dims())));
         };
-        let x = f32s(s, l, self.name())?;
-        let mut sum = vec![0f32; n];
-        for row in x.chunks_exact(n) {
-            sum.iter_mut().zip(row).for_each(|(s, &v)| *s += v);
-        }
-        Ok((CpuStorage::F32(sum), Shape::from(n)))
+        Ok((CpuStorage::F32(row_sum(f32s(s, l, self.name())?, n)), Shape::from(n)))
     }
+}
+
+/// The forward arithmetic on slices: `h` is `[rows, b.len()]` row-major.
+pub(crate) fn bias_act(h: &[f32], b: &[f32], relu: bool) -> Vec<f32> {
+    if b.is_empty() {
+        return Vec::new();
+    }
+    let mut out = Vec::with_capacity(h.len());
+    for row in h.chunks_exact(b.len()) {
+        if relu {
+            // `max(0f32)`: candle's ReLU on f32, the same call.
+            out.extend(row.iter().zip(b).map(|(&x, &c)| (x + c).max(0f32)));
+        } else {
+            out.extend(row.iter().zip(b).map(|(&x, &c)| x + c));
+        }
+    }
+    out
+}
+
+/// The pre-activation's gradient on slices, from `h`, `b` and the output's gradient `g`
+/// (`h` and `g` `[rows, b.len()]`).
+pub(crate) fn bias_act_grad(h: &[f32], b: &[f32], g: &[f32], relu: bool) -> Vec<f32> {
+    let n = b.len();
+    if n == 0 {
+        return Vec::new();
+    }
+    let mut out = Vec::with_capacity(h.len());
+    for (hr, gr) in h.chunks_exact(n).zip(g.chunks_exact(n)) {
+        if relu {
+            // Candle's ReLU gradient: the mask `x ≥ 0` as 1.0 or 0.0, multiplied in, and
+            // the product added to a zero gradient.
+            out.extend(hr.iter().zip(b).zip(gr).map(|((&x, &c), &g)| {
+                let mask = if x + c >= 0.0 { 1f32 } else { 0f32 };
+                0f32 + g * mask
+            }));
+        } else {
+            out.extend(gr.iter().map(|&g| 0f32 + g));
+        }
+    }
+    out
+}
+
+/// The sum of the rows of `x` (`[rows, n]`), added in row order from 0.
+pub(crate) fn row_sum(x: &[f32], n: usize) -> Vec<f32> {
+    let mut sum = vec![0f32; n];
+    if n == 0 {
+        return sum;
+    }
+    for row in x.chunks_exact(n) {
+        sum.iter_mut().zip(row).for_each(|(s, &v)| *s += v);
+    }
+    sum
 }
 
 #[cfg(test)]

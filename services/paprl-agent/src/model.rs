@@ -23,7 +23,7 @@ use paprl_core::model_file;
 use rand::Rng;
 use rand_chacha::ChaCha8Rng;
 
-use crate::bias_op::bias_relu;
+use crate::bias_op::{bias_act, bias_act_grad, bias_relu, row_sum};
 use crate::error::AgentError;
 use crate::kernel::{Dense, Kernel};
 
@@ -160,7 +160,16 @@ impl Adam {
     /// `tensor / s` is `x·f32(1/s) + 0`, `tensor + s` is `x·1 + f32(s)`, each per element in
     /// f32, so each appears here spelled out, `+ 0.0` included (it turns −0 into +0). As
     /// tensors, the step built a dozen temporaries per variable, most of the optimiser's time.
+    #[cfg(test)]
     fn step(&mut self, vars: &[Var], grads: &candle_core::backprop::GradStore) -> Result<()> {
+        let grads: Vec<Option<Vec<f32>>> =
+            vars.iter().map(|v| grads.get(v.as_tensor()).map(tensor_to_vec).transpose()).collect::<Result<_>>()?;
+        self.apply(vars, &grads)
+    }
+
+    /// [`step`](Self::step) with each variable's gradient as plain values (row-major, `None`
+    /// for a variable without one), as [`Mlp::gradients`] computes them.
+    fn apply(&mut self, vars: &[Var], grads: &[Option<Vec<f32>>]) -> Result<()> {
         self.t += 1;
         let bc1 = 1.0 - Self::B1.powi(self.t as i32);
         let bc2 = 1.0 - Self::B2.powi(self.t as i32);
@@ -168,8 +177,7 @@ impl Adam {
         let (inv1, inv2, eps, lr) = ((1.0 / bc1) as f32, (1.0 / bc2) as f32, Self::EPS as f32, self.lr as f32);
         let keep = (self.weight_decay > 0.0).then_some((1.0 - self.lr * self.weight_decay) as f32);
         for (i, var) in vars.iter().enumerate() {
-            let Some(g) = grads.get(var.as_tensor()) else { continue };
-            let g = tensor_to_vec(g)?;
+            let Some(Some(g)) = grads.get(i) else { continue };
             let mut theta = tensor_to_vec(var.as_tensor())?;
             let (m, v) = (&mut self.m[i], &mut self.v[i]);
             if g.len() != theta.len() || m.len() != theta.len() || v.len() != theta.len() {
@@ -276,12 +284,70 @@ impl Mlp {
     }
 
     /// One Adam step on MSE between `forward(x)` and `y` (both normalised); returns the loss.
+    /// The gradients come from [`gradients`](Self::gradients), candle's autograd written out.
     pub fn train_step(&mut self, x: &Tensor, y: &Tensor) -> Result<f32> {
-        self.train_step_with(x, y, Self::forward, Adam::step)
+        let (loss, grads) = self.gradients(x, y)?;
+        self.adam.apply(&self.vars, &grads)?;
+        self.refresh_fast()?;
+        Ok(loss)
     }
 
-    /// [`train_step`](Self::train_step) with another forward pass or optimiser step: the tests
-    /// compare the fused forms with candle's compositions this way.
+    /// The MSE loss of `forward(x)` against `y` and its gradient for each variable, in the
+    /// order of `vars`: the bits that `loss.backward()` computes through [`forward`]
+    /// (Self::forward), without building and walking its graph. On a batch of 64 that graph —
+    /// a node, a hash-map entry and a zero tensor per op, and a gradient for the input that
+    /// nothing reads — cost about as much as the arithmetic (`perf record` on `paprl
+    /// experiment`). The products are candle's own `matmul` on the layouts autograd gives it
+    /// (`g·W` for a layer's input, `hᵀ·g` for its weight), so they are summed in its order;
+    /// everything between them is element-wise, spelled as candle's backward ops compute it:
+    /// the loss `sum(d²)·(1/N)` gives each output `((d·c)·2 + 0) + 0` with `c = f32(1/N)`,
+    /// where `+ 0` is autograd adding a gradient to a zero tensor (which makes −0 +0); each
+    /// layer's bias and ReLU go backward as `bias_op` computes them. A test compares every
+    /// weight and moment after many steps with candle's autograd bit for bit.
+    fn gradients(&self, x: &Tensor, y: &Tensor) -> Result<(f32, Vec<Option<Vec<f32>>>)> {
+        let dims = self.arch.dims();
+        let rows = x.dim(0)?;
+        let w: Vec<Tensor> = (0..3).map(|l| self.vars[2 * l].as_tensor().detach()).collect();
+        let b: Vec<Vec<f32>> = (0..3).map(|l| tensor_to_vec(self.vars[2 * l + 1].as_tensor())).collect::<Result<_>>()?;
+        // Forward, keeping each layer's input (as a tensor, for `hᵀ·g`) and pre-activation.
+        let mut inputs = vec![x.detach()];
+        let mut pre = Vec::with_capacity(3);
+        for l in 0..3 {
+            let z = tensor_to_vec(&inputs[l].matmul(&w[l].t()?)?)?;
+            let h = bias_act(&z, &b[l], l < 2);
+            pre.push(z);
+            inputs.push(Tensor::from_vec(h, (rows, dims[l + 1]), &Device::Cpu)?);
+        }
+        let out = inputs.pop().ok_or_else(|| candle_core::Error::Msg("a forward pass without layers".into()))?;
+        let loss = candle_nn::loss::mse(&out, y)?.to_scalar::<f32>()?;
+        let c = 1f32 * (1.0 / out.elem_count() as f64) as f32 + 0.0;
+        let mut g: Vec<f32> =
+            tensor_to_vec(&out)?.iter().zip(tensor_to_vec(y)?).map(|(&o, t)| (((o - t) * c) * 2.0 + 0.0) + 0.0).collect();
+        let mut grads = vec![None; 6];
+        for l in (0..3).rev() {
+            let (n_in, n_out) = (dims[l], dims[l + 1]);
+            let g_pre = bias_act_grad(&pre[l], &b[l], &g, l < 2);
+            grads[2 * l + 1] = Some(row_sum(&g_pre, n_out).into_iter().map(|v| v + 0.0).collect());
+            let g_pre = Tensor::from_vec(g_pre.into_iter().map(|v| v + 0.0).collect::<Vec<_>>(), (rows, n_out), &Device::Cpu)?;
+            // `(W ᵀ)`'s gradient `hᵀ·g` is `[in, out]`; the weight's is its transpose.
+            let g_wt = tensor_to_vec(&inputs[l].t()?.matmul(&g_pre)?)?;
+            let mut g_w = vec![0f32; n_in * n_out];
+            for (i, row) in g_wt.chunks_exact(n_out).enumerate() {
+                for (o, &v) in row.iter().enumerate() {
+                    g_w[o * n_in + i] = (v + 0.0) + 0.0;
+                }
+            }
+            grads[2 * l] = Some(g_w);
+            if l > 0 {
+                g = tensor_to_vec(&g_pre.matmul(&w[l])?)?.into_iter().map(|v| v + 0.0).collect();
+            }
+        }
+        Ok((loss, grads))
+    }
+
+    /// One step through candle's autograd with another forward pass or optimiser step: the
+    /// tests compare [`train_step`](Self::train_step) with candle's compositions this way.
+    #[cfg(test)]
     fn train_step_with(
         &mut self,
         x: &Tensor,
@@ -637,17 +703,29 @@ mod tests {
             let arch = Arch { input: 12, hidden, output: 6 };
             let new =
                 || Mlp::new(arch.clone(), 1e-3, &mut ChaCha8Rng::seed_from_u64(6)).unwrap().with_weight_decay(decay);
-            let (mut fused, mut plain) = (new(), new());
+            let (mut fused, mut autograd, mut plain) = (new(), new(), new());
+            // Two masked input columns, as the state-feature mask feeds them: zero weights and
+            // inputs of 0 and −0, so some gradients are sums of signed zeros.
+            for m in [&mut fused, &mut autograd, &mut plain] {
+                m.zero_input_columns(&[3, 7]).unwrap();
+            }
             for step in 0..60 {
-                let x: Vec<f32> = (0..64 * 12).map(|_| rng.random_range(-2.0..2.0)).collect();
+                let mut x: Vec<f32> = (0..64 * 12).map(|_| rng.random_range(-2.0..2.0)).collect();
+                for row in x.chunks_exact_mut(12) {
+                    (row[3], row[7]) = (0.0, -0.0);
+                }
                 let y: Vec<f32> = (0..64 * 6).map(|_| rng.random_range(-1.0..1.0)).collect();
                 let xt = Tensor::from_vec(x, (64, 12), &Device::Cpu).unwrap();
                 let yt = Tensor::from_vec(y, (64, 6), &Device::Cpu).unwrap();
                 let a = fused.train_step(&xt, &yt).unwrap();
-                let b = plain.train_step_with(&xt, &yt, candle_forward, candle_adam_step).unwrap();
-                assert_eq!(a.to_bits(), b.to_bits(), "loss, width {hidden}, step {step}");
+                let b = autograd.train_step_with(&xt, &yt, Mlp::forward, Adam::step).unwrap();
+                let c = plain.train_step_with(&xt, &yt, candle_forward, candle_adam_step).unwrap();
+                assert_eq!(a.to_bits(), c.to_bits(), "loss, width {hidden}, step {step}");
+                assert_eq!(b.to_bits(), c.to_bits(), "loss through autograd, width {hidden}, step {step}");
             }
-            assert_eq!(fused.export("", true).unwrap(), plain.export("", true).unwrap(), "width {hidden}");
+            let want = plain.export("", true).unwrap();
+            assert_eq!(fused.export("", true).unwrap(), want, "written-out backward pass, width {hidden}");
+            assert_eq!(autograd.export("", true).unwrap(), want, "fused layers through autograd, width {hidden}");
             // And the test is not comparing a model with itself: training moved the weights.
             assert_ne!(fused.export("", false).unwrap(), new().export("", false).unwrap());
         }
