@@ -14,6 +14,11 @@
 //! `zeros + grad * ge(x, 0)`; the bias gradient adds the rows in row order from 0, the order of
 //! candle's reduction over the first dimension. A test compares both ways bit for bit, values
 //! and gradients, on inputs with exact zeros, negative zeros and pre-activations of exactly 0.
+//!
+//! The arithmetic lives in three slice functions ([`bias_act`], [`bias_act_grad`], [`row_sum`]):
+//! the op calls them, and so does training's written-out backward pass (`Mlp::gradients`),
+//! which needs no candle graph; the op remains `Mlp::forward`, the autograd form the tests
+//! hold that backward pass to.
 
 use candle_core::{CpuStorage, CustomOp1, CustomOp2, CustomOp3, Error, Layout, Result, Shape, Tensor};
 

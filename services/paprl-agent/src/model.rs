@@ -6,11 +6,14 @@
 //! `[hidden, in]`, `fc0.bias` `[hidden]`, `fc1.*`, `fc2.*`, `norm.*`) are the file-format
 //! contract of `paprl_core::model_file`: the tensor names in checkpoints and in the registry.
 //!
-//! Two details are ours rather than candle-nn's, each for a reason:
+//! Three details are ours rather than candle-nn's, each for a reason:
 //! - weights are initialised from our seeded RNG, because candle's CPU RNG cannot be seeded;
 //! - Adam is a few lines here, because candle-nn's `AdamW` keeps its moments private and a
 //!   checkpoint must carry them. Its optional decoupled weight decay is AdamW's (Loshchilov &
-//!   Hutter), the same update as candle-nn's: `θ ← θ·(1 − lr·λ) − lr·m̂/(√v̂ + ε)`.
+//!   Hutter), the same update as candle-nn's: `θ ← θ·(1 − lr·λ) − lr·m̂/(√v̂ + ε)`;
+//! - the training step's backward pass is written out (`Mlp::gradients`) around candle's
+//!   own matmuls, because on minibatches of 64 autograd's bookkeeping is a sizeable share of
+//!   a step; it computes autograd's bits, and a test holds it to them.
 //!
 //! Inference over thousands of candidates runs through [`FastMlp`], the same weights through
 //! the dense kernels of `kernel.rs` (AVX-512 or AVX2 + FMA where the CPU has them,
@@ -293,12 +296,13 @@ impl Mlp {
     }
 
     /// The MSE loss of `forward(x)` against `y` and its gradient for each variable, in the
-    /// order of `vars`: the bits that `loss.backward()` computes through [`forward`]
-    /// (Self::forward), without building and walking its graph. On a batch of 64 that graph —
-    /// a node, a hash-map entry and a zero tensor per op, and a gradient for the input that
-    /// nothing reads — cost about as much as the arithmetic (`perf record` on `paprl
-    /// experiment`). The products are candle's own `matmul` on the layouts autograd gives it
-    /// (`g·W` for a layer's input, `hᵀ·g` for its weight), so they are summed in its order;
+    /// order of `vars`: the bits that `loss.backward()` computes through
+    /// [`forward`](Self::forward), without building and walking its graph: a node, a hash-map
+    /// entry and a zero tensor per op, and a product for the input's gradient that nothing
+    /// reads, each small on a batch of 64 but together enough that whole runs took 0.85 of
+    /// their time without them (README, Benchmark). The products are candle's own `matmul` on
+    /// the layouts autograd gives it (`g·W` for a layer's input, `hᵀ·g` for its weight), so
+    /// they are summed in its order;
     /// everything between them is element-wise, spelled as candle's backward ops compute it:
     /// the loss `sum(d²)·(1/N)` gives each output `((d·c)·2 + 0) + 0` with `c = f32(1/N)`,
     /// where `+ 0` is autograd adding a gradient to a zero tensor (which makes −0 +0); each
@@ -308,7 +312,8 @@ impl Mlp {
         let dims = self.arch.dims();
         let rows = x.dim(0)?;
         let w: Vec<Tensor> = (0..3).map(|l| self.vars[2 * l].as_tensor().detach()).collect();
-        let b: Vec<Vec<f32>> = (0..3).map(|l| tensor_to_vec(self.vars[2 * l + 1].as_tensor())).collect::<Result<_>>()?;
+        let b: Vec<Vec<f32>> =
+            (0..3).map(|l| tensor_to_vec(self.vars[2 * l + 1].as_tensor())).collect::<Result<_>>()?;
         // Forward, keeping each layer's input (as a tensor, for `hᵀ·g`) and pre-activation.
         let mut inputs = vec![x.detach()];
         let mut pre = Vec::with_capacity(3);
@@ -321,14 +326,18 @@ impl Mlp {
         let out = inputs.pop().ok_or_else(|| candle_core::Error::Msg("a forward pass without layers".into()))?;
         let loss = candle_nn::loss::mse(&out, y)?.to_scalar::<f32>()?;
         let c = 1f32 * (1.0 / out.elem_count() as f64) as f32 + 0.0;
-        let mut g: Vec<f32> =
-            tensor_to_vec(&out)?.iter().zip(tensor_to_vec(y)?).map(|(&o, t)| (((o - t) * c) * 2.0 + 0.0) + 0.0).collect();
+        let mut g: Vec<f32> = tensor_to_vec(&out)?
+            .iter()
+            .zip(tensor_to_vec(y)?)
+            .map(|(&o, t)| (((o - t) * c) * 2.0 + 0.0) + 0.0)
+            .collect();
         let mut grads = vec![None; 6];
         for l in (0..3).rev() {
             let (n_in, n_out) = (dims[l], dims[l + 1]);
             let g_pre = bias_act_grad(&pre[l], &b[l], &g, l < 2);
             grads[2 * l + 1] = Some(row_sum(&g_pre, n_out).into_iter().map(|v| v + 0.0).collect());
-            let g_pre = Tensor::from_vec(g_pre.into_iter().map(|v| v + 0.0).collect::<Vec<_>>(), (rows, n_out), &Device::Cpu)?;
+            let g_pre =
+                Tensor::from_vec(g_pre.into_iter().map(|v| v + 0.0).collect::<Vec<_>>(), (rows, n_out), &Device::Cpu)?;
             // `(W ᵀ)`'s gradient `hᵀ·g` is `[in, out]`; the weight's is its transpose.
             let g_wt = tensor_to_vec(&inputs[l].t()?.matmul(&g_pre)?)?;
             let mut g_w = vec![0f32; n_in * n_out];
