@@ -170,8 +170,9 @@ impl Adam {
         self.apply(vars, &grads)
     }
 
-    /// [`step`](Self::step) with each variable's gradient as plain values (row-major, `None`
-    /// for a variable without one), as [`Mlp::gradients`] computes them.
+    /// One step with each variable's gradient as plain values (row-major, `None` for a
+    /// variable without one), as `Mlp::gradients` computes them; `step` (the tests' autograd
+    /// form) reads them out of candle's gradient store first.
     fn apply(&mut self, vars: &[Var], grads: &[Option<Vec<f32>>]) -> Result<()> {
         self.t += 1;
         let bc1 = 1.0 - Self::B1.powi(self.t as i32);
@@ -302,12 +303,12 @@ impl Mlp {
     /// reads, each small on a batch of 64 but together enough that whole runs took 0.85 of
     /// their time without them (README, Benchmark). The products are candle's own `matmul` on
     /// the layouts autograd gives it (`g·W` for a layer's input, `hᵀ·g` for its weight), so
-    /// they are summed in its order;
-    /// everything between them is element-wise, spelled as candle's backward ops compute it:
-    /// the loss `sum(d²)·(1/N)` gives each output `((d·c)·2 + 0) + 0` with `c = f32(1/N)`,
-    /// where `+ 0` is autograd adding a gradient to a zero tensor (which makes −0 +0); each
-    /// layer's bias and ReLU go backward as `bias_op` computes them. A test compares every
-    /// weight and moment after many steps with candle's autograd bit for bit.
+    /// they are summed in its order; everything between them is element-wise, spelled as
+    /// candle's backward ops compute it: the loss `sum(d²)·(1/N)` gives each output
+    /// `((d·c)·2 + 0) + 0` with `c = f32(1/N)`, where `+ 0` is autograd adding a gradient to a
+    /// zero tensor (which makes −0 +0); each layer's bias and ReLU go backward as `bias_op`
+    /// computes them. A test compares every weight and moment after many steps with candle's
+    /// autograd bit for bit.
     fn gradients(&self, x: &Tensor, y: &Tensor) -> Result<(f32, Vec<Option<Vec<f32>>>)> {
         let dims = self.arch.dims();
         let rows = x.dim(0)?;
