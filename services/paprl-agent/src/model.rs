@@ -713,10 +713,10 @@ mod tests {
             let arch = Arch { input: 12, hidden, output: 6 };
             let new =
                 || Mlp::new(arch.clone(), 1e-3, &mut ChaCha8Rng::seed_from_u64(6)).unwrap().with_weight_decay(decay);
-            let (mut fused, mut autograd, mut plain) = (new(), new(), new());
+            let (mut written, mut autograd, mut plain) = (new(), new(), new());
             // Two masked input columns, as the state-feature mask feeds them: zero weights and
             // inputs of 0 and −0, so some gradients are sums of signed zeros.
-            for m in [&mut fused, &mut autograd, &mut plain] {
+            for m in [&mut written, &mut autograd, &mut plain] {
                 m.zero_input_columns(&[3, 7]).unwrap();
             }
             for step in 0..60 {
@@ -727,17 +727,17 @@ mod tests {
                 let y: Vec<f32> = (0..64 * 6).map(|_| rng.random_range(-1.0..1.0)).collect();
                 let xt = Tensor::from_vec(x, (64, 12), &Device::Cpu).unwrap();
                 let yt = Tensor::from_vec(y, (64, 6), &Device::Cpu).unwrap();
-                let a = fused.train_step(&xt, &yt).unwrap();
+                let a = written.train_step(&xt, &yt).unwrap();
                 let b = autograd.train_step_with(&xt, &yt, Mlp::forward, Adam::step).unwrap();
                 let c = plain.train_step_with(&xt, &yt, candle_forward, candle_adam_step).unwrap();
                 assert_eq!(a.to_bits(), c.to_bits(), "loss, width {hidden}, step {step}");
                 assert_eq!(b.to_bits(), c.to_bits(), "loss through autograd, width {hidden}, step {step}");
             }
             let want = plain.export("", true).unwrap();
-            assert_eq!(fused.export("", true).unwrap(), want, "written-out backward pass, width {hidden}");
+            assert_eq!(written.export("", true).unwrap(), want, "written-out backward pass, width {hidden}");
             assert_eq!(autograd.export("", true).unwrap(), want, "fused layers through autograd, width {hidden}");
             // And the test is not comparing a model with itself: training moved the weights.
-            assert_ne!(fused.export("", false).unwrap(), new().export("", false).unwrap());
+            assert_ne!(written.export("", false).unwrap(), new().export("", false).unwrap());
         }
     }
 
