@@ -263,13 +263,18 @@ impl Learner {
         if n < self.cfg.learning_starts.max(1) {
             return Ok(());
         }
+        // A normaliser's statistics are per column, so those of `[s ⊕ a]` or `[s' ⊕ a]` rows
+        // are those of the replay's own columns side by side: each column group is fitted
+        // once, in place, with the bits of fitting the joined rows (and no copy of them).
         let r = &self.replay;
-        let all = r.all();
-        let q_in = if self.dqn { r.pre_action(&all) } else { r.post_action(&all) };
-        let q_norms = (Normalizer::fit(&q_in, self.own_q.arch.input), Normalizer::fit(&r.reward, 1));
-        let t_norms = (!self.dqn).then(|| {
-            (Normalizer::fit(&r.pre_action(&all), self.transition.arch.input), Normalizer::fit(&r.post, POST_STATE_DIM))
-        });
+        let (pre, action) = (Normalizer::fit(&r.pre, STATE_DIM), Normalizer::fit(&r.action, ACTION_DIM));
+        let reward = Normalizer::fit(&r.reward, 1);
+        let (q_norms, t_norms) = if self.dqn {
+            ((pre.beside(&action), reward), None)
+        } else {
+            let post = Normalizer::fit(&r.post, POST_STATE_DIM);
+            ((post.beside(&action), reward), Some((pre.beside(&action), post)))
+        };
         let members = std::iter::once((&mut self.own_q, &mut self.transition))
             .chain(self.extra.iter_mut().map(|m| (&mut m.q, &mut m.transition)));
         for (q, transition) in members {

@@ -52,6 +52,42 @@ impl Normalizer {
 
     /// Statistics of `rows` (row-major, `dim` columns); a constant feature gets std 1.
     pub fn fit(rows: &[f32], dim: usize) -> Self {
+        // The replay's column groups (and their joins) have these widths; with the width a
+        // constant the row loop unrolls and keeps the sums in registers, each column's sum
+        // still taken row by row in order, so the bits of `fit_any`.
+        match dim {
+            1 => Self::fit_fixed::<1>(rows),
+            3 => Self::fit_fixed::<3>(rows),
+            6 => Self::fit_fixed::<6>(rows),
+            9 => Self::fit_fixed::<9>(rows),
+            12 => Self::fit_fixed::<12>(rows),
+            _ => Self::fit_any(rows, dim),
+        }
+    }
+
+    fn fit_fixed<const D: usize>(rows: &[f32]) -> Self {
+        let n = rows.len() / D;
+        if n == 0 {
+            return Self::identity(D);
+        }
+        let (rows, _) = rows.as_chunks::<D>();
+        let mut mean = [0.0f64; D];
+        for r in rows {
+            for (m, &x) in mean.iter_mut().zip(r) {
+                *m += f64::from(x);
+            }
+        }
+        mean.iter_mut().for_each(|m| *m /= n as f64);
+        let mut var = [0.0f64; D];
+        for r in rows {
+            for ((v, &x), m) in var.iter_mut().zip(r).zip(&mean) {
+                *v += (f64::from(x) - m).powi(2);
+            }
+        }
+        Self::from_moments(&mean, &var, n)
+    }
+
+    fn fit_any(rows: &[f32], dim: usize) -> Self {
         let n = rows.len() / dim.max(1);
         if n == 0 {
             return Self::identity(dim);
@@ -69,12 +105,25 @@ impl Normalizer {
                 *v += (f64::from(x) - m).powi(2);
             }
         }
+        Self::from_moments(&mean, &var, n)
+    }
+
+    /// From per-column means and sums of squared deviations over `n` rows.
+    fn from_moments(mean: &[f64], var: &[f64], n: usize) -> Self {
         let std = var.iter().map(|v| (v / n as f64).sqrt()).map(|s| if s > 1e-6 { s as f32 } else { 1.0 }).collect();
-        Normalizer { mean: mean.into_iter().map(|m| m as f32).collect(), std }
+        Normalizer { mean: mean.iter().map(|&m| m as f32).collect(), std }
     }
 
     pub fn dim(&self) -> usize {
         self.mean.len()
+    }
+
+    /// The normaliser of rows `[a ⊕ b]`, `self` fitted on the `a` columns and `other` on the
+    /// `b` columns of the same rows: [`fit`](Self::fit) treats each column alone, so this is
+    /// what fitting the joined rows gives, bit for bit.
+    pub fn beside(&self, other: &Normalizer) -> Normalizer {
+        let join = |a: &[f32], b: &[f32]| a.iter().chain(b).copied().collect();
+        Normalizer { mean: join(&self.mean, &other.mean), std: join(&self.std, &other.std) }
     }
 
     /// One row normalised: the definition [`apply_rows`](Self::apply_rows) keeps, bit for bit.
@@ -236,7 +285,16 @@ pub struct Mlp {
     fast: FastMlp,
 }
 
+/// A tensor's values in row-major order. A contiguous CPU tensor's are one slice of its
+/// storage, copied straight out: `flatten_all` would first build a reshaped tensor (a shape,
+/// a layout and a reference count per call, a few percent of a training step's time).
 fn tensor_to_vec(t: &Tensor) -> Result<Vec<f32>> {
+    {
+        let (storage, layout) = t.storage_and_layout();
+        if let (candle_core::Storage::Cpu(cpu), Some((start, end))) = (&*storage, layout.contiguous_offsets()) {
+            return Ok(cpu.as_slice::<f32>()?[start..end].to_vec());
+        }
+    }
     t.flatten_all()?.to_vec1::<f32>()
 }
 
@@ -648,6 +706,44 @@ mod tests {
                 assert_eq!(bits(&got_i), bits(&want_i), "invert, dim {dim}, {n} rows");
             }
         }
+    }
+
+    #[test]
+    fn tensor_values_come_out_row_major_from_any_layout() {
+        let t = Tensor::from_vec((0..12).map(|i| i as f32).collect::<Vec<_>>(), (3, 4), &Device::Cpu).unwrap();
+        let rows = |t: &Tensor| t.to_vec2::<f32>().unwrap().concat();
+        // Contiguous, contiguous at an offset into its storage, and transposed (strided).
+        for view in [t.clone(), t.narrow(0, 1, 2).unwrap(), t.t().unwrap()] {
+            assert_eq!(tensor_to_vec(&view).unwrap(), rows(&view));
+        }
+        assert_eq!(tensor_to_vec(&t.narrow(0, 1, 2).unwrap()).unwrap(), (4..12).map(|i| i as f32).collect::<Vec<_>>());
+    }
+
+    #[test]
+    fn normalisers_fitted_side_by_side_equal_one_fitted_on_the_joined_rows() {
+        let mut rng = ChaCha8Rng::seed_from_u64(3);
+        // Magnitudes far apart, so that the sums round: summing a column in f32 instead of
+        // f64 fails this test. (Summing the rows backwards does not: the f64 sums differ in
+        // their last bits at most, and the statistics are rounded to f32.)
+        let n = 1001;
+        let wide = |rng: &mut ChaCha8Rng| rng.random_range(-1.0..1.0f32) * 10f32.powi(rng.random_range(-6..9));
+        let a: Vec<f32> = (0..n * 6).map(|i| if i % 6 == 2 { 0.25 } else { wide(&mut rng) }).collect();
+        let b: Vec<f32> = (0..n * 3).map(|_| wide(&mut rng)).collect();
+        let joined: Vec<f32> =
+            a.chunks_exact(6).zip(b.chunks_exact(3)).flat_map(|(x, y)| x.iter().chain(y)).copied().collect();
+        let whole = Normalizer::fit(&joined, 9);
+        let parts = Normalizer::fit(&a, 6).beside(&Normalizer::fit(&b, 3));
+        let bits = |v: &[f32]| v.iter().map(|x| x.to_bits()).collect::<Vec<_>>();
+        assert_eq!(bits(&parts.mean), bits(&whole.mean));
+        assert_eq!(bits(&parts.std), bits(&whole.std));
+        // Each width's unrolled loop gives the generic loop's bits.
+        for (rows, dim) in [(&joined, 9), (&a, 6), (&b, 3), (&b, 1), (&a, 12)] {
+            let (fixed, any) = (Normalizer::fit(rows, dim), Normalizer::fit_any(rows, dim));
+            assert_eq!((bits(&fixed.mean), bits(&fixed.std)), (bits(&any.mean), bits(&any.std)), "width {dim}");
+        }
+        // The constant column keeps std 1, and the fit is not the identity.
+        assert_eq!(parts.std[2], 1.0);
+        assert!(parts.mean.iter().any(|&m| m != 0.0));
     }
 
     #[test]

@@ -94,10 +94,6 @@ impl Replay {
         idx.iter().map(|&i| self.reward[i]).collect()
     }
 
-    pub fn all(&self) -> Vec<usize> {
-        (0..self.len()).collect()
-    }
-
     /// The buffer as checkpoint tensors.
     pub fn export(&self) -> Vec<NamedTensor> {
         let n = self.len();
