@@ -65,6 +65,7 @@ impl Normalizer {
         }
     }
 
+    /// [`fit`](Self::fit) for rows of `D` columns.
     fn fit_fixed<const D: usize>(rows: &[f32]) -> Self {
         let n = rows.len() / D;
         if n == 0 {
@@ -87,6 +88,8 @@ impl Normalizer {
         Self::from_moments(&mean, &var, n)
     }
 
+    /// [`fit`](Self::fit) for rows of any width: the loop every width had before the unrolled
+    /// ones, kept for the other widths and as the definition a test holds those to.
     fn fit_any(rows: &[f32], dim: usize) -> Self {
         let n = rows.len() / dim.max(1);
         if n == 0 {
