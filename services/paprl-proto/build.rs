@@ -5,7 +5,10 @@ use std::{env, fs, path::PathBuf};
 use prost::Message;
 
 fn main() -> Result<(), Box<dyn std::error::Error>> {
-    let root = PathBuf::from(env!("CARGO_MANIFEST_DIR")).join("../../proto");
+    // Read when the script runs, not when it is compiled: a build script binary compiled in one
+    // checkout may be reused by another sharing the same `target/`, and a path baked in at
+    // compile time would then point at the first checkout's protos.
+    let root = PathBuf::from(env::var("CARGO_MANIFEST_DIR")?).join("../../proto");
     let files =
         ["common.proto", "environment.proto", "agent.proto", "registry.proto"].map(|f| root.join("paprl/v1").join(f));
     for f in &files {

@@ -191,17 +191,28 @@ async fn experiment(b: ExperimentBench) -> anyhow::Result<()> {
     let scene = SceneSpec::load(&preset.scene)?;
     let pretrained = std::collections::BTreeMap::new();
     let inputs = RunInputs { preset: &preset, scene: &scene, method: b.method, seed: b.seed, pretrained: &pretrained };
+    // Each mode's whole run, and when its first and last episodes came in: the time to the first
+    // includes starting the processes (distributed) or building the agents (in-process), and the
+    // time after the last stopping them; a longer run spreads both over more episodes.
+    let (mut first, mut last) = (None, None);
     let t0 = Instant::now();
-    let local = run_in_process(&inputs, |_| {}).await?;
-    let local_s = t0.elapsed().as_secs_f64();
+    let local = run_in_process(&inputs, |_| {
+        first.get_or_insert_with(Instant::now);
+        last = Some(Instant::now());
+    })
+    .await?;
+    let local_t = Timing::of(t0, first.take(), last.take(), local.len());
     let dir = tempfile::tempdir()?;
     let exe = std::env::current_exe()?;
     let t1 = Instant::now();
-    let remote = paprl_lab::distributed::run_distributed(&inputs, &exe, dir.path(), |_| {}).await?;
-    let remote_s = t1.elapsed().as_secs_f64();
+    let remote = paprl_lab::distributed::run_distributed(&inputs, &exe, dir.path(), |_| {
+        first.get_or_insert_with(Instant::now);
+        last = Some(Instant::now());
+    })
+    .await?;
+    let remote_t = Timing::of(t1, first, last, remote.len());
     let same = local == remote;
     let cores = std::thread::available_parallelism().map_or(1, |n| n.get());
-    let (l, r) = (local.len() as f64 / local_s, remote.len() as f64 / remote_s);
     println!(
         "{} ({} objects at most), {}, {} episodes, seed {}, {cores} cores",
         preset.name,
@@ -210,11 +221,50 @@ async fn experiment(b: ExperimentBench) -> anyhow::Result<()> {
         b.episodes,
         b.seed
     );
-    println!("{:<14} {:>10} {:>12}", "transport", "seconds", "episodes/s");
-    println!("{:<14} {:>10.1} {:>12.0}", "in-process", local_s, l);
-    println!("{:<14} {:>10.1} {:>12.0}", "distributed", remote_s, r);
-    println!("distributed / in-process: {:.2}  (results identical: {same})", r / l);
+    println!(
+        "{:<14} {:>10} {:>12} {:>18} {:>22}",
+        "transport", "seconds", "episodes/s", "to first episode s", "episodes/s first-last"
+    );
+    for (name, t) in [("in-process", &local_t), ("distributed", &remote_t)] {
+        println!("{name:<14} {:>10.1} {:>12.0} {:>18.2} {:>22.0}", t.seconds, t.rate(), t.to_first, t.steady_rate());
+    }
+    println!(
+        "distributed / in-process: {:.2}, first to last episode {:.2}  (results identical: {same})",
+        remote_t.rate() / local_t.rate(),
+        remote_t.steady_rate() / local_t.steady_rate()
+    );
     Ok(())
+}
+
+/// One transport's run in [`experiment`].
+struct Timing {
+    seconds: f64,
+    to_first: f64,
+    /// From the first episode's result to the last's.
+    between: f64,
+    episodes: usize,
+}
+
+impl Timing {
+    fn of(start: Instant, first: Option<Instant>, last: Option<Instant>, episodes: usize) -> Timing {
+        let seconds = start.elapsed().as_secs_f64();
+        let to_first = first.map_or(seconds, |f| (f - start).as_secs_f64());
+        let between = match (first, last) {
+            (Some(f), Some(l)) => (l - f).as_secs_f64(),
+            _ => 0.0,
+        };
+        Timing { seconds, to_first, between, episodes }
+    }
+
+    fn rate(&self) -> f64 {
+        self.episodes as f64 / self.seconds
+    }
+
+    /// Episodes/s between the first episode's result and the last's (start-up and shutdown
+    /// left out).
+    fn steady_rate(&self) -> f64 {
+        self.episodes.saturating_sub(1) as f64 / self.between
+    }
 }
 
 fn physics(b: PhysicsBench) -> anyhow::Result<()> {
