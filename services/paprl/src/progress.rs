@@ -9,6 +9,10 @@ use std::time::{Duration, Instant};
 /// How often a plain progress line is written when stderr is not a terminal.
 pub const PLAIN_EVERY: Duration = Duration::from_secs(15);
 
+/// How long units must have been coming in before a plain line gives an ETA: one from the first
+/// unit alone would be a guess (after one episode it once said 20,562 min).
+const ETA_AFTER: Duration = Duration::from_secs(5);
+
 /// A bar of `len` `unit`s with rate and ETA, or plain lines when stderr is not a terminal.
 pub fn bar(len: u64, unit: &str) -> Progress {
     if !std::io::stderr().is_terminal() {
@@ -37,21 +41,31 @@ pub struct Plain {
     message: String,
     started: Instant,
     last_line: Instant,
+    /// When the first units were counted, and the count after them: the rate is measured from
+    /// there, so that the set-up before them (pre-training, building the agents) does not make
+    /// the work look slower than it is.
+    first: Option<(Instant, u64)>,
 }
 
 impl Plain {
     fn new(len: u64, unit: &str) -> Plain {
         let now = Instant::now();
-        Plain { len, pos: 0, unit: unit.into(), message: String::new(), started: now, last_line: now }
+        Plain { len, pos: 0, unit: unit.into(), message: String::new(), started: now, last_line: now, first: None }
     }
 
     /// `[message: ]pos/len unit (p %), rate unit/s, elapsed[, eta]` (the CLI's own lines are
     /// checked by `tests/integration/experiments.rs`, which runs it piped).
     fn line(&self) -> String {
         let secs = self.started.elapsed().as_secs_f64();
-        let rate = if secs > 0.0 { self.pos as f64 / secs } else { 0.0 };
+        // Since the first units once they have come in for a while; until then, since the start.
+        let measured = self.first.filter(|(at, n)| at.elapsed() >= ETA_AFTER && self.pos > *n);
+        let rate = match measured {
+            Some((at, n)) => (self.pos - n) as f64 / at.elapsed().as_secs_f64(),
+            None if secs > 0.0 => self.pos as f64 / secs,
+            None => 0.0,
+        };
         let share = if self.len > 0 { 100.0 * self.pos as f64 / self.len as f64 } else { 100.0 };
-        let eta = if rate > 0.0 && self.pos < self.len {
+        let eta = if measured.is_some() && self.pos < self.len {
             format!(", eta {}", human((self.len - self.pos) as f64 / rate))
         } else {
             String::new()
@@ -86,6 +100,9 @@ impl Progress {
                 let mut p = Self::plain(p);
                 let before = p.pos;
                 p.pos = (p.pos + n).min(p.len);
+                if p.first.is_none() {
+                    p.first = Some((Instant::now(), p.pos));
+                }
                 // A line every PLAIN_EVERY, and one when the count first reaches the end.
                 if p.last_line.elapsed() >= PLAIN_EVERY || (before < p.len && p.pos == p.len) {
                     p.last_line = Instant::now();
