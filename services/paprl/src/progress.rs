@@ -9,8 +9,9 @@ use std::time::{Duration, Instant};
 /// How often a plain progress line is written when stderr is not a terminal.
 pub const PLAIN_EVERY: Duration = Duration::from_secs(15);
 
-/// How long units must have been coming in before a plain line gives an ETA: one from the first
-/// unit alone would be a guess (after one episode it once said 20,562 min).
+/// How long units must have been coming in before a plain line measures its rate from the first
+/// of them and gives an ETA: one from the first unit alone would be a guess (after one episode it
+/// once said 20,562 min).
 const ETA_AFTER: Duration = Duration::from_secs(5);
 
 /// A bar of `len` `unit`s with rate and ETA, or plain lines when stderr is not a terminal.
