@@ -90,6 +90,37 @@ impl Kernel {
     }
 }
 
+/// The arithmetic peak this core reaches right now with `kernel`'s instructions: `iters` rounds of
+/// independent fused multiply-adds on registers only (24 accumulators, no loads or stores), in
+/// GFLOP/s. For benchmarks: a layer's GFLOP/s next to this, measured between its repetitions,
+/// says how much of the core the kernel uses under the same clock and the same neighbours (on a
+/// shared VM both change from one second to the next). `None` for the portable kernel, or a
+/// kernel this CPU does not run.
+pub fn fma_peak(kernel: Kernel, iters: usize) -> Option<f64> {
+    if !kernel.available() {
+        return None;
+    }
+    let t0 = std::time::Instant::now();
+    // Multiply-adds per round: chains × lanes.
+    let per_round = match kernel {
+        #[cfg(target_arch = "x86_64")]
+        // SAFETY: the CPU runs the kernel (checked above).
+        Kernel::Avx512 => {
+            std::hint::black_box(unsafe { avx512::fma_loop(iters) });
+            avx512::PEAK_CHAINS * LANES
+        }
+        #[cfg(target_arch = "x86_64")]
+        // SAFETY: as above.
+        Kernel::Avx2 => {
+            std::hint::black_box(unsafe { avx2::fma_loop(iters) });
+            avx2::PEAK_CHAINS * LANES / 2
+        }
+        _ => return None,
+    };
+    let secs = t0.elapsed().as_secs_f64();
+    Some((2 * iters * per_round) as f64 / 1e9 / secs.max(1e-9))
+}
+
 /// Outputs per AVX-512 register, and the unit `n_pad` rounds to (two AVX2 registers).
 const LANES: usize = 16;
 
@@ -256,6 +287,24 @@ mod avx512 {
 
     // Blocks of 6 rows (`row_blocks!`): 6 rows × 4 registers of outputs = 24 accumulators, plus
     // 4 weight registers and a broadcast, of the 32 AVX-512 has.
+
+    /// Independent chains in [`fma_loop`]: as many as the layer kernel's accumulators.
+    pub(super) const PEAK_CHAINS: usize = 24;
+
+    /// [`super::fma_peak`]'s loop.
+    #[target_feature(enable = "avx512f")]
+    pub(super) unsafe fn fma_loop(iters: usize) -> f32 {
+        let mut acc = [_mm512_setzero_ps(); PEAK_CHAINS];
+        let (x, w) = (_mm512_set1_ps(1e-3), _mm512_set1_ps(0.999));
+        for _ in 0..iters {
+            for a in acc.iter_mut() {
+                *a = _mm512_fmadd_ps(x, w, *a);
+            }
+        }
+        // One sum of all the chains, reduced once: reducing each chain as it went kept the
+        // compiler from holding the chains in registers (it moved them through the stack).
+        _mm512_reduce_add_ps(acc.iter().fold(_mm512_setzero_ps(), |s, a| _mm512_add_ps(s, *a)))
+    }
 
     #[target_feature(enable = "avx512f")]
     pub(super) unsafe fn dense(
@@ -534,6 +583,27 @@ mod avx2 {
     const HALF: usize = LANES / 2;
     // Blocks of 6 rows (`row_blocks!`): 6 rows × 2 registers of outputs = 12 accumulators, plus
     // 2 weight registers and a broadcast, of the 16 AVX2 has.
+
+    /// Independent chains in [`fma_loop`]: as many as the layer kernel's accumulators, and
+    /// with the two constants all that fits in 16 registers.
+    pub(super) const PEAK_CHAINS: usize = 12;
+
+    /// [`super::fma_peak`]'s loop.
+    #[target_feature(enable = "avx2,fma")]
+    pub(super) unsafe fn fma_loop(iters: usize) -> f32 {
+        let mut acc = [_mm256_setzero_ps(); PEAK_CHAINS];
+        let (x, w) = (_mm256_set1_ps(1e-3), _mm256_set1_ps(0.999));
+        for _ in 0..iters {
+            for a in acc.iter_mut() {
+                *a = _mm256_fmadd_ps(x, w, *a);
+            }
+        }
+        let sum = acc.iter().fold(_mm256_setzero_ps(), |s, a| _mm256_add_ps(s, *a));
+        let mut lanes = [0.0f32; HALF];
+        // SAFETY: `lanes` holds the register's 8 floats.
+        unsafe { _mm256_storeu_ps(lanes.as_mut_ptr(), sum) };
+        lanes.iter().sum()
+    }
 
     /// Columns 16 at a time (`n_pad` is a multiple of 16), each block over every row; a last
     /// block of at most 8 real outputs (a model's 6 or 1) takes one register, not two.
@@ -886,6 +956,19 @@ mod tests {
             layer.forward(kernel, &x[start * k..], k, &mut part, n, rows, true);
             let row8 = &part[(8 - start) * n..(9 - start) * n];
             assert_eq!(row8, &all[8 * n..9 * n], "start {start}");
+        }
+    }
+
+    #[test]
+    fn the_fma_peak_is_measured_for_the_hand_written_kernels_only() {
+        assert_eq!(fma_peak(Kernel::Portable, 1000), None);
+        for kernel in [Kernel::Avx2, Kernel::Avx512] {
+            let peak = fma_peak(kernel, 1000);
+            if kernel.available() {
+                assert!(peak.is_some_and(|g| g.is_finite() && g > 0.0), "{kernel:?}: {peak:?}");
+            } else {
+                assert_eq!(peak, None, "{kernel:?} does not run here");
+            }
         }
     }
 }

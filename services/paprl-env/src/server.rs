@@ -159,9 +159,10 @@ pub async fn run(
     if let Some(h) = viewer {
         let _ = h.await;
     }
-    world.remove_all("environment shutting down");
-    // Give the best-effort Removed notices a moment to leave.
-    tokio::time::sleep(Duration::from_millis(200)).await;
+    let notices = world.remove_all("environment shutting down");
+    // Give the best-effort Removed notices up to 200 ms to leave (on loopback they take a few
+    // ms); with no object left there is nothing to wait for.
+    let _ = tokio::time::timeout(Duration::from_millis(200), futures::future::join_all(notices)).await;
     Ok(())
 }
 

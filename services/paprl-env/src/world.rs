@@ -239,14 +239,18 @@ fn take_out(st: &mut State, id: u64, reason: String) -> Option<Notice> {
     Some((e.link, RemovedRequest { object_id: id, reason, environment_stopping: false }))
 }
 
-fn notify_removed(notices: Vec<Notice>) {
-    for (link, notice) in notices {
-        tracing::info!(object_id = notice.object_id, reason = %notice.reason, "object removed");
-        // Best effort: a gone agent must not hold anything up.
-        tokio::spawn(async move {
-            let _ = tokio::time::timeout(Duration::from_secs(2), link.removed(notice)).await;
-        });
-    }
+/// Sends each notice from a task of its own and returns the tasks (which end within 2 s).
+fn notify_removed(notices: Vec<Notice>) -> Vec<tokio::task::JoinHandle<()>> {
+    notices
+        .into_iter()
+        .map(|(link, notice)| {
+            tracing::info!(object_id = notice.object_id, reason = %notice.reason, "object removed");
+            // Best effort: a gone agent must not hold anything up.
+            tokio::spawn(async move {
+                let _ = tokio::time::timeout(Duration::from_secs(2), link.removed(notice)).await;
+            })
+        })
+        .collect()
 }
 
 impl World {
@@ -388,7 +392,7 @@ impl World {
                 Phase::Joining => {
                     let notice = take_out(&mut st, object_id, reason.to_string());
                     drop(st);
-                    notify_removed(notice.into_iter().collect());
+                    let _ = notify_removed(notice.into_iter().collect());
                     self.membership.notify_waiters();
                     return Ok(());
                 }
@@ -464,7 +468,7 @@ impl World {
     pub fn boundary_if_idle(&self) {
         if let Ok(_guard) = self.runner.try_lock() {
             let notices = Self::apply_boundary(&mut self.state());
-            notify_removed(notices);
+            let _ = notify_removed(notices);
         }
     }
 
@@ -571,7 +575,7 @@ impl World {
     /// Applies pending joins and leaves now; the runner proves no episode is running.
     pub fn boundary(&self, _runner: &mut Runner) {
         let notices = Self::apply_boundary(&mut self.state());
-        notify_removed(notices);
+        let _ = notify_removed(notices);
     }
 
     pub async fn runner(&self) -> tokio::sync::OwnedMutexGuard<Runner> {
@@ -580,7 +584,8 @@ impl World {
 
     /// Removes every object because the environment stops, telling each agent so (it waits
     /// for the environment to come back and joins again).
-    pub fn remove_all(&self, reason: &str) {
+    /// Returns the tasks sending the `Removed` notices, for a caller that wants to see them off.
+    pub fn remove_all(&self, reason: &str) -> Vec<tokio::task::JoinHandle<()>> {
         let notices: Vec<Notice> = {
             let mut st = self.state();
             let ids: Vec<u64> = st.objects.keys().copied().collect();
@@ -588,7 +593,7 @@ impl World {
         };
         let stopping =
             notices.into_iter().map(|(l, n)| (l, RemovedRequest { environment_stopping: true, ..n })).collect();
-        notify_removed(stopping);
+        notify_removed(stopping)
     }
 
     /// Runs one episode: applies the boundary, runs the wait-and-see loop, delivers every
@@ -651,7 +656,7 @@ impl World {
             st.next_episode += 1;
             (participants, episode, notices)
         };
-        notify_removed(notices);
+        let _ = notify_removed(notices);
         (participants, episode)
     }
 
@@ -768,7 +773,7 @@ impl World {
             }
             notices
         };
-        notify_removed(notices);
+        let _ = notify_removed(notices);
         removed
     }
 }
@@ -867,6 +872,24 @@ mod tests {
         // Ids are never reused; the freed slot is taken again.
         let c = w.join(spec(ClassName::RotatingWall, Stub::new(ClassName::RotatingWall, false, false))).unwrap();
         assert_eq!((c.object_id, c.slot), (3, 0));
+    }
+
+    #[tokio::test]
+    async fn remove_all_hands_back_tasks_that_end_once_every_notice_is_delivered() {
+        let w = world("two-rotating", 3);
+        let stubs = [0, 1].map(|_| Stub::new(ClassName::RotatingWall, false, false));
+        for s in &stubs {
+            w.join(spec(ClassName::RotatingWall, s.clone())).unwrap();
+        }
+        let tasks = w.remove_all("environment shutting down");
+        assert_eq!(tasks.len(), 2, "one notice per object");
+        // What the server awaits (bounded) before it exits, instead of sleeping.
+        tokio::time::timeout(Duration::from_secs(30), futures::future::join_all(tasks)).await.unwrap();
+        for s in &stubs {
+            assert_eq!(s.removed.lock().unwrap().as_deref(), Some("environment shutting down"));
+        }
+        assert_eq!(w.object_count(), 0);
+        assert!(w.remove_all("again").is_empty(), "nothing left to notify, nothing to wait for");
     }
 
     #[tokio::test]

@@ -103,7 +103,8 @@ pub async fn spawn_with_vars(
                 log.display()
             )));
         }
-        tokio::time::sleep(Duration::from_millis(20)).await;
+        // Short: a child binds within tens of ms, and a run starts four or more of them in turn.
+        tokio::time::sleep(Duration::from_millis(5)).await;
     }
 }
 
@@ -162,9 +163,14 @@ impl Service {
     }
 }
 
-/// Stops every service, agents before the environment.
+/// Stops every service: the agents (named `agent…`) all at once — none depends on another, and
+/// each leaves the environment and publishes to the registry as it goes — then the rest in the
+/// reverse of the order they started in, the environment before the registry.
 pub async fn stop_all(services: &mut [Service]) {
-    for s in services.iter_mut().rev() {
+    let (agents, rest): (Vec<&mut Service>, Vec<&mut Service>) =
+        services.iter_mut().partition(|s| s.name.starts_with("agent"));
+    futures::future::join_all(agents.into_iter().map(|s| s.stop())).await;
+    for s in rest.into_iter().rev() {
         s.stop().await;
     }
 }

@@ -107,8 +107,10 @@ pub async fn run(cmd: BenchCmd) -> anyhow::Result<()> {
 /// kernel in turn within every repetition (so that all see the same machine load), and checks
 /// that the hand-written kernels agree bit for bit while it is at it.
 fn layers(b: LayersBench) -> anyhow::Result<()> {
-    use paprl_agent::kernel::{Dense, Kernel};
+    use paprl_agent::kernel::{Dense, Kernel, fma_peak};
     use paprl_agent::model::FAST_CHUNK_ROWS;
+    // Rounds of the register-only FMA loop after each timed pass: about 0.1 ms.
+    const PEAK_ROUNDS: usize = 10_000;
 
     let h = b.hidden;
     let rows = b.rows as usize;
@@ -129,8 +131,12 @@ fn layers(b: LayersBench) -> anyhow::Result<()> {
         b.repeats,
         Kernel::detect().name()
     );
-    println!("{:<16} {:>9} {:<9} {:>9} {:>9}", "layer", "shape", "kernel", "p50 ms", "GFLOP/s");
+    println!(
+        "(% peak: of the same kernel's register-only FMA peak, measured right after each pass — on a shared VM the clock and the neighbours change it)"
+    );
+    println!("{:<16} {:>9} {:<9} {:>9} {:>9} {:>7}", "layer", "shape", "kernel", "p50 ms", "GFLOP/s", "% peak");
     let mut totals = vec![0.0; kernels.len()];
+    let mut all_peaks: Vec<Vec<f64>> = kernels.iter().map(|_| Vec::new()).collect();
     for (name, k, n, relu) in shapes {
         let w: Vec<f32> = (0..n * k).map(|_| rng.random_range(-0.3..0.3)).collect();
         let bias: Vec<f32> = (0..n).map(|_| rng.random_range(-0.1..0.1)).collect();
@@ -142,6 +148,7 @@ fn layers(b: LayersBench) -> anyhow::Result<()> {
         let src: Vec<f32> = (0..chunk * k).map(|_| rng.random_range(if k == h { 0.0 } else { -1.0 }..1.0)).collect();
         let mut outs: Vec<Vec<f32>> = kernels.iter().map(|_| vec![0.0; chunk * n]).collect();
         let mut times: Vec<Vec<f64>> = kernels.iter().map(|_| Vec::with_capacity(b.repeats as usize)).collect();
+        let mut peaks: Vec<Vec<f64>> = kernels.iter().map(|_| Vec::with_capacity(b.repeats as usize)).collect();
         for rep in 0..=b.repeats {
             for (ki, &kernel) in kernels.iter().enumerate() {
                 let t0 = Instant::now();
@@ -154,6 +161,7 @@ fn layers(b: LayersBench) -> anyhow::Result<()> {
                 // The first pass warms the caches and is not counted.
                 if rep > 0 {
                     times[ki].push(t0.elapsed().as_secs_f64());
+                    peaks[ki].extend(fma_peak(kernel, PEAK_ROUNDS));
                 }
             }
         }
@@ -166,10 +174,17 @@ fn layers(b: LayersBench) -> anyhow::Result<()> {
         let gflop = 2.0 * (rows * k * n) as f64 / 1e9;
         for (ki, kernel) in kernels.iter().enumerate() {
             times[ki].sort_by(f64::total_cmp);
+            peaks[ki].sort_by(f64::total_cmp);
+            all_peaks[ki].extend(&peaks[ki]);
             let p50 = percentile(&times[ki], 0.5);
             totals[ki] += p50;
+            let of_peak = if peaks[ki].is_empty() {
+                "-".to_string()
+            } else {
+                format!("{:.0}", 100.0 * gflop / p50 / percentile(&peaks[ki], 0.5))
+            };
             println!(
-                "{name:<16} {:>9} {:<9} {:>9.3} {:>9.1}",
+                "{name:<16} {:>9} {:<9} {:>9.3} {:>9.1} {of_peak:>7}",
                 format!("{k}x{n}"),
                 kernel.name(),
                 p50 * 1e3,
@@ -179,6 +194,22 @@ fn layers(b: LayersBench) -> anyhow::Result<()> {
     }
     for (ki, kernel) in kernels.iter().enumerate() {
         println!("{:<16} {:>9} {:<9} {:>9.3}", "all six", "", kernel.name(), totals[ki] * 1e3);
+    }
+    for (ki, kernel) in kernels.iter().enumerate() {
+        let p = &mut all_peaks[ki];
+        if !p.is_empty() {
+            p.sort_by(f64::total_cmp);
+            println!(
+                "{:<16} {:>9} {:<9} {:>9} {:>9.1}  (register-only FMA loop; p10 {:.1}, p90 {:.1})",
+                "FMA peak",
+                "",
+                kernel.name(),
+                "",
+                percentile(p, 0.5),
+                percentile(p, 0.1),
+                percentile(p, 0.9)
+            );
+        }
     }
     Ok(())
 }
@@ -222,11 +253,18 @@ async fn experiment(b: ExperimentBench) -> anyhow::Result<()> {
         b.seed
     );
     println!(
-        "{:<14} {:>10} {:>12} {:>18} {:>22}",
-        "transport", "seconds", "episodes/s", "to first episode s", "episodes/s first-last"
+        "{:<14} {:>10} {:>12} {:>18} {:>22} {:>17}",
+        "transport", "seconds", "episodes/s", "to first episode s", "episodes/s first-last", "after last s"
     );
     for (name, t) in [("in-process", &local_t), ("distributed", &remote_t)] {
-        println!("{name:<14} {:>10.1} {:>12.0} {:>18.2} {:>22.0}", t.seconds, t.rate(), t.to_first, t.steady_rate());
+        println!(
+            "{name:<14} {:>10.1} {:>12.0} {:>18.2} {:>22.0} {:>17.2}",
+            t.seconds,
+            t.rate(),
+            t.to_first,
+            t.steady_rate(),
+            t.after_last()
+        );
     }
     println!(
         "distributed / in-process: {:.2}, first to last episode {:.2}  (results identical: {same})",
@@ -258,6 +296,11 @@ impl Timing {
 
     fn rate(&self) -> f64 {
         self.episodes as f64 / self.seconds
+    }
+
+    /// From the last episode's result to the end of the run (stopping the processes).
+    fn after_last(&self) -> f64 {
+        (self.seconds - self.to_first - self.between).max(0.0)
     }
 
     /// Episodes/s between the first episode's result and the last's (start-up and shutdown
