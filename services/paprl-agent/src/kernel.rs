@@ -12,6 +12,9 @@
 //! register instead — 16 rows for up to 16 outputs (AVX-512), 8 for up to 4 (AVX2) —
 //! transposing the rows' inputs in registers, so that no lane idles.
 //!
+//! Benchmarks compare a layer's rate with a register-only FMA loop run beside it
+//! ([`fma_peak`]).
+//!
 //! Which kernel runs is decided once per process from the CPU ([`Kernel::detect`]). Every
 //! output is the bias followed by one fused multiply-add per input, in input order, in both
 //! hand-written kernels, so they give the same bits as each other — an AVX2 machine reproduces
@@ -91,8 +94,8 @@ impl Kernel {
 }
 
 /// The arithmetic peak this core reaches right now with `kernel`'s instructions: `iters` rounds of
-/// independent fused multiply-adds on registers only (24 accumulators, no loads or stores), in
-/// GFLOP/s. For benchmarks: a layer's GFLOP/s next to this, measured between its repetitions,
+/// independent fused multiply-adds on registers only (24 chains with AVX-512, 12 with AVX2, no
+/// loads or stores), in GFLOP/s. For benchmarks: a layer's GFLOP/s next to this, measured between its repetitions,
 /// says how much of the core the kernel uses under the same clock and the same neighbours (on a
 /// shared VM both change from one second to the next). `None` for the portable kernel, or a
 /// kernel this CPU does not run.

@@ -109,7 +109,7 @@ pub async fn run(cmd: BenchCmd) -> anyhow::Result<()> {
 fn layers(b: LayersBench) -> anyhow::Result<()> {
     use paprl_agent::kernel::{Dense, Kernel, fma_peak};
     use paprl_agent::model::FAST_CHUNK_ROWS;
-    // Rounds of the register-only FMA loop after each timed pass: about 0.1 ms.
+    // Rounds of the register-only FMA loop after each timed pass: under 0.1 ms at these peaks.
     const PEAK_ROUNDS: usize = 10_000;
 
     let h = b.hidden;
