@@ -40,7 +40,8 @@ impl Method {
 
 impl std::fmt::Display for Method {
     fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
-        f.write_str(self.as_str())
+        // `pad`, not `write_str`: tables format these with a width (`{:<12}`).
+        f.pad(self.as_str())
     }
 }
 

@@ -60,7 +60,8 @@ impl ClassName {
 
 impl fmt::Display for ClassName {
     fn fmt(&self, f: &mut fmt::Formatter<'_>) -> fmt::Result {
-        f.write_str(self.as_str())
+        // `pad`, not `write_str`: tables format these with a width (`{:<12}`).
+        f.pad(self.as_str())
     }
 }
 
@@ -167,6 +168,8 @@ mod tests {
             assert_eq!(c.as_str().parse::<ClassName>().unwrap(), c);
         }
         assert!("wall".parse::<ClassName>().unwrap_err().to_string().contains("rotating-wall"));
+        // Tables pad names to a width; Display must honour it.
+        assert_eq!(format!("{:<15}|{:>9}", ClassName::ArcWall, ClassName::ArcWall), "arc-wall       | arc-wall");
     }
 
     #[test]

@@ -76,7 +76,8 @@ impl ModelKind {
 
 impl fmt::Display for ModelKind {
     fn fmt(&self, f: &mut fmt::Formatter<'_>) -> fmt::Result {
-        f.write_str(self.as_str())
+        // `pad`, not `write_str`: tables format these with a width (`{:<12}`).
+        f.pad(self.as_str())
     }
 }
 
@@ -187,6 +188,7 @@ mod tests {
             assert_eq!(k.as_str().parse::<ModelKind>().unwrap(), k);
         }
         assert!("policy".parse::<ModelKind>().unwrap_err().to_string().contains("\"reward\" or \"transition\""));
+        assert_eq!(format!("{:<11}|", ModelKind::Reward), "reward     |");
         let t = ModelKind::Transition.expected_tensors(8);
         assert_eq!(t["transition.fc0.weight"], vec![8, 12]);
         assert_eq!(t["transition.fc2.bias"], vec![6]);

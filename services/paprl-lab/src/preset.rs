@@ -72,7 +72,8 @@ impl std::str::FromStr for ExpMethod {
 
 impl std::fmt::Display for ExpMethod {
     fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
-        f.write_str(self.as_str())
+        // `pad`, not `write_str`: tables format these with a width (`{:<12}`).
+        f.pad(self.as_str())
     }
 }
 
@@ -260,6 +261,14 @@ mod tests {
             p.check_against(scene.slots.len()).unwrap();
         }
         assert!(Preset::builtin("fig9").unwrap_err().to_string().contains("fig3-single-rotating"));
+    }
+
+    /// The experiment's table lines its rows up with `{:<12}` on the method.
+    #[test]
+    fn method_names_pad_to_a_width() {
+        assert_eq!(format!("{:<12}|", ExpMethod::Dqn), "dqn         |");
+        assert_eq!(format!("{:>12}|", ExpMethod::PapOnline), "  pap-online|");
+        assert_eq!(ExpMethod::PapOffline.to_string(), "pap-offline");
     }
 
     #[test]
