@@ -60,7 +60,7 @@ impl ClassName {
 
 impl fmt::Display for ClassName {
     fn fmt(&self, f: &mut fmt::Formatter<'_>) -> fmt::Result {
-        // `pad`, not `write_str`: tables format these with a width (`{:<12}`).
+        // `pad`, not `write_str`, so that a width such as `{:<12}` in a table applies.
         f.pad(self.as_str())
     }
 }

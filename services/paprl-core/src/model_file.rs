@@ -76,7 +76,7 @@ impl ModelKind {
 
 impl fmt::Display for ModelKind {
     fn fmt(&self, f: &mut fmt::Formatter<'_>) -> fmt::Result {
-        // `pad`, not `write_str`: tables format these with a width (`{:<12}`).
+        // `pad`, not `write_str`, so that a width such as `{:<12}` in a table applies.
         f.pad(self.as_str())
     }
 }

@@ -72,7 +72,7 @@ impl std::str::FromStr for ExpMethod {
 
 impl std::fmt::Display for ExpMethod {
     fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
-        // `pad`, not `write_str`: tables format these with a width (`{:<12}`).
+        // `pad`, not `write_str`, so that a width such as `{:<12}` in a table applies.
         f.pad(self.as_str())
     }
 }
