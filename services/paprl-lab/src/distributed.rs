@@ -80,16 +80,35 @@ async fn wait_agents(
     Ok(())
 }
 
+/// Where the agent processes of a distributed run may run.
+#[derive(Clone, Copy, Debug, Default, PartialEq, Eq)]
+pub enum Placement {
+    /// Wherever the kernel's scheduler puts them.
+    #[default]
+    Scheduler,
+    /// The agent of slot `k` on the `k`-th CPU this process may use (modulo their number); the
+    /// registry and the environment stay free. The environment asks every object that acted for
+    /// its `EndEpisode` at once, and the scheduler sometimes wakes two agents on one CPU, where
+    /// the second waits for the first to finish training; pinned, they train side by side.
+    /// Results are the same either way.
+    PinAgents,
+}
+
 /// Runs one (method, seed) over processes on loopback, re-executing `exe`; logs and the
 /// registry's store go to `dir`. `on_episode` sees every result.
 pub async fn run_distributed(
     inputs: &RunInputs<'_>,
     exe: &Path,
     dir: &Path,
+    placement: Placement,
     mut on_episode: impl FnMut(&EpisodeResult),
 ) -> Result<Vec<EpisodeResult>, LabError> {
     let RunInputs { preset, scene, method, seed, pretrained } = *inputs;
     preset.check_against(scene.slots.len())?;
+    let cpus = match placement {
+        Placement::Scheduler => Vec::new(),
+        Placement::PinAgents => launch::allowed_cpus()?,
+    };
     let mut services: Vec<Service> = Vec::new();
     let outcome = async {
         let store = dir.join("registry-store");
@@ -168,7 +187,8 @@ pub async fn run_distributed(
                 }
                 args.extend(preset.learn.to_args());
                 let name = format!("agent-{slot}-{}", next_id);
-                let service = launch::spawn_with_vars(exe, dir, &name, &args, &token_var).await?;
+                let cpu = (!cpus.is_empty()).then(|| cpus[slot % cpus.len()]);
+                let service = launch::spawn_on(exe, dir, &name, &args, &token_var, cpu).await?;
                 launch::wait_healthy(&service.addr, "paprl.v1.ObjectAgent", START_TIMEOUT).await?;
                 let mut client = agent_client(&service.addr).await?;
                 // Listed by the env, and its own id known to the agent, before the next step.

@@ -624,6 +624,8 @@ pub struct Options {
     /// Run each (method, seed) as processes over gRPC, re-executing this `paprl` binary, instead
     /// of in one process. The results are the same (see `distributed.rs`).
     pub distributed: Option<PathBuf>,
+    /// Where a distributed run's agent processes run.
+    pub placement: crate::distributed::Placement,
     /// Episodes of the reward-free simulator behind each pre-trained class model.
     pub pretrain_episodes: u64,
     /// The best-constant search: episodes per tuning seed ([`TUNING_EPISODES`]) and grid points
@@ -641,6 +643,7 @@ impl Options {
             jobs: std::thread::available_parallelism().map_or(1, |n| n.get()),
             force: false,
             distributed: None,
+            placement: Default::default(),
             pretrain_episodes: PRETRAIN_EPISODES,
             tuning_episodes: TUNING_EPISODES,
             constant_grid: CONSTANT_GRID,
@@ -802,7 +805,13 @@ pub fn run_preset(
                                 let _ = std::fs::remove_dir_all(&logs);
                                 std::fs::create_dir_all(&logs)
                                     .map_err(LabError::io(format!("creating {}", logs.display())))?;
-                                rt.block_on(crate::distributed::run_distributed(&inputs, exe, &logs, on))?
+                                rt.block_on(crate::distributed::run_distributed(
+                                    &inputs,
+                                    exe,
+                                    &logs,
+                                    opts.placement,
+                                    on,
+                                ))?
                             }
                         };
                         let csv = format!("{CSV_HEADER}\n{}", csv_rows(&preset.name, method, seed, &results));

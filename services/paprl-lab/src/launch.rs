@@ -73,6 +73,42 @@ pub async fn spawn_with_vars(
     args: &[String],
     vars: &[(String, String)],
 ) -> Result<Service, LabError> {
+    spawn_on(exe, dir, name, args, vars, None).await
+}
+
+/// The CPUs this process may run on, in ascending order (what a child inherits by default).
+pub fn allowed_cpus() -> Result<Vec<usize>, LabError> {
+    let set = nix::sched::sched_getaffinity(nix::unistd::Pid::from_raw(0))
+        .map_err(|e| LabError::Process(format!("reading this process's CPU affinity: {e}")))?;
+    Ok((0..nix::sched::CpuSet::count()).filter(|&c| set.is_set(c).unwrap_or(false)).collect())
+}
+
+/// Restricts the process `cmd` starts, and every thread it will start, to CPU `cpu`: the
+/// affinity is set between fork and exec, so the child's runtime threads inherit it.
+fn pin(cmd: &mut std::process::Command, cpu: usize) -> Result<(), LabError> {
+    use std::os::unix::process::CommandExt;
+    let mut set = nix::sched::CpuSet::new();
+    set.set(cpu).map_err(|e| LabError::Process(format!("CPU {cpu}: {e}")))?;
+    // SAFETY: the closure runs in the forked child before exec; it makes one system call on a
+    // value copied into it, allocates nothing and takes no lock (async-signal-safe).
+    unsafe {
+        cmd.pre_exec(move || {
+            nix::sched::sched_setaffinity(nix::unistd::Pid::from_raw(0), &set).map_err(std::io::Error::from)
+        });
+    }
+    Ok(())
+}
+
+/// [`spawn_with_vars`] on one CPU when `cpu` is given (see [`pin`]), else wherever the kernel
+/// places it.
+pub async fn spawn_on(
+    exe: &Path,
+    dir: &Path,
+    name: &str,
+    args: &[String],
+    vars: &[(String, String)],
+    cpu: Option<usize>,
+) -> Result<Service, LabError> {
     let port_file = dir.join(format!("{name}.port"));
     let log = dir.join(format!("{name}.log"));
     let _ = std::fs::remove_file(&port_file);
@@ -80,6 +116,9 @@ pub async fn spawn_with_vars(
     let mut std_cmd = serve_command(exe, args, &[]);
     std_cmd.envs(vars.iter().map(|(k, v)| (k, v)));
     std_cmd.arg("--listen").arg("127.0.0.1:0").arg("--port-file").arg(&port_file).stderr(log_file);
+    if let Some(cpu) = cpu {
+        pin(&mut std_cmd, cpu)?;
+    }
     let mut cmd = Command::from(std_cmd);
     cmd.kill_on_drop(true);
     let mut child =
@@ -172,5 +211,41 @@ pub async fn stop_all(services: &mut [Service]) {
     futures::future::join_all(agents.into_iter().map(|s| s.stop())).await;
     for s in rest.into_iter().rev() {
         s.stop().await;
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    /// What the kernel reports a child may run on (`Cpus_allowed_list`), for a child started
+    /// with or without [`pin`].
+    fn child_cpus(cpu: Option<usize>) -> String {
+        let mut cmd = std::process::Command::new("cat");
+        cmd.arg("/proc/self/status").stdout(Stdio::piped());
+        if let Some(c) = cpu {
+            pin(&mut cmd, c).unwrap();
+        }
+        let out = cmd.output().unwrap();
+        assert!(out.status.success(), "{out:?}");
+        let status = String::from_utf8(out.stdout).unwrap();
+        let line = status.lines().find(|l| l.starts_with("Cpus_allowed_list:")).unwrap();
+        line.split(':').nth(1).unwrap().trim().to_string()
+    }
+
+    #[test]
+    fn a_pinned_child_runs_on_its_cpu_only_and_others_inherit_ours() {
+        let ours = allowed_cpus().unwrap();
+        assert!(!ours.is_empty());
+        for &c in &ours {
+            assert_eq!(child_cpus(Some(c)), c.to_string(), "pinned to CPU {c}");
+        }
+        // Unpinned, a child may run wherever we may: the list covers every CPU we have.
+        let free = child_cpus(None);
+        if ours.len() > 1 {
+            assert_ne!(free, ours[0].to_string(), "an unpinned child is not confined to one CPU");
+        }
+        // A CPU past the set's size is refused, not silently ignored.
+        assert!(pin(&mut std::process::Command::new("true"), nix::sched::CpuSet::count()).is_err());
     }
 }

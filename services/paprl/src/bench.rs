@@ -2,7 +2,8 @@
 //! on one core, per built-in scene, uniform-random actions), `paprl bench agent` (Decide latency
 //! in-process and over gRPC, training updates/s), `paprl bench layers` (each dense layer of a
 //! decision alone, with every kernel this CPU runs), `paprl bench experiment` (one experiment
-//! run's episodes/s in one process and over processes, and their ratio).
+//! run's episodes/s in one process, over processes, and over processes with the agents pinned
+//! to CPUs, and the ratios).
 
 use std::time::Instant;
 
@@ -24,7 +25,8 @@ pub enum BenchCmd {
     /// Each dense layer of a PaP decision alone, with every kernel this CPU runs: where Decide's
     /// arithmetic time goes.
     Layers(LayersBench),
-    /// Episodes/s of one experiment run in one process and over processes (the two transports).
+    /// Episodes/s of one experiment run in one process and over processes (the two transports),
+    /// the agent processes placed by the scheduler and pinned to CPUs.
     Experiment(ExperimentBench),
 }
 
@@ -215,6 +217,7 @@ fn layers(b: LayersBench) -> anyhow::Result<()> {
 }
 
 async fn experiment(b: ExperimentBench) -> anyhow::Result<()> {
+    use paprl_lab::distributed::Placement;
     use paprl_lab::experiment::{RunInputs, run_in_process};
     let mut preset = paprl_lab::preset::Preset::builtin(&b.preset)?;
     preset.episodes = b.episodes;
@@ -232,17 +235,23 @@ async fn experiment(b: ExperimentBench) -> anyhow::Result<()> {
         last = Some(Instant::now());
     })
     .await?;
-    let local_t = Timing::of(t0, first.take(), last.take(), local.len());
-    let dir = tempfile::tempdir()?;
+    let local_t = Timing::of(t0, first, last, local.len());
     let exe = std::env::current_exe()?;
-    let t1 = Instant::now();
-    let remote = paprl_lab::distributed::run_distributed(&inputs, &exe, dir.path(), |_| {
-        first.get_or_insert_with(Instant::now);
-        last = Some(Instant::now());
-    })
-    .await?;
-    let remote_t = Timing::of(t1, first, last, remote.len());
-    let same = local == remote;
+    let distributed = async |placement: Placement| -> anyhow::Result<(Vec<_>, Timing)> {
+        let dir = tempfile::tempdir()?;
+        let (mut first, mut last) = (None, None);
+        let t = Instant::now();
+        let results = paprl_lab::distributed::run_distributed(&inputs, &exe, dir.path(), placement, |_| {
+            first.get_or_insert_with(Instant::now);
+            last = Some(Instant::now());
+        })
+        .await?;
+        let timing = Timing::of(t, first, last, results.len());
+        Ok((results, timing))
+    };
+    let (remote, remote_t) = distributed(Placement::Scheduler).await?;
+    let (pinned, pinned_t) = distributed(Placement::PinAgents).await?;
+    let same = local == remote && local == pinned;
     let cores = std::thread::available_parallelism().map_or(1, |n| n.get());
     println!(
         "{} ({} objects at most), {}, {} episodes, seed {}, {cores} cores",
@@ -253,12 +262,12 @@ async fn experiment(b: ExperimentBench) -> anyhow::Result<()> {
         b.seed
     );
     println!(
-        "{:<14} {:>10} {:>12} {:>18} {:>22} {:>17}",
+        "{:<20} {:>8} {:>12} {:>18} {:>22} {:>13}",
         "transport", "seconds", "episodes/s", "to first episode s", "episodes/s first-last", "after last s"
     );
-    for (name, t) in [("in-process", &local_t), ("distributed", &remote_t)] {
+    for (name, t) in [("in-process", &local_t), ("distributed", &remote_t), ("distributed, pinned", &pinned_t)] {
         println!(
-            "{name:<14} {:>10.1} {:>12.0} {:>18.2} {:>22.0} {:>17.2}",
+            "{name:<20} {:>8.1} {:>12.0} {:>18.2} {:>22.0} {:>13.2}",
             t.seconds,
             t.rate(),
             t.to_first,
@@ -267,9 +276,12 @@ async fn experiment(b: ExperimentBench) -> anyhow::Result<()> {
         );
     }
     println!(
-        "distributed / in-process: {:.2}, first to last episode {:.2}  (results identical: {same})",
+        "distributed / in-process: {:.2}, first to last episode {:.2}; pinned agents (--pin-agents): {:.2}, {:.2}  \
+         (results identical: {same})",
         remote_t.rate() / local_t.rate(),
-        remote_t.steady_rate() / local_t.steady_rate()
+        remote_t.steady_rate() / local_t.steady_rate(),
+        pinned_t.rate() / local_t.rate(),
+        pinned_t.steady_rate() / local_t.steady_rate()
     );
     Ok(())
 }

@@ -5,6 +5,7 @@
 use std::path::PathBuf;
 
 use clap::Args;
+use paprl_lab::distributed::Placement;
 use paprl_lab::experiment::{Options, PresetReport, STAGE, run_preset};
 use paprl_lab::preset::{BUILTIN, ExpMethod, Preset};
 
@@ -75,6 +76,10 @@ pub struct ExperimentArgs {
     /// driven over gRPC (the same results as in one process, slower).
     #[arg(long)]
     pub distributed: bool,
+    /// With --distributed: run the agent of slot k on the k-th CPU (modulo the CPUs), so that two
+    /// agents training at once never share one (Linux; results unchanged).
+    #[arg(long, requires = "distributed")]
+    pub pin_agents: bool,
 }
 
 fn presets(a: &ExperimentArgs) -> anyhow::Result<Vec<Preset>> {
@@ -350,7 +355,8 @@ pub async fn run(a: ExperimentArgs) -> anyhow::Result<()> {
             None => PathBuf::from("runs").join(&preset.name),
         };
         let distributed = if a.distributed { Some(std::env::current_exe()?) } else { None };
-        let opts = Options { jobs: a.jobs.max(1), force: a.force, distributed, ..Options::new(out.clone()) };
+        let placement = if a.pin_agents { Placement::PinAgents } else { Placement::Scheduler };
+        let opts = Options { jobs: a.jobs.max(1), force: a.force, distributed, placement, ..Options::new(out.clone()) };
         let total = preset.episodes * preset.seeds * preset.methods.len() as u64;
         let bar = crate::progress::bar(total, "episodes");
         bar.set_message(preset.name.clone());

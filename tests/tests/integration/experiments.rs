@@ -4,6 +4,7 @@
 
 use std::collections::BTreeMap;
 
+use paprl_lab::distributed::Placement;
 use paprl_lab::experiment::{
     CSV_HEADER, Options, RunInputs, STAGE, csv_rows, final_slots, run_in_process, run_path, run_preset,
 };
@@ -34,9 +35,13 @@ async fn in_process_and_distributed_write_identical_csvs() {
     let inputs =
         RunInputs { preset: &preset, scene: &scene, method: ExpMethod::PapOnline, seed: 3, pretrained: &pretrained };
     let local = run_in_process(&inputs, |_| {}).await.unwrap();
-    let dir = tempfile::tempdir().unwrap();
-    let remote =
-        paprl_lab::distributed::run_distributed(&inputs, std::path::Path::new(EXE), dir.path(), |_| {}).await.unwrap();
+    let distributed = async |placement: Placement| {
+        let dir = tempfile::tempdir().unwrap();
+        paprl_lab::distributed::run_distributed(&inputs, std::path::Path::new(EXE), dir.path(), placement, |_| {})
+            .await
+            .unwrap()
+    };
+    let remote = distributed(Placement::Scheduler).await;
 
     // The schedule, exactly: object 1 alone, then 1 and 2 from episode 30, then 2 from 60.
     let ids = |r: &paprl_proto::v1::EpisodeResult| r.objects.iter().map(|o| o.object_id).collect::<Vec<_>>();
@@ -61,6 +66,37 @@ async fn in_process_and_distributed_write_identical_csvs() {
         assert_eq!(x, y, "CSV row {i} differs between the transports");
     }
     assert_eq!(a, b);
+    // Agents pinned to CPUs (`--pin-agents`) change where they run, not what they compute.
+    let pinned = distributed(Placement::PinAgents).await;
+    assert_eq!(a, csv_rows("equality", ExpMethod::PapOnline, 3, &pinned), "pinned agents changed the results");
+}
+
+/// `--pin-agents`' mechanism on a real service: every thread of a process started on one CPU
+/// (its runtime's workers included, started after exec) may run on that CPU only.
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn a_service_started_on_a_cpu_keeps_every_thread_there() {
+    let cpus = paprl_lab::launch::allowed_cpus().unwrap();
+    let cpu = *cpus.last().unwrap();
+    let dir = tempfile::tempdir().unwrap();
+    let store = dir.path().join("store").display().to_string();
+    let args = ["registry".to_string(), "--store".into(), store];
+    let mut reg = paprl_lab::launch::spawn_on(std::path::Path::new(EXE), dir.path(), "registry", &args, &[], Some(cpu))
+        .await
+        .unwrap();
+    paprl_lab::launch::wait_healthy(&reg.addr, "paprl.v1.ClassRegistry", std::time::Duration::from_secs(30))
+        .await
+        .unwrap();
+    let pid = reg.child.id().unwrap();
+    let mut threads = 0;
+    for t in std::fs::read_dir(format!("/proc/{pid}/task")).unwrap() {
+        let status = std::fs::read_to_string(t.unwrap().path().join("status")).unwrap();
+        let allowed = status.lines().find_map(|l| l.strip_prefix("Cpus_allowed_list:")).unwrap().trim().to_string();
+        assert_eq!(allowed, cpu.to_string(), "a thread of the pinned registry may run elsewhere");
+        threads += 1;
+    }
+    // A served registry runs more than its main thread: the check saw its runtime's workers.
+    assert!(threads > 1, "only {threads} thread(s) seen");
+    reg.stop().await;
 }
 
 #[tokio::test(flavor = "multi_thread", worker_threads = 2)]
@@ -83,6 +119,7 @@ async fn every_preset_runs_end_to_end_on_a_tiny_budget() {
             jobs: 2,
             force: false,
             distributed: None,
+            placement: Placement::Scheduler,
             pretrain_episodes: 1500,
             tuning_episodes: 3,
             constant_grid: 1,
