@@ -1,7 +1,8 @@
 //! Starting PaPRL services as child processes of a `paprl` binary (`paprl serve …`), waiting
 //! until their health check says SERVING, and stopping them: SIGTERM, a grace period, then
-//! SIGKILL. Also the detached agent `paprl join` leaves running. Used by `paprl demo`, `paprl
-//! join` and the integration tests.
+//! SIGKILL. Also the detached agent `paprl join` leaves running, and a child pinned to one CPU
+//! (`--pin-agents`). Used by `paprl demo`, `paprl join`, distributed experiment runs and the
+//! integration tests.
 
 use std::path::{Path, PathBuf};
 use std::process::Stdio;
@@ -233,6 +234,16 @@ mod tests {
         line.split(':').nth(1).unwrap().trim().to_string()
     }
 
+    /// The CPUs of a `Cpus_allowed_list` (`0-3,6`).
+    fn cpus_of(list: &str) -> Vec<usize> {
+        let mut cpus = Vec::new();
+        for part in list.split(',') {
+            let (a, b) = part.split_once('-').unwrap_or((part, part));
+            cpus.extend(a.parse::<usize>().unwrap()..=b.parse::<usize>().unwrap());
+        }
+        cpus
+    }
+
     #[test]
     fn a_pinned_child_runs_on_its_cpu_only_and_others_inherit_ours() {
         let ours = allowed_cpus().unwrap();
@@ -240,11 +251,8 @@ mod tests {
         for &c in &ours {
             assert_eq!(child_cpus(Some(c)), c.to_string(), "pinned to CPU {c}");
         }
-        // Unpinned, a child may run wherever we may: the list covers every CPU we have.
-        let free = child_cpus(None);
-        if ours.len() > 1 {
-            assert_ne!(free, ours[0].to_string(), "an unpinned child is not confined to one CPU");
-        }
+        // Unpinned, a child may run wherever we may.
+        assert_eq!(cpus_of(&child_cpus(None)), ours, "an unpinned child inherits our CPUs");
         // A CPU past the set's size is refused, not silently ignored.
         assert!(pin(&mut std::process::Command::new("true"), nix::sched::CpuSet::count()).is_err());
     }
