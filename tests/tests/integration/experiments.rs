@@ -83,7 +83,7 @@ async fn a_service_started_on_a_cpu_keeps_every_thread_there() {
     let mut reg = paprl_lab::launch::spawn_on(std::path::Path::new(EXE), dir.path(), "registry", &args, &[], Some(cpu))
         .await
         .unwrap();
-    paprl_lab::launch::wait_healthy(&reg.addr, "paprl.v1.ClassRegistry", std::time::Duration::from_secs(30))
+    paprl_lab::launch::wait_healthy(&reg.addr, "paprl.v1.ClassRegistry", paprl_lab::launch::START_TIMEOUT)
         .await
         .unwrap();
     let pid = reg.child.id().unwrap();
