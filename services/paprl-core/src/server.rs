@@ -9,7 +9,7 @@ use std::net::SocketAddr;
 use std::path::{Path, PathBuf};
 
 use tokio::net::TcpListener;
-use tokio_stream::wrappers::TcpListenerStream;
+use tonic::transport::server::TcpIncoming;
 
 /// The flags every server binary takes, flattened into each one's clap struct. Each binary sets
 /// its own default listen address with `mut_arg("listen", …)`.
@@ -108,9 +108,14 @@ pub async fn bind(addr: &str, port_file: Option<&Path>) -> std::io::Result<(TcpL
 /// The response stream of a server-streaming RPC.
 pub type BoxStream<T> = std::pin::Pin<Box<dyn tokio_stream::Stream<Item = Result<T, tonic::Status>> + Send + 'static>>;
 
-/// The incoming stream tonic serves from.
-pub fn incoming(listener: TcpListener) -> TcpListenerStream {
-    TcpListenerStream::new(listener)
+/// The incoming stream tonic serves from, every accepted connection with `TCP_NODELAY` set.
+///
+/// tonic applies `Server::tcp_nodelay` only to listeners it binds itself and ignores it for a
+/// listener handed to `serve_with_incoming` (ours: bound first, for port 0 and the port file).
+/// Without it Nagle's algorithm holds a reply's small frames while an earlier segment is
+/// unacknowledged, on every call of a request/response protocol.
+pub fn incoming(listener: TcpListener) -> TcpIncoming {
+    TcpIncoming::from(listener).with_nodelay(Some(true))
 }
 
 /// The router every PaPRL server serves: tonic's, with [`oversize_is_resource_exhausted`] on
@@ -179,7 +184,6 @@ pub async fn router_with_tls(
         builder = builder.tls_config(cfg).map_err(|e| format!("TLS (--tls-cert, --tls-key, --tls-ca): {e}"))?;
     }
     let router = builder
-        .tcp_nodelay(true)
         .layer(tower::util::MapResponseLayer::new(oversize))
         .add_service(health)
         .add_service(reflection_v1)
@@ -358,5 +362,32 @@ pub fn single_threaded_math() {
         // SAFETY: called at the start of main, before the runtime or any other thread starts,
         // so nothing can read the environment concurrently.
         unsafe { std::env::set_var("RAYON_NUM_THREADS", "1") };
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use std::time::Duration;
+
+    use tokio_stream::StreamExt;
+
+    use super::*;
+
+    /// The connection tonic serves must not wait on Nagle: a listener we bound ourselves gets
+    /// none of `Server::tcp_nodelay`, so `incoming` sets it on every accepted socket.
+    #[tokio::test]
+    async fn every_accepted_connection_has_nodelay_set() {
+        let (listener, addr) = bind("127.0.0.1:0", None).await.expect("bind loopback");
+        let mut incoming = incoming(listener);
+        for _ in 0..2 {
+            let client = tokio::net::TcpStream::connect(addr).await.expect("connect");
+            let accepted = tokio::time::timeout(Duration::from_secs(10), incoming.next())
+                .await
+                .expect("a connection accepted within 10 s")
+                .expect("the listener stream goes on")
+                .expect("accept succeeds");
+            assert!(accepted.nodelay().expect("read TCP_NODELAY"), "accepted socket without TCP_NODELAY");
+            drop(client);
+        }
     }
 }

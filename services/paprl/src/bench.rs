@@ -442,7 +442,6 @@ async fn agent(b: AgentBench) -> anyhow::Result<()> {
                 paprl_agent::service::AgentService::new(server_handle, addr.to_string(), slot),
             );
             tonic::transport::Server::builder()
-                .tcp_nodelay(true)
                 .add_service(svc)
                 .serve_with_incoming_shutdown(paprl_core::server::incoming(listener), async move {
                     let _ = stop_rx.await;
