@@ -112,8 +112,9 @@ pub type BoxStream<T> = std::pin::Pin<Box<dyn tokio_stream::Stream<Item = Result
 ///
 /// tonic applies `Server::tcp_nodelay` only to listeners it binds itself and ignores it for a
 /// listener handed to `serve_with_incoming` (ours: bound first, for port 0 and the port file).
-/// Without it Nagle's algorithm holds a reply's small frames while an earlier segment is
-/// unacknowledged, on every call of a request/response protocol.
+/// Without it Nagle's algorithm may hold a small segment while an earlier one is unacknowledged:
+/// a unary reply goes out in one write (so it cost those nothing measurable), but a streamed
+/// reply, or one hyper writes in pieces, would wait on the peer's ACK.
 pub fn incoming(listener: TcpListener) -> TcpIncoming {
     TcpIncoming::from(listener).with_nodelay(Some(true))
 }
@@ -379,6 +380,7 @@ mod tests {
     async fn every_accepted_connection_has_nodelay_set() {
         let (listener, addr) = bind("127.0.0.1:0", None).await.expect("bind loopback");
         let mut incoming = incoming(listener);
+        // Two connections: the option is set on each accepted socket, not only the first.
         for _ in 0..2 {
             let client = tokio::net::TcpStream::connect(addr).await.expect("connect");
             let accepted = tokio::time::timeout(Duration::from_secs(10), incoming.next())
