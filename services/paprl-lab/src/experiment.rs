@@ -895,6 +895,10 @@ pub fn run_preset(
         fig.references.push(("oracle".into(), mean_ref(|r| r.oracle_mean)));
         fig.references.push(("random".into(), mean_ref(|r| r.random_mean)));
         fig.references.push(("robust oracle (±2 % action noise)".into(), mean_ref(|r| r.robust_oracle_mean)));
+        // The oracle's own actions with the ball's start moved by a millimetre: where it falls far
+        // below the oracle, the outcome is chaotic in the state and no policy of the observed
+        // state can come near the oracle line; the plot says so beside it.
+        fig.references.push(("oracle, start ±1 mm, ±1 mm/s".into(), mean_ref(|r| r.start_shifted_mean)));
     }
     if let Some(c) = &constant {
         fig.references.push(("best constant".into(), c.mean()));

@@ -1,7 +1,7 @@
 //! Learning-curve plots, PNG and SVG from the same drawing code (`plotters`): the moving-average
 //! reward against episodes, one line per method (the mean over seeds) with a band (the 95 %
-//! bootstrap interval over seeds), the oracle, robust-oracle, random and best-constant
-//! references as dashed lines, and vertical markers where objects join or leave. Text uses
+//! bootstrap interval over seeds), the oracle, random, robust-oracle, start-shifted-oracle and
+//! best-constant references as dashed lines, and vertical markers where objects join or leave. Text uses
 //! DejaVu Sans compiled into the binary (no system fonts needed).
 
 use std::path::Path;
@@ -44,6 +44,9 @@ const PALETTE: [RGBColor; 6] = [
     RGBColor(148, 103, 189),
     RGBColor(140, 86, 75),
 ];
+
+const REFERENCE_COLOURS: [RGBColor; 5] =
+    [BLACK, RGBColor(120, 120, 120), RGBColor(40, 60, 170), RGBColor(130, 40, 140), RGBColor(170, 70, 10)];
 
 fn register_font() {
     static ONCE: Once = Once::new();
@@ -106,10 +109,12 @@ where
             .label(&s.label)
             .legend(move |(x, y)| PathElement::new(vec![(x, y), (x + 18, y)], c.stroke_width(2)));
     }
+    // Labels staggered across the width so that close lines stay readable.
+    let stagger = 0.96 / fig.references.len().max(1) as f64;
     for (i, (label, v)) in fig.references.iter().enumerate() {
-        // Oracle black, random grey, robust oracle blue, best constant rust; labels staggered so
-        // close lines stay readable.
-        let c = [BLACK, RGBColor(120, 120, 120), RGBColor(40, 60, 170), RGBColor(170, 70, 10)][i.min(3)];
+        // In the order the experiment adds them: oracle black, random grey, robust oracle blue,
+        // start-shifted oracle purple, best constant rust.
+        let c = REFERENCE_COLOURS[i.min(REFERENCE_COLOURS.len() - 1)];
         let dashes: Vec<(f64, f64)> = (0..40)
             .filter(|k| k % 2 == 0)
             .flat_map(|k| [(x_max * k as f64 / 40.0, *v), (x_max * (k + 1) as f64 / 40.0, *v)])
@@ -120,7 +125,7 @@ where
         chart
             .draw_series(std::iter::once(Text::new(
                 format!("{label} {v:.3}"),
-                (x_max * (0.01 + 0.24 * i as f64), v + 0.02),
+                (x_max * (0.01 + stagger * i as f64), v + 0.02),
                 ("sans-serif", 13),
             )))
             .map_err(plot_err)?;
@@ -176,7 +181,14 @@ mod tests {
                 Series { label: "a".into(), per_seed: vec![curve(0.9), curve(0.8), curve(0.7)] },
                 Series { label: "b".into(), per_seed: vec![curve(0.3), curve(0.4)] },
             ],
-            references: vec![("oracle".into(), 0.95), ("random".into(), 0.2)],
+            // As many references as an experiment draws: each line is drawn and labelled.
+            references: vec![
+                ("oracle".into(), 0.95),
+                ("random".into(), 0.2),
+                ("robust".into(), 0.7),
+                ("shifted".into(), 0.75),
+                ("constant".into(), 0.5),
+            ],
             markers: vec![(500, "join".into())],
         };
         // A preset name may hold a dot; the files keep the whole of it.
@@ -187,6 +199,8 @@ mod tests {
         let svg = std::fs::read_to_string(dir.path().join("fig-wd0.3.svg")).unwrap();
         let shapes = svg.matches("<polyline").count() + svg.matches("<polygon").count() + svg.matches("<path").count();
         assert!(shapes >= 4, "{shapes} paths in the SVG");
-        assert!(svg.contains(">oracle 0.950<") || svg.contains("oracle 0.950"), "reference label missing");
+        for label in ["oracle 0.950", "random 0.200", "robust 0.700", "shifted 0.750", "constant 0.500"] {
+            assert!(svg.contains(label), "reference label {label:?} missing");
+        }
     }
 }

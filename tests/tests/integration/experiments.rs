@@ -156,6 +156,17 @@ async fn every_preset_runs_end_to_end_on_a_tiny_budget() {
         let svg = std::fs::read_to_string(out.join(format!("{name}.svg"))).unwrap();
         let paths = svg.matches("<polyline").count() + svg.matches("<polygon").count() + svg.matches("<path").count();
         assert!(paths >= 2 * p.methods.len(), "{name}: {paths} paths in the SVG");
+        // Every reference line is labelled, the start-shifted oracle (how chaotic the outcome is
+        // in the ball's state) among them.
+        for label in [
+            "oracle ",
+            "random ",
+            "robust oracle (±2 % action noise) ",
+            "oracle, start ±1 mm, ±1 mm/s ",
+            "best constant ",
+        ] {
+            assert!(svg.contains(label), "{name}: no {label:?} line in the SVG");
+        }
         // A second invocation skips the finished runs and summarises them again.
         let opts = options();
         let again = tokio::task::spawn_blocking(move || run_preset(&p, &opts, &|_, _| {})).await.unwrap().unwrap();
