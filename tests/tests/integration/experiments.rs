@@ -165,7 +165,8 @@ async fn every_preset_runs_end_to_end_on_a_tiny_budget() {
             "oracle, start ±1 mm, ±1 mm/s ",
             "best constant ",
         ] {
-            assert!(svg.contains(label), "{name}: no {label:?} line in the SVG");
+            // plotters writes each text on a line of its own: a label is a line's start.
+            assert!(svg.lines().any(|l| l.starts_with(label)), "{name}: no {label:?} line in the SVG");
         }
         // A second invocation skips the finished runs and summarises them again.
         let opts = options();
