@@ -416,9 +416,7 @@ pub fn phase_summaries(
                 mean_per_seed: means,
             });
         }
-        let mean_ref = |f: fn(&Reference) -> f64| {
-            (!refs.is_empty()).then(|| refs.values().map(f).sum::<f64>() / refs.len() as f64)
-        };
+        let mean_ref = |f: fn(&Reference) -> f64| (!refs.is_empty()).then(|| reference_mean(&refs, f));
         let as_summaries: Vec<MethodSummary> = methods
             .iter()
             .map(|p| MethodSummary {
@@ -685,6 +683,16 @@ impl PresetReport {
     pub fn episodes_per_second(&self) -> f64 {
         self.episodes_run as f64 / self.run_seconds.max(1e-9)
     }
+
+    /// One reference figure (`|r| r.oracle_mean`, …) averaged over the world seeds: the value
+    /// the plot's line and the results table show.
+    pub fn reference_mean(&self, f: impl Fn(&Reference) -> f64) -> f64 {
+        reference_mean(&self.references, f)
+    }
+}
+
+fn reference_mean(references: &BTreeMap<u64, Reference>, f: impl Fn(&Reference) -> f64) -> f64 {
+    references.values().map(f).sum::<f64>() / references.len().max(1) as f64
 }
 
 /// `(run_seconds, episodes_run)` of an earlier summary, when it ran episodes.
@@ -873,7 +881,7 @@ pub fn run_preset(
     };
     let reference_seconds = t1.elapsed().as_secs_f64();
     let orderings = orderings(&methods);
-    let mean_ref = |f: fn(&Reference) -> f64| references.values().map(f).sum::<f64>() / references.len().max(1) as f64;
+    let mean_ref = |f: fn(&Reference) -> f64| reference_mean(&references, f);
     let mut fig = crate::plot::Figure {
         title: format!("{} — {}", preset.name, scene.name),
         series: figure_series,

@@ -152,9 +152,8 @@ pub fn table(r: &PresetReport) -> String {
         p.name, p.episodes, p.seeds, p.last, r.commit
     );
     if !r.references.is_empty() {
-        let n = r.references.len() as f64;
-        let o = r.references.values().map(|x| x.oracle_mean).sum::<f64>() / n;
-        let rnd = r.references.values().map(|x| x.random_mean).sum::<f64>() / n;
+        let o = r.reference_mean(|x| x.oracle_mean);
+        let rnd = r.reference_mean(|x| x.random_mean);
         let c = r.constant.as_ref().map_or(String::new(), |c| format!(", best constant action {:.3}", c.mean()));
         let _ = writeln!(s, "references on the same episodes: oracle {o:.3}, random actions {rnd:.3}{c}");
     }
@@ -265,9 +264,8 @@ pub fn markdown(reports: &[(PresetReport, PathBuf)], root: &std::path::Path) -> 
 ",
             p.name, p.name
         );
-        let n = r.references.len().max(1) as f64;
-        let o = r.references.values().map(|x| x.oracle_mean).sum::<f64>() / n;
-        let rnd = r.references.values().map(|x| x.random_mean).sum::<f64>() / n;
+        let o = r.reference_mean(|x| x.oracle_mean);
+        let rnd = r.reference_mean(|x| x.random_mean);
         let c = r.constant.as_ref().map_or(String::new(), |c| {
             let a: Vec<String> = c
                 .constant
@@ -277,10 +275,11 @@ pub fn markdown(reports: &[(PresetReport, PathBuf)], root: &std::path::Path) -> 
                 .collect();
             format!(", best constant action {:.3} ({})", c.mean(), a.join(" "))
         });
-        let robust = r.references.values().map(|x| x.robust_oracle_mean).sum::<f64>() / n;
+        let robust = r.reference_mean(|x| x.robust_oracle_mean);
+        let shifted = r.reference_mean(|x| x.start_shifted_mean);
         let _ = writeln!(
             s,
-            "{} episodes × {} seeds, final window {} episodes, {} candidates; oracle {o:.3}, robust oracle (±2 % action noise) {robust:.3}, random actions {rnd:.3}{c} on the same episodes; commit `{}`.\n",
+            "{} episodes × {} seeds, final window {} episodes, {} candidates; oracle {o:.3}, robust oracle (±2 % action noise) {robust:.3}, oracle with the ball's start moved ±1 mm, ±1 mm/s {shifted:.3}, random actions {rnd:.3}{c} on the same episodes; commit `{}`.\n",
             p.episodes, p.seeds, p.last, p.learn.candidates, r.commit
         );
         let _ = writeln!(
