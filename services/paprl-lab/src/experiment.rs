@@ -904,8 +904,9 @@ pub fn run_preset(
         fig.references.push(("random".into(), mean_ref(|r| r.random_mean)));
         fig.references.push(("robust oracle (±2 % action noise)".into(), mean_ref(|r| r.robust_oracle_mean)));
         // The oracle's own actions with the ball's start moved by a millimetre: where it falls far
-        // below the oracle, the outcome is chaotic in the state and no policy of the observed
-        // state can come near the oracle line; the plot says so beside it.
+        // below the oracle, the oracle's solutions rest on knowing the state to the millimetre,
+        // and the plot shows how much of the oracle line that is. No bound: on `mixed` PaP ends
+        // far above it, by actions that work across states.
         fig.references.push(("oracle, start ±1 mm, ±1 mm/s".into(), mean_ref(|r| r.start_shifted_mean)));
     }
     if let Some(c) = &constant {

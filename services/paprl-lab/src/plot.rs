@@ -1,8 +1,8 @@
 //! Learning-curve plots, PNG and SVG from the same drawing code (`plotters`): the moving-average
 //! reward against episodes, one line per method (the mean over seeds) with a band (the 95 %
 //! bootstrap interval over seeds), the oracle, random, robust-oracle, start-shifted-oracle and
-//! best-constant references as dashed lines, and vertical markers where objects join or leave. Text uses
-//! DejaVu Sans compiled into the binary (no system fonts needed).
+//! best-constant references as dashed lines, and vertical markers where objects join or leave.
+//! Text uses DejaVu Sans compiled into the binary (no system fonts needed).
 
 use std::path::Path;
 use std::sync::Once;
