@@ -894,18 +894,19 @@ impl Default for ProbeOptions {
 /// Probes a preset's final-window world: sensitivity on the reported seeds' final window (the
 /// episodes the statistics use), model fits on random-action episodes of the first tuning seed,
 /// the simulator-trained transition models from `pretrained`, and the neighbour policy when
-/// asked for on a one-object preset (`neighbour_tick` as [`neighbour_policy`]'s).
+/// asked for on a one-object preset (`neighbour_tick` as [`neighbour_policy`]'s). `scene` is the
+/// preset's scene, loaded once by the caller, which needs it too.
 pub fn probe_preset(
     preset: &crate::preset::Preset,
+    scene: &paprl_env::scene::SceneSpec,
     opts: &ProbeOptions,
     pretrained: &dyn Fn(ClassName) -> Option<Mlp>,
     neighbour_tick: &(dyn Fn() + Sync),
 ) -> Result<ProbeReport, LabError> {
     let t0 = std::time::Instant::now();
-    let scene = paprl_env::scene::SceneSpec::load(&preset.scene)?;
     preset.check_against(scene.slots.len())?;
     let slots = crate::experiment::final_slots(preset, scene.slots.len());
-    let template = Template::new(&scene, &slots);
+    let template = Template::new(scene, &slots);
     let window = (preset.episodes.saturating_sub(preset.last), preset.episodes);
     let seeds = preset.seed_list();
     let sensitivity = seeds

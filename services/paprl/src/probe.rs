@@ -241,7 +241,7 @@ pub async fn run(a: ProbeArgs) -> anyhow::Result<()> {
                     b.inc(1);
                 }
             };
-            let report = probe_preset(&p, &opts, &lookup, &tick)?;
+            let report = probe_preset(&p, &scene, &opts, &lookup, &tick)?;
             if let Some(b) = &bar {
                 b.finish_and_clear();
             }
