@@ -39,7 +39,7 @@ pub const MAX_SPIN_RAD_S: f64 = 10_000.0;
 
 /// Bounds of each entry of the pre-state: (name, min, max, unit). Angles may exceed ±π by a hair
 /// of rounding; the ball's attributes keep the paper's ranges.
-fn pre_state_bounds() -> [(&'static str, f64, f64, &'static str); STATE_DIM] {
+pub fn pre_state_bounds() -> [(&'static str, f64, f64, &'static str); STATE_DIM] {
     let p = MAX_RELATIVE_POSITION_M;
     let (c0, c1) = BALL_COEFF_RANGE;
     let (m0, m1) = BALL_MASS_RANGE_KG;
@@ -57,7 +57,8 @@ fn pre_state_bounds() -> [(&'static str, f64, f64, &'static str); STATE_DIM] {
     ]
 }
 
-fn post_state_bounds() -> [(&'static str, f64, f64, &'static str); POST_STATE_DIM] {
+/// Bounds of each entry of the post-state, in its order: (name, min, max, unit).
+pub fn post_state_bounds() -> [(&'static str, f64, f64, &'static str); POST_STATE_DIM] {
     let pre = pre_state_bounds();
     [pre[2], pre[3], pre[4], pre[5], pre[0], pre[1]]
 }

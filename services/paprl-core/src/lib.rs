@@ -1,5 +1,6 @@
 //! The shared vocabulary of PaPRL: object classes and their action boxes, the feature layout
-//! exchanged between the environment and the agents, the class-model file contract, the
+//! exchanged between the environment and the agents, the class-model file contract (and
+//! its export for other languages, `contract`), the
 //! [`ObjectLink`] trait the episode loop talks to agents through, seed derivation, and the
 //! plumbing every server shares (flags, binding, health and reflection, shutdown, tracing).
 //!
@@ -7,6 +8,7 @@
 
 pub mod auth;
 pub mod class;
+pub mod contract;
 pub mod error;
 pub mod features;
 pub mod link;

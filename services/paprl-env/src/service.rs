@@ -57,8 +57,9 @@ impl EnvService {
 /// Longest accepted `class_name`, bytes (the classes' names are far shorter).
 const MAX_CLASS_LEN: usize = 64;
 
-/// Checks a `Join` and turns it into what the world needs, the agent's health check included.
-async fn validate_join(req: &JoinRequest, world: &World, admission: &Admission) -> Result<JoinSpec, Status> {
+/// The checks every way of joining shares: the class, the method's length, the schema, the
+/// position. Returns the class and the position asked for.
+fn validate_placement(req: &JoinRequest) -> Result<(ClassName, Option<(f64, f64)>), Status> {
     if req.class_name.is_empty() {
         return Err(Status::invalid_argument("class_name is required; expected one of: rotating-wall, arc-wall"));
     }
@@ -72,15 +73,6 @@ async fn validate_join(req: &JoinRequest, world: &World, admission: &Admission) 
         .class_name
         .parse()
         .map_err(|e: paprl_core::CoreError| Status::invalid_argument(format!("class_name: {e}")))?;
-    if req.endpoint.is_empty() {
-        return Err(Status::invalid_argument("endpoint is required: host:port of the agent's ObjectAgent service"));
-    }
-    if req.endpoint.len() > MAX_ENDPOINT_LEN {
-        return Err(Status::invalid_argument(format!(
-            "endpoint is {} bytes; at most {MAX_ENDPOINT_LEN}",
-            req.endpoint.len()
-        )));
-    }
     if req.method.len() > MAX_METHOD_LEN {
         return Err(Status::invalid_argument(format!(
             "method is {} bytes; at most {MAX_METHOD_LEN}",
@@ -116,6 +108,21 @@ async fn validate_join(req: &JoinRequest, world: &World, admission: &Admission) 
             Some((p.x, p.y))
         }
     };
+    Ok((class, position))
+}
+
+/// Checks a `Join` and turns it into what the world needs, the agent's health check included.
+async fn validate_join(req: &JoinRequest, world: &World, admission: &Admission) -> Result<JoinSpec, Status> {
+    let (class, position) = validate_placement(req)?;
+    if req.endpoint.is_empty() {
+        return Err(Status::invalid_argument("endpoint is required: host:port of the agent's ObjectAgent service"));
+    }
+    if req.endpoint.len() > MAX_ENDPOINT_LEN {
+        return Err(Status::invalid_argument(format!(
+            "endpoint is {} bytes; at most {MAX_ENDPOINT_LEN}",
+            req.endpoint.len()
+        )));
+    }
     let addr = DialAddr::parse(&req.endpoint)
         .map_err(|e| Status::invalid_argument(format!("endpoint {}: {e}", echo(&req.endpoint))))?;
     if addr.is_own(admission.own_addr) {
@@ -291,6 +298,36 @@ impl Environment for EnvService {
             world.boundary_if_idle();
         });
         Ok(Response::new(Box::pin(tokio_stream::wrappers::ReceiverStream::new(rx))))
+    }
+
+    type AttachStream = BoxStream<AttachEvent>;
+
+    async fn attach(
+        &self,
+        request: Request<tonic::Streaming<AttachRequest>>,
+    ) -> Result<Response<Self::AttachStream>, Status> {
+        require_bearer(request.metadata(), self.admission.token.as_ref(), "Attach")?;
+        let peer = request.remote_addr().map_or_else(|| "an unknown peer".to_string(), |a| a.to_string());
+        let mut inbound = request.into_inner();
+        // The join must come promptly, as a dialled agent's health check must.
+        let first = tokio::time::timeout(self.admission.join_check, inbound.message()).await.map_err(|_| {
+            Status::deadline_exceeded(format!(
+                "no `join` on the Attach stream within {} ms (--join-check-timeout-ms)",
+                self.admission.join_check.as_millis()
+            ))
+        })??;
+        let req = crate::attach::first_join(first)?;
+        let (class, position) = validate_placement(&req)?;
+        let attaching = crate::attach::Attaching {
+            peer,
+            req,
+            class,
+            position,
+            lease_ms: self.lease_ms(),
+            env_instance: self.admission.instance.clone(),
+        };
+        let events = crate::attach::attach(self.world.clone(), attaching, inbound, self.shutdown.clone())?;
+        Ok(Response::new(events))
     }
 
     type WatchEpisodesStream = BoxStream<WatchEpisodesResponse>;

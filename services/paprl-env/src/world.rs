@@ -379,6 +379,11 @@ impl World {
         self.remove_at_boundary(object_id, "left")
     }
 
+    /// Removes an object at the next episode boundary for `reason` (its agent hears it).
+    pub fn leave_because(&self, object_id: u64, reason: &str) -> Result<(), EnvError> {
+        self.remove_at_boundary(object_id, reason)
+    }
+
     /// Takes an object out at the next episode boundary (at once if it never took part), telling
     /// its agent `reason`.
     fn remove_at_boundary(&self, object_id: u64, reason: &str) -> Result<(), EnvError> {
