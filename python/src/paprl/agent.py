@@ -258,8 +258,15 @@ def main(argv: list[str] | None = None) -> int:
     a = p.parse_args(argv)
     logging.basicConfig(level=os.environ.get("PAPRL_LOG", "INFO"), format="%(asctime)s %(name)s %(message)s")
     at = tuple(float(v) for v in a.at.split(",")) if a.at else None
-    n = run_agent(_load(a.agent), env=a.env, class_name=a.class_name, at=at,  # type: ignore[arg-type]
-                  registry=a.registry, rejoin=a.rejoin, episodes=a.episodes)
+    n = run_agent(
+        _load(a.agent),
+        env=a.env,
+        class_name=a.class_name,
+        at=at,  # type: ignore[arg-type]
+        registry=a.registry,
+        rejoin=a.rejoin,
+        episodes=a.episodes,
+    )
     log.info("%d episodes ended", n)
     return 0
 

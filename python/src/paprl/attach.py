@@ -178,12 +178,14 @@ class Attachment:
         """Every event until the stream ends (``grpc.RpcError`` when it breaks)."""
         return iter(self._call)
 
-    def decide(self, episode: int, action: npt.NDArray[np.float64], model_in_use: str = "python",
-               trust_factor: float = 0.0) -> None:
+    def decide(
+        self, episode: int, action: npt.NDArray[np.float64], model_in_use: str = "python", trust_factor: float = 0.0
+    ) -> None:
         """Answers the ``decide`` of ``episode`` with an action already checked against the box."""
         resp = agent_pb2.DecideResponse(action=action.tolist(), model_in_use=model_in_use, trust_factor=trust_factor)
-        self._out.put(environment_pb2.AttachRequest(decision=environment_pb2.AttachDecision(episode=episode,
-                                                                                        response=resp)))
+        self._out.put(
+            environment_pb2.AttachRequest(decision=environment_pb2.AttachDecision(episode=episode, response=resp))
+        )
 
     def leave(self) -> None:
         """Leaves now (at once when no episode runs, else at the episode's end), then closes."""

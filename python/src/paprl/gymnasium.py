@@ -44,8 +44,9 @@ def to_attributes(box: schema.ActionBox, action: Any, normalize: bool) -> npt.ND
     if not normalize:
         return box.validate(action)
     a = np.asarray(action, dtype=np.float64).reshape(-1)
-    unit = schema.ActionBox(box.class_name, box.names, ("",) * len(box.names), -np.ones(len(box.names)),
-                            np.ones(len(box.names)))
+    unit = schema.ActionBox(
+        box.class_name, box.names, ("",) * len(box.names), -np.ones(len(box.names)), np.ones(len(box.names))
+    )
     unit.validate(a)
     return box.low + (a + 1.0) * 0.5 * (box.high - box.low)
 
@@ -75,6 +76,7 @@ class ObjectEnv(gym.Env[npt.NDArray[np.float64], npt.NDArray[np.float64]]):
         self._spec = (scene, slot, others, address)
         self._normalize = normalize_actions
         self._world: DrivenWorld | None = None
+        self._pending: Decide | None = None
         self._world_seed = seed
         self._start_world(seed)
         assert self._world is not None
@@ -87,7 +89,6 @@ class ObjectEnv(gym.Env[npt.NDArray[np.float64], npt.NDArray[np.float64]]):
         self.action_box = schema.action_box(self.class_name)
         self.observation_space = observation_space()
         self.action_space = action_space(self.action_box, normalize_actions)
-        self._pending: Decide | None = None
         self._skipped = 0
 
     def _start_world(self, seed: int) -> None:
@@ -95,6 +96,7 @@ class ObjectEnv(gym.Env[npt.NDArray[np.float64], npt.NDArray[np.float64]]):
         if self._world is not None:
             self._world.close()
         self._world = DrivenWorld(scene, seed, address=address)
+        self._pending = None
         slots = self._world.scene.slots
         if not 0 <= slot < len(slots):
             return

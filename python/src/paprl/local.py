@@ -9,6 +9,7 @@ a fixed sleep, and every child is ended on ``close()`` and at interpreter exit.
 from __future__ import annotations
 
 import atexit
+import contextlib
 import os
 import shutil
 import signal
@@ -48,7 +49,9 @@ def find_binary() -> Path:
         candidate = parent / "target" / "release" / "paprl"
         if candidate.is_file() and os.access(candidate, os.X_OK):
             return candidate
-    raise BinaryNotFound(f"no paprl binary found (PAPRL_BIN unset, none on PATH, none in target/release); {_BUILD_HINT}")
+    raise BinaryNotFound(
+        f"no paprl binary found (PAPRL_BIN unset, none on PATH, none in target/release); {_BUILD_HINT}"
+    )
 
 
 _live: weakref.WeakSet[Child] = weakref.WeakSet()
@@ -136,10 +139,8 @@ class Child:
         _live.discard(self)
 
     def __del__(self) -> None:
-        try:
+        with contextlib.suppress(Exception):
             self.close()
-        except Exception:  # noqa: BLE001 (interpreter shutdown: modules may be gone)
-            pass
 
 
 def start_env(
@@ -166,8 +167,16 @@ def start_registry(store: str | None = None, *, binary: Path | None = None) -> C
     return Child("registry", "paprl.v1.ClassRegistry", ["--store", store], binary=binary)
 
 
-def start_agent(env: str, class_name: str, *, at: tuple[float, float] | None = None, method: str = "random",
-                seed: int = 0, extra: list[str] | None = None, binary: Path | None = None) -> Child:
+def start_agent(
+    env: str,
+    class_name: str,
+    *,
+    at: tuple[float, float] | None = None,
+    method: str = "random",
+    seed: int = 0,
+    extra: list[str] | None = None,
+    binary: Path | None = None,
+) -> Child:
     """Starts ``paprl serve agent`` (a Rust object agent) joined to the environment at ``env``."""
     args = ["--env", env, "--class", class_name, "--method", method, "--seed", str(seed)]
     if at is not None:

@@ -53,8 +53,7 @@ class ActionBox:
         a = np.asarray(action, dtype=np.float64).reshape(-1)
         if a.shape != (len(self.names),):
             raise ValueError(
-                f"a {self.class_name} action has {len(self.names)} entries "
-                f"({', '.join(self.names)}); got {a.size}"
+                f"a {self.class_name} action has {len(self.names)} entries ({', '.join(self.names)}); got {a.size}"
             )
         for i, (v, lo, hi) in enumerate(zip(a, self.low, self.high, strict=True)):
             if not np.isfinite(v):
@@ -62,8 +61,7 @@ class ActionBox:
             if not lo <= v <= hi:
                 unit = f" {self.units[i]}" if self.units[i] not in ("", "1") else ""
                 raise ValueError(
-                    f"action[{i}] ({self.names[i]}) = {v:g} is outside [{lo:g}, {hi:g}]{unit} "
-                    f"for a {self.class_name}"
+                    f"action[{i}] ({self.names[i]}) = {v:g} is outside [{lo:g}, {hi:g}]{unit} for a {self.class_name}"
                 )
         return a
 

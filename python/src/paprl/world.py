@@ -85,8 +85,9 @@ class DrivenWorld:
         # Healthy is not yet joined: wait until the world lists it, so that the next episode
         # surely has it (bounded by the child's own start bound).
         deadline = time.monotonic() + local.START_TIMEOUT_S
-        while not any(abs(o.position.x - at[0]) < 1e-6 and abs(o.position.y - at[1]) < 1e-6
-                      for o in self.list_objects()):
+        while not any(
+            abs(o.position.x - at[0]) < 1e-6 and abs(o.position.y - at[1]) < 1e-6 for o in self.list_objects()
+        ):
             if time.monotonic() > deadline or child.proc.poll() is not None:
                 raise PaprlError(f"the {method} agent for ({at[0]}, {at[1]}) did not join: {child.log_tail()}")
             time.sleep(0.01)

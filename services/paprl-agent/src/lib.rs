@@ -6,7 +6,8 @@
 //! replay buffer (`replay`), the candidate search (`candidates`), the trust factor (`trust`),
 //! the MLPs (`model`, their training layers in `bias_op`) and their inference kernels (`kernel`), and the learner that composes them (`learner`). Policies behind one trait
 //! (`policy`), built from a method name in one place (`method`); checkpoint files
-//! (`checkpoint`) and what they carry (`state`); the registry client (`registry_client`);
+//! (`checkpoint`) and what they carry (`state`); a class-model file evaluated as an heir does
+//! (`evaluate`); the registry client (`registry_client`);
 //! offline training of class transition models (`pretrain`).
 
 pub mod agent;
@@ -15,6 +16,7 @@ pub mod candidates;
 pub mod checkpoint;
 pub mod config;
 pub mod error;
+pub mod evaluate;
 pub mod kernel;
 pub mod learner;
 pub mod method;

@@ -481,6 +481,19 @@ pub struct ModelsArgs {
     /// The class registry.
     #[arg(long, env = "PAPRL_REGISTRY", default_value = "127.0.0.1:50052")]
     pub registry: String,
+    /// Instead of listing: evaluate the class's model of this kind (`reward` or `transition`) on
+    /// the rows of `--inputs`, as an agent that inherits it does, and print its outputs as CSV.
+    #[arg(long, requires_all = ["class", "inputs"])]
+    pub eval: Option<paprl_core::ModelKind>,
+    /// With --eval: the class (rotating-wall, arc-wall).
+    #[arg(long)]
+    pub class: Option<paprl_core::ClassName>,
+    /// With --eval: the model's version (0: the latest).
+    #[arg(long, default_value_t = 0)]
+    pub version: u64,
+    /// With --eval: a CSV file of raw input rows (no header), as wide as the kind's inputs.
+    #[arg(long)]
+    pub inputs: Option<std::path::PathBuf>,
 }
 
 /// `paprl models`: every class's latest model versions in a registry, one line per kind.
@@ -488,6 +501,29 @@ pub async fn models(a: ModelsArgs) -> anyhow::Result<()> {
     let mut c = paprl_agent::registry_client::connect(&a.registry)
         .await
         .with_context(|| format!("connecting to the registry at {}", a.registry))?;
+    if let (Some(kind), Some(class), Some(inputs)) = (a.eval, a.class, &a.inputs) {
+        let req = paprl_proto::v1::GetModelRequest {
+            class_name: class.as_str().into(),
+            kind: kind.as_str().into(),
+            version: a.version,
+        };
+        let r = c.get_model(req).await.map_err(|s| explain("fetching the model", s))?.into_inner();
+        let info = r.info.unwrap_or_default();
+        let metadata = paprl_core::ModelMetadata::parse(&info.metadata_json)?;
+        let file = paprl_agent::checkpoint::decode(&r.weights)?;
+        let text = std::fs::read_to_string(inputs).with_context(|| format!("reading {}", inputs.display()))?;
+        let mut rows = Vec::new();
+        for (n, line) in text.lines().enumerate().filter(|(_, l)| !l.trim().is_empty()) {
+            for v in line.split(',') {
+                rows.push(v.trim().parse::<f32>().with_context(|| format!("{}:{}: {v:?}", inputs.display(), n + 1))?);
+            }
+        }
+        let out = paprl_agent::evaluate::evaluate(kind, &metadata, &file.tensors, &rows)?;
+        for row in out.chunks(kind.output_dim()) {
+            println!("{}", row.iter().map(|v| v.to_string()).collect::<Vec<_>>().join(","));
+        }
+        return Ok(());
+    }
     let r = c
         .list_classes(paprl_proto::v1::ListClassesRequest {})
         .await

@@ -153,7 +153,8 @@ class EnvironmentServicer:
         (a JoinRequest whose `endpoint` stays empty); the environment answers `joined`, then sends
         `decide` (answered by a `decision` for the same episode, under the Decide deadline) and
         `end_episode` (no answer: the stream keeps its order, so the agent has it before the next
-        `decide`). The stream is the membership: no health check, Heartbeat or object secret; when
+        `decide`). The stream is the membership: no health check or Heartbeat (`joined` carries an
+        object secret the agent may use to Leave at once, which it need not); when
         the client ends the stream or its connection breaks, the object leaves at the next episode
         boundary; when the environment removes the object it sends `removed` and ends the stream.
         Needs the --token as Join does.
