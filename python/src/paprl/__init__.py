@@ -2,7 +2,7 @@
 Gymnasium front ends — all over the real PaPRL servers (``paprl-env`` underneath, never a
 physics of its own).
 
-- ``paprl.ObjectAgent`` + ``paprl.run_agent``: one active object (``paprl.agent``).
+- ``paprl.ObjectAgent`` + ``paprl.run_agent``: one active object (``paprl.sdk``; ``python -m paprl.agent`` runs one).
 - ``paprl.registry``: class models, fetched, published and evaluated in numpy.
 - ``paprl.pettingzoo.env(...)``: every object an agent, deciding one at a time (AEC).
 - ``gymnasium.make("PaPRL/Object-v0", ...)``: one object learns (registered on import).
@@ -10,7 +10,7 @@ physics of its own).
 """
 
 from paprl import schema
-from paprl.agent import EpisodeEnd, ObjectAgent, run_agent
+from paprl.sdk import EpisodeEnd, ObjectAgent, run_agent
 from paprl.attach import JoinInfo
 from paprl.errors import BinaryNotFound, EnvironmentUnavailable, PaprlError, Refused, Removed, VersionMismatch
 

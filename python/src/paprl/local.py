@@ -87,13 +87,15 @@ def _healthy(address: str, service: str, timeout_s: float) -> bool:
 class Child:
     """One server child process; ``address`` is where it listens."""
 
-    def __init__(self, what: str, service: str, args: list[str], *, binary: Path | None = None) -> None:
+    def __init__(
+        self, what: str, service: str, args: list[str], *, binary: Path | None = None, listen: str = "127.0.0.1:0"
+    ) -> None:
         self.what = what
         self._dir = tempfile.TemporaryDirectory(prefix=f"paprl-{what}-")
         port_file = Path(self._dir.name) / "port"
         self._log_path = Path(self._dir.name) / "log"
         exe = binary or find_binary()
-        argv = [str(exe), "serve", what, "--listen", "127.0.0.1:0", "--port-file", str(port_file), *args]
+        argv = [str(exe), "serve", what, "--listen", listen, "--port-file", str(port_file), *args]
         # Children get explicit flags; an inherited PAPRL_LISTEN or PAPRL_SEED would collide.
         env = {k: v for k, v in os.environ.items() if not k.startswith("PAPRL_")}
         env.setdefault("RUST_LOG", "warn")
@@ -150,14 +152,15 @@ def start_env(
     driven: bool = False,
     extra: list[str] | None = None,
     binary: Path | None = None,
+    listen: str = "127.0.0.1:0",
 ) -> Child:
-    """Starts ``paprl serve env``. ``driven``: the world waits for decisions as long as they take
+    """Starts ``paprl serve env`` (on ``listen``: loopback port 0 unless told). ``driven``: the world waits for decisions as long as they take
     (a day's deadline), for environments stepped by a person or a learner."""
     args = ["--scene", scene, "--seed", str(seed)]
     if driven:
         day_ms = str(24 * 3600 * 1000)
         args += ["--decide-timeout-ms", day_ms, "--end-episode-timeout-ms", day_ms, "--max-failures", "1000000"]
-    return Child("env", "paprl.v1.Environment", args + (extra or []), binary=binary)
+    return Child("env", "paprl.v1.Environment", args + (extra or []), binary=binary, listen=listen)
 
 
 def start_registry(store: str | None = None, *, binary: Path | None = None) -> Child:

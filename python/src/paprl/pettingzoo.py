@@ -132,15 +132,17 @@ class PaprlAEC(AECEnv[str, npt.NDArray[np.float64], npt.NDArray[np.float64]]):
     def remove_object(self, agent: str) -> None:
         """The object leaves at the end of the current episode (at once between episodes) and is
         reported terminated at its next turn."""
-        if agent not in self._ids:
-            raise KeyError(f"no agent {agent!r}; agents: {', '.join(self.agents)}")
+        if agent not in self._ids or agent in self._leaving:
+            raise KeyError(f"no agent {agent!r} in the world; agents: {', '.join(self._ids)}")
         if self._pending is None:
             self._retire(agent)
         else:
             self._leaving.add(agent)
 
     def _retire(self, agent: str) -> None:
-        self._require().detach(self._ids[agent])
+        object_id = self._ids.pop(agent)
+        self._names.pop(object_id, None)
+        self._require().detach(object_id)
         self.terminations[agent] = True
 
     # AEC ---------------------------------------------------------------------------------
