@@ -123,8 +123,16 @@ def test_it_rejoins_an_environment_that_restarted(paprl_bin: Path) -> None:
 def test_python_m_paprl_agent_leaves_on_sigterm(env_server: local.Child) -> None:
     envvars = {**os.environ, "PYTHONPATH": str(EXAMPLES) + os.pathsep + os.environ.get("PYTHONPATH", "")}
     proc = subprocess.Popen(
-        [sys.executable, "-m", "paprl.agent", "random_agent:Random", "--env", env_server.address, "--class",
-         "rotating-wall"],
+        [
+            sys.executable,
+            "-m",
+            "paprl.agent",
+            "random_agent:Random",
+            "--env",
+            env_server.address,
+            "--class",
+            "rotating-wall",
+        ],
         env=envvars,
         stderr=subprocess.PIPE,
     )

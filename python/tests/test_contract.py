@@ -12,8 +12,8 @@ from pathlib import Path
 
 import numpy as np
 import pytest
-
 from conftest import need
+
 from paprl import schema
 from paprl.attach import check_schema
 from paprl.errors import BinaryNotFound, EnvironmentUnavailable, VersionMismatch
@@ -59,8 +59,10 @@ def test_an_action_outside_the_box_names_the_dimension_and_range() -> None:
 
 
 def test_safetensors_round_trip_equals_the_reference_library() -> None:
-    st = pytest.importorskip("safetensors.numpy") if not __import__("conftest").REQUIRED else __import__(
-        "safetensors.numpy", fromlist=["x"]
+    st = (
+        pytest.importorskip("safetensors.numpy")
+        if not __import__("conftest").REQUIRED
+        else __import__("safetensors.numpy", fromlist=["x"])
     )
     rng = np.random.default_rng(0)
     tensors = {"q.fc0.weight": rng.standard_normal((4, 3)).astype(np.float32), "b": np.arange(5, dtype=np.float32)}

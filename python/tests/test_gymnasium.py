@@ -33,7 +33,7 @@ def test_same_seed_same_episodes_and_others_played_by_rust(paprl_bin: Path) -> N
         out = []
         obs, _ = env.reset(seed=seed)
         for _ in range(30):
-            obs2, r, term, trunc, info = env.step(env.action_space.sample())
+            _obs2, r, term, trunc, _info = env.step(env.action_space.sample())
             assert term and not trunc and 0.0 <= r <= 1.0
             out.append((*obs.tolist(), r))
             obs, _ = env.reset()

@@ -49,13 +49,11 @@ def test_objects_join_and_leave_between_episodes(paprl_bin: Path) -> None:
     first, second = env.agents
     assert (first, second) == ("wall_1", "wall_2")
     removed_seen_terminated = False
-    steps = 0
-    for agent in env.agent_iter(max_iter=2000):
-        obs, reward, term, trunc, info = env.last()
+    for steps, agent in enumerate(env.agent_iter(max_iter=2000), start=1):
+        _, _, term, trunc, _ = env.last()
         if agent == second and term:
             removed_seen_terminated = True
         env.step(None if term or trunc else env.action_space(agent).sample())
-        steps += 1
         if steps == 20:
             env.remove_object(second)
         if removed_seen_terminated and len(env.agents) == 1 and "wall_3" not in env.possible_agents:
@@ -67,7 +65,7 @@ def test_objects_join_and_leave_between_episodes(paprl_bin: Path) -> None:
     assert second not in env.agents
     seen_newcomer = False
     for agent in env.agent_iter(max_iter=2000):
-        obs, reward, term, trunc, info = env.last()
+        _obs, _reward, term, trunc, info = env.last()
         seen_newcomer |= agent == "wall_3" and info.get("seen", False)
         env.step(None if term or trunc else env.action_space(agent).sample())
         if seen_newcomer:

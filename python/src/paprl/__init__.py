@@ -10,9 +10,9 @@ physics of its own).
 """
 
 from paprl import schema
-from paprl.sdk import EpisodeEnd, ObjectAgent, run_agent
 from paprl.attach import JoinInfo
 from paprl.errors import BinaryNotFound, EnvironmentUnavailable, PaprlError, Refused, Removed, VersionMismatch
+from paprl.sdk import EpisodeEnd, ObjectAgent, run_agent
 
 __version__ = "0.1.0"
 

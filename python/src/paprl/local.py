@@ -154,8 +154,9 @@ def start_env(
     binary: Path | None = None,
     listen: str = "127.0.0.1:0",
 ) -> Child:
-    """Starts ``paprl serve env`` (on ``listen``: loopback port 0 unless told). ``driven``: the world waits for decisions as long as they take
-    (a day's deadline), for environments stepped by a person or a learner."""
+    """Starts ``paprl serve env`` (on ``listen``: loopback port 0 unless told). ``driven``: the
+    world waits for decisions as long as they take (a day's deadline), for environments stepped
+    by a person or a learner."""
     args = ["--scene", scene, "--seed", str(seed)]
     if driven:
         day_ms = str(24 * 3600 * 1000)

@@ -107,7 +107,8 @@ class Model:
         return list(MODEL_FILE["kinds"][self.kind]["outputs"])
 
     def __call__(self, x: npt.ArrayLike) -> npt.NDArray[np.float64]:
-        """Raw inputs ``[n, input_dim]`` (or one row) to raw outputs ``[n, output_dim]``."""
+        """Raw inputs ``[n, input_dim]`` (or one row) to raw outputs ``[n, output_dim]`` (float64
+        arrays of values computed in float32, as the models are trained and served)."""
         spec = MODEL_FILE["kinds"][self.kind]
         a = np.atleast_2d(np.asarray(x, dtype=np.float64))
         if a.shape[1] != spec["input_dim"]:
@@ -115,14 +116,16 @@ class Model:
                 f"a {self.kind} model takes {spec['input_dim']} inputs per row ({', '.join(self.inputs)}); "
                 f"got {a.shape[1]}"
             )
-        t = {k: v.astype(np.float64) for k, v in self.tensors.items()}
-        h = (a - t[spec["input_mean"]]) / t[spec["input_std"]]
+        # In f32, operation for operation as the Rust agent computes it (normalise, three dense
+        # layers, de-normalise), so both sides round alike; only the sums' order differs.
+        t = self.tensors
+        h = (a.astype(np.float32) - t[spec["input_mean"]]) / t[spec["input_std"]]
         names = spec["layers"]
         for layer in range(MODEL_FILE["layers"]):
             h = h @ t[names[2 * layer]].T + t[names[2 * layer + 1]]
             if layer < MODEL_FILE["layers"] - 1:
                 h = np.maximum(h, 0.0)
-        return h * t[spec["output_std"]] + t[spec["output_mean"]]  # type: ignore[no-any-return]
+        return (h * t[spec["output_std"]] + t[spec["output_mean"]]).astype(np.float64)  # type: ignore[no-any-return]
 
     def to_bytes(self) -> bytes:
         return write_safetensors(self.tensors)

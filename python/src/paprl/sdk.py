@@ -274,4 +274,3 @@ def main(argv: list[str] | None = None) -> int:
     )
     log.info("%d episodes ended", n)
     return 0
-
