@@ -3,12 +3,14 @@
 //! every loop bounded.
 
 mod agent_rpc;
+mod attach;
 mod determinism;
 mod env_rpc;
 mod experiments;
 mod inheritance;
 mod learning;
 mod processes;
+mod python_sdk;
 mod registry;
 mod registry_s3;
 mod reliability;
