@@ -93,9 +93,7 @@ async fn a_bad_first_message_is_refused_and_changes_nothing() {
         (AttachRequest { kind: None }, "the first Attach message must be `join`"),
         (join("127.0.0.1:1"), "endpoint must be empty on Attach"),
         (
-            AttachRequest {
-                kind: Some(Message::Join(JoinRequest { class_name: "box".into(), ..Default::default() })),
-            },
+            AttachRequest { kind: Some(Message::Join(JoinRequest { class_name: "box".into(), ..Default::default() })) },
             "class_name",
         ),
     ] {
@@ -107,12 +105,9 @@ async fn a_bad_first_message_is_refused_and_changes_nothing() {
     assert!(c.list_objects(ListObjectsRequest {}).await.unwrap().into_inner().objects.is_empty());
     // A stream that never says anything is refused after the join deadline.
     let (tx, rx) = mpsc::channel::<AttachRequest>(1);
-    let r = tokio::time::timeout(
-        Duration::from_secs(60),
-        c.attach(as_operator(ReceiverStream::new(rx))),
-    )
-    .await
-    .expect("answered within the join deadline");
+    let r = tokio::time::timeout(Duration::from_secs(60), c.attach(as_operator(ReceiverStream::new(rx))))
+        .await
+        .expect("answered within the join deadline");
     assert_eq!(r.expect_err("refused").code(), Code::DeadlineExceeded);
     drop(tx);
     env.stop().await;
