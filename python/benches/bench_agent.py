@@ -56,8 +56,16 @@ def world_with(kind: str, n: int) -> tuple[float, np.ndarray]:
             agent = local.start_agent(env.address, "rotating-wall", method="random")
         else:
             penv = {**os.environ, "PYTHONPATH": str(EXAMPLES), "PAPRL_LOG": "WARNING"}
-            cmd = [sys.executable, "-m", "paprl.agent", "random_agent:Random", "--env", env.address, "--class",
-                   "rotating-wall"]
+            cmd = [
+                sys.executable,
+                "-m",
+                "paprl.agent",
+                "random_agent:Random",
+                "--env",
+                env.address,
+                "--class",
+                "rotating-wall",
+            ]
             agent = subprocess.Popen(cmd, env=penv)
         wait_one(env.address)
         timed_run(env.address, 200)  # warm-up
@@ -101,8 +109,10 @@ def main() -> None:
         rows["gym"].append(g)
         rows["p50"].append((np.percentile(sd, 50) - np.percentile(rd, 50)) * 1e3)
         rows["p99"].append((np.percentile(sd, 99) - np.percentile(rd, 99)) * 1e3)
-        print(f"round {r + 1}: rust {rust:.0f} eps/s, sdk {sdk:.0f} ({sdk / rust:.2f}x), gym {g:.0f} ({g / rust:.2f}x)",
-              flush=True)
+        print(
+            f"round {r + 1}: rust {rust:.0f} eps/s, sdk {sdk:.0f} ({sdk / rust:.2f}x), gym {g:.0f} ({g / rust:.2f}x)",
+            flush=True,
+        )
     med = {k: statistics.median(v) for k, v in rows.items()}
     ratios_sdk = [s / r for s, r in zip(rows["sdk"], rows["rust"], strict=True)]
     ratios_gym = [g / r for g, r in zip(rows["gym"], rows["rust"], strict=True)]
@@ -110,13 +120,19 @@ def main() -> None:
     print("| world (single-rotating, random actions) | episodes/s (median) | vs Rust agent (min / median / max) |")
     print("| --- | --- | --- |")
     print(f"| Rust random agent over gRPC | {med['rust']:.0f} | 1 |")
-    print(f"| Python random agent, SDK (Attach stream) | {med['sdk']:.0f} | "
-          f"{min(ratios_sdk):.2f} / {statistics.median(ratios_sdk):.2f} / {max(ratios_sdk):.2f} |")
-    print(f"| Python random policy, PaPRL/Object-v0 | {med['gym']:.0f} | "
-          f"{min(ratios_gym):.2f} / {statistics.median(ratios_gym):.2f} / {max(ratios_gym):.2f} |")
+    print(
+        f"| Python random agent, SDK (Attach stream) | {med['sdk']:.0f} | "
+        f"{min(ratios_sdk):.2f} / {statistics.median(ratios_sdk):.2f} / {max(ratios_sdk):.2f} |"
+    )
+    print(
+        f"| Python random policy, PaPRL/Object-v0 | {med['gym']:.0f} | "
+        f"{min(ratios_gym):.2f} / {statistics.median(ratios_gym):.2f} / {max(ratios_gym):.2f} |"
+    )
     print()
-    print(f"time the SDK adds per decision (per-episode difference, median of rounds): p50 {med['p50']:.3f} ms, "
-          f"p99 {med['p99']:.3f} ms")
+    print(
+        f"time the SDK adds per decision (per-episode difference, median of rounds): p50 {med['p50']:.3f} ms, "
+        f"p99 {med['p99']:.3f} ms"
+    )
 
 
 if __name__ == "__main__":

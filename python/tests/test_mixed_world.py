@@ -95,3 +95,29 @@ def test_two_rust_pap_agents_and_an_inheriting_python_agent(paprl_bin: Path) -> 
     assert python_acted, "the Python agent never acted"
     assert all(o.model_in_use == "class" and len(o.action) == 3 for o in python_acted)
     assert all(not o.failed for r in second for o in r.objects)
+
+
+def test_a_python_published_model_is_what_the_registry_hands_back(paprl_bin: Path) -> None:
+    registry = local.start_registry()
+    try:
+        from paprl.registry import Model
+
+        rng = np.random.default_rng(1)
+        spec = schema.CONTRACT["model_file"]["kinds"]["reward"]
+        h, dims = 8, [spec["input_dim"], 8, 8, spec["output_dim"]]
+        tensors = {}
+        for layer in range(3):
+            tensors[spec["layers"][2 * layer]] = rng.standard_normal((dims[layer + 1], dims[layer])).astype(np.float32)
+            tensors[spec["layers"][2 * layer + 1]] = rng.standard_normal(dims[layer + 1]).astype(np.float32)
+        for key, n in (("input_mean", dims[0]), ("input_std", dims[0]), ("output_mean", 1), ("output_std", 1)):
+            tensors[spec[key]] = (np.ones(n) if key.endswith("std") else np.zeros(n)).astype(np.float32)
+        model = Model("reward", tensors, {"hidden": h})
+        reg = Registry(registry.address)
+        version = reg.publish(model, "rotating-wall", trust_factor=0.5)
+        back = reg.get("rotating-wall", "reward", version)
+        assert back.version == version >= 1 and back.hidden == h
+        x = rng.standard_normal((10, spec["input_dim"]))
+        assert np.array_equal(back(x), model(x))
+        reg.close()
+    finally:
+        registry.close()
