@@ -18,7 +18,7 @@ pub fn evaluate(
     rows: &[f32],
 ) -> Result<Vec<f32>, AgentError> {
     let arch = Arch { input: kind.input_dim(), hidden: metadata.hidden, output: kind.output_dim() };
-    if rows.len() % arch.input != 0 {
+    if !rows.len().is_multiple_of(arch.input) {
         return Err(AgentError::Model(format!(
             "{} inputs is not a whole number of rows of {} ({kind} model)",
             rows.len(),
