@@ -33,22 +33,13 @@ def observation_space() -> spaces.Box:
 
 
 def action_space(box: schema.ActionBox, normalize: bool) -> spaces.Box:
-    if normalize:
-        n = len(box.names)
-        return spaces.Box(-np.ones(n), np.ones(n), dtype=np.float64)
-    return spaces.Box(box.low.copy(), box.high.copy(), dtype=np.float64)
+    b = box.scaled() if normalize else box
+    return spaces.Box(b.low.copy(), b.high.copy(), dtype=np.float64)
 
 
 def to_attributes(box: schema.ActionBox, action: Any, normalize: bool) -> npt.NDArray[np.float64]:
     """An action of the space as the object's attributes (checked: ``ValueError`` outside)."""
-    if not normalize:
-        return box.validate(action)
-    a = np.asarray(action, dtype=np.float64).reshape(-1)
-    unit = schema.ActionBox(
-        box.class_name, box.names, ("",) * len(box.names), -np.ones(len(box.names)), np.ones(len(box.names))
-    )
-    unit.validate(a)
-    return box.low + (a + 1.0) * 0.5 * (box.high - box.low)
+    return box.from_scaled(action) if normalize else box.validate(action)
 
 
 class ObjectEnv(gym.Env[npt.NDArray[np.float64], npt.NDArray[np.float64]]):
@@ -77,7 +68,6 @@ class ObjectEnv(gym.Env[npt.NDArray[np.float64], npt.NDArray[np.float64]]):
         self._normalize = normalize_actions
         self._world: DrivenWorld | None = None
         self._pending: Decide | None = None
-        self._world_seed = seed
         self._start_world(seed)
         assert self._world is not None
         slots = self._world.scene.slots
@@ -105,7 +95,6 @@ class ObjectEnv(gym.Env[npt.NDArray[np.float64], npt.NDArray[np.float64]]):
                 self._world.add_rust_agent(s.class_name, (s.position.x, s.position.y), others, seed + i)
         s = slots[slot]
         self._object = self._world.attach(s.class_name, at=(s.position.x, s.position.y)).info.object_id
-        self._world_seed = seed
 
     def reset(
         self, *, seed: int | None = None, options: dict[str, Any] | None = None

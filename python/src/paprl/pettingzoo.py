@@ -201,7 +201,7 @@ class PaprlAEC(AECEnv[str, npt.NDArray[np.float64], npt.NDArray[np.float64]]):
         world = self._require()
         quiet = 0
         while self._episodes < self.max_episodes:
-            if not world._running:
+            if not world.running:
                 world.start_episode()
             ev = world.next_event()
             if isinstance(ev, Decide):

@@ -65,6 +65,16 @@ class ActionBox:
                 )
         return a
 
+    def scaled(self) -> ActionBox:
+        """The same attributes scaled to [-1, 1] each (what the environments' spaces use)."""
+        n = len(self.names)
+        return ActionBox(self.class_name, self.names, ("",) * n, -np.ones(n), np.ones(n))
+
+    def from_scaled(self, action: Any) -> npt.NDArray[np.float64]:
+        """An action of :meth:`scaled` (checked: ``ValueError`` outside [-1, 1]) in this box's units."""
+        a = self.scaled().validate(action)
+        return self.low + (a + 1.0) * 0.5 * (self.high - self.low)
+
     def sample(self, rng: np.random.Generator) -> npt.NDArray[np.float64]:
         """A uniform draw from the box."""
         return rng.uniform(self.low, self.high)

@@ -125,6 +125,11 @@ class DrivenWorld:
         self._running = True
         threading.Thread(target=self._run_one, daemon=True, name="paprl-episode").start()
 
+    @property
+    def running(self) -> bool:
+        """Whether an episode was started and its result not yet taken by ``next_event``."""
+        return self._running
+
     def _run_one(self) -> None:
         try:
             stream = self.conn.stub.RunEpisodes(

@@ -16,8 +16,7 @@ use paprl_core::server::BoxStream;
 use paprl_proto::v1::attach_event::Kind as Event;
 use paprl_proto::v1::attach_request::Kind as Message;
 use paprl_proto::v1::{
-    AttachEvent, AttachRequest, DecideRequest, DecideResponse, EndEpisodeRequest, JoinRequest, JoinResponse,
-    RemovedRequest, Vec2,
+    AttachEvent, AttachRequest, DecideRequest, DecideResponse, EndEpisodeRequest, JoinRequest, RemovedRequest,
 };
 use tokio::sync::{mpsc, oneshot};
 use tokio_util::sync::CancellationToken;
@@ -163,21 +162,11 @@ pub fn attach(
         secret: Some(secret.clone()),
         lease: None,
     })?;
-    let response = JoinResponse {
-        object_id: joined.object_id,
-        slot: joined.slot as u32,
-        position: Some(Vec2 { x: joined.position.0, y: joined.position.1 }),
-        effective_from_episode: joined.effective_from_episode,
-        action_space: class.action_box().to_proto(),
-        default_action: joined.default_action,
-        object_secret: secret.expose().to_string(),
-        lease_ms,
-        env_instance,
-    };
+    let id = joined.object_id;
+    let response = crate::join::response(class, joined, secret.expose().to_string(), lease_ms, env_instance);
     // The channel is new and holds nothing: the first event always fits.
     let _ = tx.try_send(Ok(AttachEvent { kind: Some(Event::Joined(response)) }));
     link.announced.cancel();
-    let id = joined.object_id;
     tracing::info!(object_id = id, %peer, "object attached");
     tokio::spawn(async move {
         let reason = loop {

@@ -7,7 +7,6 @@ use std::sync::Arc;
 use std::time::Duration;
 
 use futures::StreamExt;
-use paprl_core::ClassName;
 use paprl_core::auth::{self, require_bearer};
 use paprl_core::features;
 use paprl_core::server::{BoxStream, DialAddr, Secret, echo};
@@ -17,11 +16,11 @@ use tokio_util::sync::CancellationToken;
 use tonic::{Request, Response, Status};
 
 use crate::client::GrpcLink;
+use crate::join;
 use crate::world::{JoinSpec, Membership as WorldMembership, World};
 
-/// Longest accepted `endpoint`, and `method`, in bytes.
+/// Longest accepted `endpoint`, in bytes.
 pub const MAX_ENDPOINT_LEN: usize = 256;
-pub const MAX_METHOD_LEN: usize = 32;
 
 /// How the service admits callers and objects; every field is a server flag.
 #[derive(Clone, Debug)]
@@ -54,66 +53,9 @@ impl EnvService {
     }
 }
 
-/// Longest accepted `class_name`, bytes (the classes' names are far shorter).
-const MAX_CLASS_LEN: usize = 64;
-
-/// The checks every way of joining shares: the class, the method's length, the schema, the
-/// position. Returns the class and the position asked for.
-fn validate_placement(req: &JoinRequest) -> Result<(ClassName, Option<(f64, f64)>), Status> {
-    if req.class_name.is_empty() {
-        return Err(Status::invalid_argument("class_name is required; expected one of: rotating-wall, arc-wall"));
-    }
-    if req.class_name.len() > MAX_CLASS_LEN {
-        return Err(Status::invalid_argument(format!(
-            "class_name is {} bytes; expected one of: rotating-wall, arc-wall",
-            req.class_name.len()
-        )));
-    }
-    let class: ClassName = req
-        .class_name
-        .parse()
-        .map_err(|e: paprl_core::CoreError| Status::invalid_argument(format!("class_name: {e}")))?;
-    if req.method.len() > MAX_METHOD_LEN {
-        return Err(Status::invalid_argument(format!(
-            "method is {} bytes; at most {MAX_METHOD_LEN}",
-            req.method.len()
-        )));
-    }
-    let Some(schema) = &req.schema else {
-        return Err(Status::invalid_argument(format!(
-            "schema is required; this environment uses version {} with state_dim {}, post_state_dim {}, action_dim {}",
-            features::SCHEMA_VERSION,
-            features::STATE_DIM,
-            features::POST_STATE_DIM,
-            features::ACTION_DIM
-        )));
-    };
-    let ours = features::schema();
-    for (field, got, want) in [
-        ("schema.version", schema.version, ours.version),
-        ("schema.state_dim", schema.state_dim, ours.state_dim),
-        ("schema.post_state_dim", schema.post_state_dim, ours.post_state_dim),
-        ("schema.action_dim", schema.action_dim, ours.action_dim),
-    ] {
-        if got != want {
-            return Err(Status::invalid_argument(format!("{field} = {got}; this environment requires {want}")));
-        }
-    }
-    let position = match &req.position {
-        None => None,
-        Some(p) => {
-            if !(p.x.is_finite() && p.y.is_finite()) {
-                return Err(Status::invalid_argument(format!("position ({}, {}) must be finite", p.x, p.y)));
-            }
-            Some((p.x, p.y))
-        }
-    };
-    Ok((class, position))
-}
-
 /// Checks a `Join` and turns it into what the world needs, the agent's health check included.
 async fn validate_join(req: &JoinRequest, world: &World, admission: &Admission) -> Result<JoinSpec, Status> {
-    let (class, position) = validate_placement(req)?;
+    let (class, position) = join::validate_placement(req)?;
     if req.endpoint.is_empty() {
         return Err(Status::invalid_argument("endpoint is required: host:port of the agent's ObjectAgent service"));
     }
@@ -169,17 +111,8 @@ impl Environment for EnvService {
         let class = spec.class;
         let secret = spec.secret.clone();
         let j = self.world.join(spec)?;
-        Ok(Response::new(JoinResponse {
-            object_id: j.object_id,
-            slot: j.slot as u32,
-            position: Some(Vec2 { x: j.position.0, y: j.position.1 }),
-            effective_from_episode: j.effective_from_episode,
-            action_space: class.action_box().to_proto(),
-            default_action: j.default_action,
-            object_secret: secret.map(|s| s.expose().to_string()).unwrap_or_default(),
-            lease_ms: self.lease_ms(),
-            env_instance: self.admission.instance.clone(),
-        }))
+        let secret = secret.map(|s| s.expose().to_string()).unwrap_or_default();
+        Ok(Response::new(join::response(class, j, secret, self.lease_ms(), self.admission.instance.clone())))
     }
 
     async fn leave(&self, request: Request<LeaveRequest>) -> Result<Response<LeaveResponse>, Status> {
@@ -317,7 +250,7 @@ impl Environment for EnvService {
             ))
         })??;
         let req = crate::attach::first_join(first)?;
-        let (class, position) = validate_placement(&req)?;
+        let (class, position) = join::validate_placement(&req)?;
         let attaching = crate::attach::Attaching {
             peer,
             req,
