@@ -8,7 +8,7 @@
 //! computes the same thing in two passes over plain slices.
 //!
 //! It computes the same bits as candle's composition, not merely close ones, because the
-//! committed results are reproduced bit for bit (README, Determinism): the forward pass is
+//! committed results are reproduced bit for bit (docs/guide.md, Determinism): the forward pass is
 //! `(h + b).max(0)` per element, as candle's `broadcast_add` and `relu` compute it; the gradient
 //! of the pre-activation is `0 + g·m` with `m` 1 where `h + b ≥ 0` and 0 elsewhere, candle's
 //! `zeros + grad * ge(x, 0)`; the bias gradient adds the rows in row order from 0, the order of

@@ -362,7 +362,7 @@ impl Mlp {
     /// [`forward`](Self::forward), without building and walking its graph: a node, a hash-map
     /// entry and a zero tensor per op, and a product for the input's gradient that nothing
     /// reads, each small on a batch of 64 but together enough that whole runs took 0.85 of
-    /// their time without them (README, Benchmark). The products are candle's own `matmul` on
+    /// their time without them (docs/benchmarks.md). The products are candle's own `matmul` on
     /// the layouts autograd gives it (`g·W` for a layer's input, `hᵀ·g` for its weight), so
     /// they are summed in its order; everything between them is element-wise, spelled as
     /// candle's backward ops compute it: the loss `sum(d²)·(1/N)` gives each output
