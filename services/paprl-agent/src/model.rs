@@ -6,11 +6,15 @@
 //! `[hidden, in]`, `fc0.bias` `[hidden]`, `fc1.*`, `fc2.*`, `norm.*`) are the file-format
 //! contract of `paprl_core::model_file`: the tensor names in checkpoints and in the registry.
 //!
+//! One concept a file: the normaliser (`model/normalizer.rs`), the optimiser
+//! (`model/adam.rs`), the inference copy (`model/fast.rs`); the MLP itself, its training step
+//! and its file I/O here.
+//!
 //! Three details are ours rather than candle-nn's, each for a reason:
 //! - weights are initialised from our seeded RNG, because candle's CPU RNG cannot be seeded;
-//! - Adam is a few lines here, because candle-nn's `AdamW` keeps its moments private and a
-//!   checkpoint must carry them. Its optional decoupled weight decay is AdamW's (Loshchilov &
-//!   Hutter), the same update as candle-nn's: `θ ← θ·(1 − lr·λ) − lr·m̂/(√v̂ + ε)`;
+//! - Adam is written out (`model/adam.rs`), because candle-nn's `AdamW` keeps its moments
+//!   private and a checkpoint must carry them; its decoupled weight decay is the same update as
+//!   candle-nn's: `θ ← θ·(1 − lr·λ) − lr·m̂/(√v̂ + ε)`;
 //! - the training step's backward pass is written out (`Mlp::gradients`) around candle's
 //!   own matmuls, because on minibatches of 64 autograd's bookkeeping is a sizeable share of
 //!   a step; it computes autograd's bits, and a test holds it to them.
@@ -28,156 +32,18 @@ use rand_chacha::ChaCha8Rng;
 
 use crate::bias_op::{bias_act, bias_act_grad, bias_relu, row_sum};
 use crate::error::AgentError;
-use crate::kernel::{Dense, Kernel};
+use crate::kernel::Dense;
+
+mod adam;
+mod fast;
+mod normalizer;
+
+use adam::Adam;
+pub use fast::{FAST_CHUNK_ROWS, FastMlp, Scratch};
+pub use normalizer::Normalizer;
+use normalizer::per_column;
 
 pub type Result<T> = std::result::Result<T, candle_core::Error>;
-
-/// Rows per layer call in the fast path: 1024 × 64 f32 activations (256 KiB) stay in L2, and
-/// the portable kernel packs the weights 10 times per 10,000 candidates instead of 20
-/// (measured fastest of 256, 512, 1024, 2048 and 10,000 with `paprl bench agent`, with the
-/// portable kernel; the AVX-512 one packs nothing and was not re-measured).
-pub const FAST_CHUNK_ROWS: usize = 1024;
-
-/// Per-feature affine normaliser `(x − mean) / std`.
-#[derive(Clone, Debug, PartialEq)]
-pub struct Normalizer {
-    pub mean: Vec<f32>,
-    pub std: Vec<f32>,
-}
-
-impl Normalizer {
-    pub fn identity(dim: usize) -> Self {
-        Normalizer { mean: vec![0.0; dim], std: vec![1.0; dim] }
-    }
-
-    /// Statistics of `rows` (row-major, `dim` columns); a constant feature gets std 1.
-    pub fn fit(rows: &[f32], dim: usize) -> Self {
-        // The replay's column groups (and their joins) have these widths; with the width a
-        // constant the row loop unrolls and keeps the sums in registers, each column's sum
-        // still taken row by row in order, so the bits of `fit_any`.
-        match dim {
-            1 => Self::fit_fixed::<1>(rows),
-            3 => Self::fit_fixed::<3>(rows),
-            6 => Self::fit_fixed::<6>(rows),
-            9 => Self::fit_fixed::<9>(rows),
-            12 => Self::fit_fixed::<12>(rows),
-            _ => Self::fit_any(rows, dim),
-        }
-    }
-
-    /// [`fit`](Self::fit) for rows of `D` columns.
-    fn fit_fixed<const D: usize>(rows: &[f32]) -> Self {
-        let n = rows.len() / D;
-        if n == 0 {
-            return Self::identity(D);
-        }
-        let (rows, _) = rows.as_chunks::<D>();
-        let mut mean = [0.0f64; D];
-        for r in rows {
-            for (m, &x) in mean.iter_mut().zip(r) {
-                *m += f64::from(x);
-            }
-        }
-        mean.iter_mut().for_each(|m| *m /= n as f64);
-        let mut var = [0.0f64; D];
-        for r in rows {
-            for ((v, &x), m) in var.iter_mut().zip(r).zip(&mean) {
-                *v += (f64::from(x) - m).powi(2);
-            }
-        }
-        Self::from_moments(&mean, &var, n)
-    }
-
-    /// [`fit`](Self::fit) for rows of any width: the loop every width had before the unrolled
-    /// ones, kept for the other widths and as the definition a test holds those to.
-    fn fit_any(rows: &[f32], dim: usize) -> Self {
-        let n = rows.len() / dim.max(1);
-        if n == 0 {
-            return Self::identity(dim);
-        }
-        let mut mean = vec![0.0f64; dim];
-        for r in rows.chunks_exact(dim) {
-            for (m, &x) in mean.iter_mut().zip(r) {
-                *m += f64::from(x);
-            }
-        }
-        mean.iter_mut().for_each(|m| *m /= n as f64);
-        let mut var = vec![0.0f64; dim];
-        for r in rows.chunks_exact(dim) {
-            for ((v, &x), m) in var.iter_mut().zip(r).zip(&mean) {
-                *v += (f64::from(x) - m).powi(2);
-            }
-        }
-        Self::from_moments(&mean, &var, n)
-    }
-
-    /// From per-column means and sums of squared deviations over `n` rows.
-    fn from_moments(mean: &[f64], var: &[f64], n: usize) -> Self {
-        let std = var.iter().map(|v| (v / n as f64).sqrt()).map(|s| if s > 1e-6 { s as f32 } else { 1.0 }).collect();
-        Normalizer { mean: mean.iter().map(|&m| m as f32).collect(), std }
-    }
-
-    pub fn dim(&self) -> usize {
-        self.mean.len()
-    }
-
-    /// The normaliser of rows `[a ⊕ b]`, `self` fitted on the `a` columns and `other` on the
-    /// `b` columns of the same rows: [`fit`](Self::fit) treats each column alone, so this is
-    /// what fitting the joined rows gives, bit for bit.
-    pub fn beside(&self, other: &Normalizer) -> Normalizer {
-        let join = |a: &[f32], b: &[f32]| a.iter().chain(b).copied().collect();
-        Normalizer { mean: join(&self.mean, &other.mean), std: join(&self.std, &other.std) }
-    }
-
-    /// One row normalised: the definition [`apply_rows`](Self::apply_rows) keeps, bit for bit.
-    pub fn apply(&self, row: &mut [f32]) {
-        for ((x, m), s) in row.iter_mut().zip(&self.mean).zip(&self.std) {
-            *x = (*x - m) / s;
-        }
-    }
-
-    /// One row back to raw units: the definition [`invert_rows`](Self::invert_rows) keeps.
-    pub fn invert(&self, row: &mut [f32]) {
-        for ((x, m), s) in row.iter_mut().zip(&self.mean).zip(&self.std) {
-            *x = *x * s + m;
-        }
-    }
-
-    /// [`apply`](Self::apply) on every whole row of `rows` (row-major, [`dim`](Self::dim)
-    /// columns), with the same bits.
-    pub fn apply_rows(&self, rows: &mut [f32]) {
-        per_column(rows, &self.mean, &self.std, |x, m, s| (x - m) / s);
-    }
-
-    /// [`invert`](Self::invert) on every whole row of `rows`, with the same bits.
-    pub fn invert_rows(&self, rows: &mut [f32]) {
-        per_column(rows, &self.mean, &self.std, |x, m, s| x * s + m);
-    }
-}
-
-/// Rows per block of [`per_column`]: the statistics repeated this many times form one flat
-/// block, so the loop runs across row boundaries and the compiler vectorises it (row by row,
-/// 3 or 9 columns stayed mostly scalar: about a third of a decision's time outside the kernel,
-/// `perf record` on `paprl bench agent`).
-const TILE_ROWS: usize = 16;
-
-/// `x ← f(x, mean[c], std[c])` for column `c` of every whole row of `rows` (`mean.len()`
-/// columns). Each element gets the same operations as a row-by-row loop, so the same bits.
-#[inline]
-fn per_column(rows: &mut [f32], mean: &[f32], std: &[f32], f: impl Fn(f32, f32, f32) -> f32) {
-    let dim = mean.len();
-    if dim == 0 {
-        return;
-    }
-    let tile = |v: &[f32]| -> Vec<f32> { v.iter().copied().cycle().take(dim * TILE_ROWS).collect() };
-    let (mean, std) = (tile(mean), tile(std));
-    let whole = rows.len() / dim * dim;
-    for block in rows[..whole].chunks_mut(mean.len()) {
-        for ((x, &m), &s) in block.iter_mut().zip(&mean).zip(&std) {
-            *x = f(*x, m, s);
-        }
-    }
-}
 
 /// A named tensor in plain form, for checkpoints and model files.
 #[derive(Clone, Debug, PartialEq)]
@@ -185,82 +51,6 @@ pub struct NamedTensor {
     pub name: String,
     pub shape: Vec<usize>,
     pub data: Vec<f32>,
-}
-
-/// Adam (β₁ 0.9, β₂ 0.999, ε 1e-8) over a fixed, ordered list of variables.
-struct Adam {
-    lr: f64,
-    /// Decoupled weight decay λ; 0 is plain Adam (and skips the multiply, so its bits are
-    /// exactly those of the code before λ existed).
-    weight_decay: f64,
-    t: u64,
-    /// First and second moments, one per variable, in the variable's row-major order.
-    m: Vec<Vec<f32>>,
-    v: Vec<Vec<f32>>,
-}
-
-impl Adam {
-    const B1: f64 = 0.9;
-    const B2: f64 = 0.999;
-    const EPS: f64 = 1e-8;
-
-    fn new(vars: &[Var], lr: f64) -> Self {
-        let zeros = |v: &Var| vec![0f32; v.as_tensor().elem_count()];
-        Adam { lr, weight_decay: 0.0, t: 0, m: vars.iter().map(zeros).collect(), v: vars.iter().map(zeros).collect() }
-    }
-
-    /// One step, in one pass over each variable. It computes the bits that this update written
-    /// as candle tensor arithmetic computed before (the committed results depend on them, and
-    /// a test keeps that form to compare against): candle's `tensor * s` is `x·f32(s) + 0`,
-    /// `tensor / s` is `x·f32(1/s) + 0`, `tensor + s` is `x·1 + f32(s)`, each per element in
-    /// f32, so each appears here spelled out, `+ 0.0` included (it turns −0 into +0). As
-    /// tensors, the step built a dozen temporaries per variable, most of the optimiser's time.
-    #[cfg(test)]
-    fn step(&mut self, vars: &[Var], grads: &candle_core::backprop::GradStore) -> Result<()> {
-        let grads: Vec<Option<Vec<f32>>> =
-            vars.iter().map(|v| grads.get(v.as_tensor()).map(tensor_to_vec).transpose()).collect::<Result<_>>()?;
-        self.apply(vars, &grads)
-    }
-
-    /// One step with each variable's gradient as plain values (row-major, `None` for a
-    /// variable without one), as `Mlp::gradients` computes them; `step` (the tests' autograd
-    /// form) reads them out of candle's gradient store first.
-    fn apply(&mut self, vars: &[Var], grads: &[Option<Vec<f32>>]) -> Result<()> {
-        self.t += 1;
-        let bc1 = 1.0 - Self::B1.powi(self.t as i32);
-        let bc2 = 1.0 - Self::B2.powi(self.t as i32);
-        let (b1, c1, b2, c2) = (Self::B1 as f32, (1.0 - Self::B1) as f32, Self::B2 as f32, (1.0 - Self::B2) as f32);
-        let (inv1, inv2, eps, lr) = ((1.0 / bc1) as f32, (1.0 / bc2) as f32, Self::EPS as f32, self.lr as f32);
-        let keep = (self.weight_decay > 0.0).then_some((1.0 - self.lr * self.weight_decay) as f32);
-        for (i, var) in vars.iter().enumerate() {
-            let Some(Some(g)) = grads.get(i) else { continue };
-            let mut theta = tensor_to_vec(var.as_tensor())?;
-            let (m, v) = (&mut self.m[i], &mut self.v[i]);
-            if g.len() != theta.len() || m.len() != theta.len() || v.len() != theta.len() {
-                return Err(candle_core::Error::Msg(format!(
-                    "Adam: variable {i} has {} values, its gradient {}, its moments {} and {}",
-                    theta.len(),
-                    g.len(),
-                    m.len(),
-                    v.len()
-                )));
-            }
-            for k in 0..theta.len() {
-                let gk = g[k];
-                let mk = (m[k] * b1 + 0.0) + (gk * c1 + 0.0);
-                let vk = (v[k] * b2 + 0.0) + ((gk * gk) * c2 + 0.0);
-                let update = (mk * inv1 + 0.0) / ((vk * inv2 + 0.0).sqrt() * 1.0 + eps);
-                let th = match keep {
-                    Some(d) => theta[k] * d + 0.0,
-                    None => theta[k],
-                };
-                theta[k] = th - (update * lr + 0.0);
-                (m[k], v[k]) = (mk, vk);
-            }
-            var.set(&Tensor::from_vec(theta, var.as_tensor().shape(), &Device::Cpu)?)?;
-        }
-        Ok(())
-    }
 }
 
 /// The architecture of an [`Mlp`]; travels with its weights.
@@ -590,97 +380,10 @@ impl Mlp {
     }
 }
 
-/// Reusable activation buffers of the fast path.
-#[derive(Default)]
-pub struct Scratch {
-    a: Vec<f32>,
-    b: Vec<f32>,
-}
-
-/// The inference copy of an MLP's weights, one [`Dense`] per layer, run by the kernel this CPU
-/// is fastest with.
-#[derive(Default, Clone)]
-pub struct FastMlp {
-    layers: Vec<Dense>,
-}
-
-impl FastMlp {
-    fn new(layers: Vec<Dense>) -> FastMlp {
-        FastMlp { layers }
-    }
-
-    /// `x` is `[rows, in]` normalised; `out` becomes `[rows, out]` normalised.
-    pub fn forward(&self, x: &[f32], out: &mut Vec<f32>, scratch: &mut Scratch) {
-        Self::run(Kernel::detect(), &self.layers[0], &self.layers[1..], x, out, scratch);
-    }
-
-    /// [`forward`](Self::forward) with a chosen kernel (to compare the two).
-    pub fn forward_with(&self, kernel: Kernel, x: &[f32], out: &mut Vec<f32>, scratch: &mut Scratch) {
-        Self::run(kernel, &self.layers[0], &self.layers[1..], x, out, scratch);
-    }
-
-    /// The first layer with its first `p` inputs fixed to `prefix` (normalised): the bias
-    /// absorbs `W[:, ..p] · prefix`, the weights keep the other columns. For scoring many
-    /// candidate actions against one state this skips 9 of every 12 input columns.
-    fn first_layer_with_prefix(&self, prefix: &[f32]) -> Dense {
-        let first = &self.layers[0];
-        let (w, k, n) = (first.weights(), first.k, first.n);
-        let p = prefix.len();
-        let mut w2 = Vec::with_capacity(n * (k - p));
-        let mut b2 = first.bias().to_vec();
-        for j in 0..n {
-            let row = &w[j * k..(j + 1) * k];
-            b2[j] += row[..p].iter().zip(prefix).map(|(a, x)| a * x).sum::<f32>();
-            w2.extend_from_slice(&row[p..]);
-        }
-        Dense::new(w2, &b2, k - p, n)
-    }
-
-    /// Like [`forward`](Self::forward) with the first `prefix.len()` inputs of every row equal
-    /// to `prefix`; `rest` holds the remaining columns, `[rows, in − p]`.
-    pub fn forward_with_prefix(&self, prefix: &[f32], rest: &[f32], out: &mut Vec<f32>, scratch: &mut Scratch) {
-        let first = self.first_layer_with_prefix(prefix);
-        Self::run(Kernel::detect(), &first, &self.layers[1..], rest, out, scratch);
-    }
-
-    fn run(kernel: Kernel, first: &Dense, rest_layers: &[Dense], x: &[f32], out: &mut Vec<f32>, scratch: &mut Scratch) {
-        let input = first.k;
-        let output = rest_layers.last().unwrap_or(first).n;
-        let rows = x.len() / input.max(1);
-        out.clear();
-        out.resize(rows * output, 0.0);
-        // Hidden activations keep rows `n_pad` apart, whole registers each.
-        let widest = std::iter::once(first).chain(rest_layers).map(|l| l.n_pad).max().unwrap_or(0);
-        let mut cur = std::mem::take(&mut scratch.a);
-        let mut next = std::mem::take(&mut scratch.b);
-        cur.resize(FAST_CHUNK_ROWS * widest, 0.0);
-        next.resize(FAST_CHUNK_ROWS * widest, 0.0);
-        let depth = 1 + rest_layers.len();
-        let mut start = 0;
-        while start < rows {
-            let r = FAST_CHUNK_ROWS.min(rows - start);
-            let mut stride = input;
-            for (li, layer) in std::iter::once(first).chain(rest_layers).enumerate() {
-                let last = li + 1 == depth;
-                let src: &[f32] = if li == 0 { &x[start * input..] } else { &cur };
-                if last {
-                    layer.forward(kernel, src, stride, &mut out[start * output..], output, r, false);
-                } else {
-                    layer.forward(kernel, src, stride, &mut next, layer.n_pad, r, true);
-                    std::mem::swap(&mut cur, &mut next);
-                    stride = layer.n_pad;
-                }
-            }
-            start += r;
-        }
-        scratch.a = cur;
-        scratch.b = next;
-    }
-}
-
 #[cfg(test)]
 mod tests {
     use super::*;
+    use crate::kernel::Kernel;
     use rand::SeedableRng;
 
     fn mlp(seed: u64) -> Mlp {
