@@ -2,7 +2,7 @@
 //! (`scene`), the rapier wrapper (`physics`), building a world for a set of occupied slots
 //! (`template`), the ball's draw (`ball`), the action-independent trigger (`trigger`), the
 //! reward (`reward`), one episode as a state machine (`episode`), the table of joined objects
-//! and the wait-and-see loop over it (`world`), its gRPC face (`service`), what every way of
+//! (`membership`) and the wait-and-see loop over it (`world`), its gRPC face (`service`), what every way of
 //! joining shares (`join`), the gRPC client of each agent (`client`), the stream of an agent
 //! that attaches instead of serving (`attach`), the oracle (`oracle`), the reward-free
 //! simulator of PaP-offline (`simulator`), the live web viewer (`viewer`), the crate's errors
@@ -15,6 +15,7 @@ pub mod client;
 pub mod episode;
 pub mod error;
 pub mod join;
+pub mod membership;
 pub mod oracle;
 pub mod physics;
 pub mod reward;

@@ -1,24 +1,21 @@
-//! The world: the table of joined objects, the join/leave-at-episode-boundary rule, and the
+//! The world: the table of joined objects (`membership.rs`) under one lock, and the
 //! wait-and-see episode loop that asks objects to decide through [`ObjectLink`] and tells them
 //! the outcome. The same loop runs behind the gRPC server and in-process experiments, so both
 //! produce the same numbers for the same seed and the same agent behaviour.
 
-use std::collections::BTreeMap;
 use std::sync::{Arc, Mutex};
 use std::time::{Duration, Instant};
 
-use paprl_core::server::Secret;
-use paprl_core::{ClassName, ObjectLink};
-use paprl_proto::v1::{
-    DecideRequest, EndEpisodeRequest, EpisodeResult, ObjectInfo, ObjectOutcome, RemovedRequest, SlotInfo, Vec2,
-};
+use paprl_proto::v1::{DecideRequest, EndEpisodeRequest, EpisodeResult, ObjectInfo, ObjectOutcome, SlotInfo};
 use rapier2d::prelude::PhysicsPipeline;
 use tokio::sync::broadcast;
 
 use crate::ball::BallDraw;
 use crate::episode::{Advance, Episode, Frames};
 use crate::error::EnvError;
-use crate::scene::{SLOT_MATCH_TOLERANCE_M, SceneSpec};
+pub use crate::membership::{JoinSpec, Joined, Membership};
+use crate::membership::{Participant, Table, notify_removed};
+use crate::scene::SceneSpec;
 use crate::template::Template;
 
 /// Limits and deadlines of a world; every one is a server flag.
@@ -65,130 +62,11 @@ impl Default for WorldConfig {
     }
 }
 
-#[derive(Clone, Copy, Debug, PartialEq, Eq)]
-enum Phase {
-    Joining,
-    Active,
-    Leaving,
-}
-
-impl Phase {
-    fn as_str(self) -> &'static str {
-        match self {
-            Phase::Joining => "joining",
-            Phase::Active => "active",
-            Phase::Leaving => "leaving",
-        }
-    }
-}
-
-struct Entry {
-    id: u64,
-    class: ClassName,
-    slot: usize,
-    method: String,
-    link: Arc<dyn ObjectLink>,
-    /// What the object's own agent presents on Heartbeat and Leave (`None` in-process).
-    secret: Option<Secret>,
-    /// The membership lease (`None`: the object never lapses, as in-process).
-    lease: Option<Duration>,
-    last_heartbeat: Instant,
-    /// Why a `Leaving` object goes (left, lease lapsed).
-    leave_reason: String,
-    phase: Phase,
-    decisions: u64,
-    failures: u64,
-    consecutive_failures: u32,
-    model_in_use: String,
-    trust_factor: f64,
-}
-
-impl Entry {
-    /// Whether `presented` is this object's secret (one joined in-process has none: never).
-    fn presents_secret(&self, presented: Option<&str>) -> bool {
-        match (&self.secret, presented) {
-            (Some(s), Some(p)) => paprl_core::auth::constant_time_eq(p, s.expose()),
-            _ => false,
-        }
-    }
-}
-
-struct State {
-    objects: BTreeMap<u64, Entry>,
-    next_id: u64,
-    next_episode: u64,
-    /// Why recently removed objects were removed, for their agents' heartbeats (bounded: the
-    /// oldest are forgotten; an id below `next_id` that is not here was removed long ago).
-    removed: BTreeMap<u64, String>,
-}
-
-/// Removal reasons kept for heartbeats.
-const REMEMBERED_REMOVALS: usize = 4096;
-
-impl State {
-    fn remember_removal(&mut self, id: u64, reason: &str) {
-        self.removed.insert(id, reason.to_string());
-        while self.removed.len() > REMEMBERED_REMOVALS {
-            self.removed.pop_first();
-        }
-    }
-}
-
-/// What a heartbeat learns about an object's membership.
-#[derive(Clone, Debug, PartialEq)]
-pub enum Membership {
-    Active,
-    Removed(String),
-    Unknown,
-}
-
 /// Physics workspace and the template of the current membership; owned by whoever runs
 /// episodes, one at a time.
 pub struct Runner {
     pipeline: PhysicsPipeline,
     cache: Option<(Vec<usize>, Arc<Template>)>,
-}
-
-/// What a caller asks of `join`.
-pub struct JoinSpec {
-    pub class: ClassName,
-    pub position: Option<(f64, f64)>,
-    pub method: String,
-    pub link: Arc<dyn ObjectLink>,
-    /// The object's secret, for its Heartbeat and Leave (`None` in-process).
-    pub secret: Option<Secret>,
-    /// The membership lease (`None` in-process: a direct call cannot lapse).
-    pub lease: Option<Duration>,
-}
-
-impl JoinSpec {
-    /// An object whose agent lives in this process: no secret, no lease.
-    pub fn in_process(
-        class: ClassName,
-        position: Option<(f64, f64)>,
-        method: String,
-        link: Arc<dyn ObjectLink>,
-    ) -> Self {
-        JoinSpec { class, position, method, link, secret: None, lease: None }
-    }
-}
-
-/// What a successful `join` returns.
-#[derive(Clone, Debug)]
-pub struct Joined {
-    pub object_id: u64,
-    pub slot: usize,
-    pub position: (f64, f64),
-    pub effective_from_episode: u64,
-    pub default_action: Vec<f64>,
-}
-
-/// One object taking part in an episode.
-struct Participant {
-    id: u64,
-    class: ClassName,
-    slot: usize,
-    link: Arc<dyn ObjectLink>,
 }
 
 /// What the world publishes after each episode, to `WatchEpisodes` watchers and the viewer
@@ -217,7 +95,7 @@ impl Published {
 pub struct World {
     scene: SceneSpec,
     cfg: WorldConfig,
-    state: Mutex<State>,
+    state: Mutex<Table>,
     runner: Arc<tokio::sync::Mutex<Runner>>,
     watch: broadcast::Sender<Arc<Published>>,
     membership: tokio::sync::Notify,
@@ -229,42 +107,13 @@ fn is_timeout(s: &tonic::Status) -> bool {
         || (s.code() == tonic::Code::Cancelled && s.message().contains("Timeout expired"))
 }
 
-/// A removal to announce to an agent, outside the state lock.
-type Notice = (Arc<dyn ObjectLink>, RemovedRequest);
-
-/// Takes an object out of the table, remembering why (for its heartbeats).
-fn take_out(st: &mut State, id: u64, reason: String) -> Option<Notice> {
-    let e = st.objects.remove(&id)?;
-    st.remember_removal(id, &reason);
-    Some((e.link, RemovedRequest { object_id: id, reason, environment_stopping: false }))
-}
-
-/// Sends each notice from a task of its own and returns the tasks (which end within 2 s).
-fn notify_removed(notices: Vec<Notice>) -> Vec<tokio::task::JoinHandle<()>> {
-    notices
-        .into_iter()
-        .map(|(link, notice)| {
-            tracing::info!(object_id = notice.object_id, reason = %notice.reason, "object removed");
-            // Best effort: a gone agent must not hold anything up.
-            tokio::spawn(async move {
-                let _ = tokio::time::timeout(Duration::from_secs(2), link.removed(notice)).await;
-            })
-        })
-        .collect()
-}
-
 impl World {
     pub fn new(scene: SceneSpec, cfg: WorldConfig) -> Arc<World> {
         let (watch, _) = broadcast::channel(cfg.watch_buffer.max(1));
         Arc::new(World {
             scene,
             cfg,
-            state: Mutex::new(State {
-                objects: BTreeMap::new(),
-                next_id: 1,
-                next_episode: 0,
-                removed: BTreeMap::new(),
-            }),
+            state: Mutex::new(Table::new()),
             runner: Arc::new(tokio::sync::Mutex::new(Runner { pipeline: PhysicsPipeline::new(), cache: None })),
             watch,
             membership: tokio::sync::Notify::new(),
@@ -279,96 +128,16 @@ impl World {
         &self.cfg
     }
 
-    fn state(&self) -> std::sync::MutexGuard<'_, State> {
+    fn state(&self) -> std::sync::MutexGuard<'_, Table> {
         // A panic while holding this lock would be a bug in this file; the table stays usable.
         self.state.lock().unwrap_or_else(|p| p.into_inner())
     }
 
     /// Adds an object; it takes part from the next episode on.
     pub fn join(&self, spec: JoinSpec) -> Result<Joined, EnvError> {
-        let joined = {
-            let mut st = self.state();
-            if st.objects.len() >= self.cfg.max_objects {
-                return Err(EnvError::ResourceExhausted(format!(
-                    "the world holds {} objects, the limit (--max-objects) is {}",
-                    st.objects.len(),
-                    self.cfg.max_objects
-                )));
-            }
-            let taken = |slot: usize, st: &State| st.objects.values().any(|e| e.slot == slot);
-            let of_class: Vec<usize> =
-                (0..self.scene.slots.len()).filter(|&i| self.scene.slots[i].class == spec.class).collect();
-            if of_class.is_empty() {
-                return Err(EnvError::FailedPrecondition(format!(
-                    "scene {} has no {} slot",
-                    self.scene.name, spec.class
-                )));
-            }
-            let slot = match spec.position {
-                Some((x, y)) => {
-                    let found = of_class.iter().copied().find(|&i| {
-                        let s = &self.scene.slots[i];
-                        ((s.x - x).powi(2) + (s.y - y).powi(2)).sqrt() <= SLOT_MATCH_TOLERANCE_M
-                    });
-                    let Some(i) = found else {
-                        let centres: Vec<String> = of_class
-                            .iter()
-                            .map(|&i| format!("({}, {})", self.scene.slots[i].x, self.scene.slots[i].y))
-                            .collect();
-                        return Err(EnvError::InvalidArgument(format!(
-                            "position: no {} slot within {SLOT_MATCH_TOLERANCE_M} m of ({x}, {y}); its slots are at {}",
-                            spec.class,
-                            centres.join(", ")
-                        )));
-                    };
-                    if taken(i, &st) {
-                        return Err(EnvError::FailedPrecondition(format!(
-                            "slot {i} at ({x}, {y}) is taken (an object that leaves frees it at the next episode boundary)"
-                        )));
-                    }
-                    i
-                }
-                None => of_class.iter().copied().find(|&i| !taken(i, &st)).ok_or_else(|| {
-                    EnvError::FailedPrecondition(format!(
-                        "every {} slot of scene {} is taken ({} slots)",
-                        spec.class,
-                        self.scene.name,
-                        of_class.len()
-                    ))
-                })?,
-            };
-            let id = st.next_id;
-            st.next_id += 1;
-            st.objects.insert(
-                id,
-                Entry {
-                    id,
-                    class: spec.class,
-                    slot,
-                    method: spec.method,
-                    link: spec.link,
-                    secret: spec.secret,
-                    lease: spec.lease,
-                    last_heartbeat: Instant::now(),
-                    leave_reason: "left".into(),
-                    phase: Phase::Joining,
-                    decisions: 0,
-                    failures: 0,
-                    consecutive_failures: 0,
-                    model_in_use: String::new(),
-                    trust_factor: 0.0,
-                },
-            );
-            let s = &self.scene.slots[slot];
-            Joined {
-                object_id: id,
-                slot,
-                position: (s.x, s.y),
-                effective_from_episode: st.next_episode,
-                default_action: s.default_action(),
-            }
-        };
-        tracing::info!(object_id = joined.object_id, class = %spec.class, slot = joined.slot, "object joined");
+        let class = spec.class;
+        let joined = self.state().admit(&self.scene, self.cfg.max_objects, spec)?;
+        tracing::info!(object_id = joined.object_id, %class, slot = joined.slot, "object joined");
         self.boundary_if_idle();
         self.membership.notify_waiters();
         Ok(joined)
@@ -387,28 +156,13 @@ impl World {
     /// Takes an object out at the next episode boundary (at once if it never took part), telling
     /// its agent `reason`.
     fn remove_at_boundary(&self, object_id: u64, reason: &str) -> Result<(), EnvError> {
-        {
-            let mut st = self.state();
-            let Some(e) = st.objects.get_mut(&object_id) else {
-                return Err(EnvError::NotFound(format!("object_id {object_id} is not in this world")));
-            };
-            match e.phase {
-                // It never took part: nothing to wait for.
-                Phase::Joining => {
-                    let notice = take_out(&mut st, object_id, reason.to_string());
-                    drop(st);
-                    let _ = notify_removed(notice.into_iter().collect());
-                    self.membership.notify_waiters();
-                    return Ok(());
-                }
-                Phase::Active => {
-                    e.phase = Phase::Leaving;
-                    e.leave_reason = reason.to_string();
-                }
-                Phase::Leaving => {}
+        let now = self.state().mark_leaving(object_id, reason)?;
+        match now {
+            Some(notice) => {
+                let _ = notify_removed(vec![notice]);
             }
+            None => self.boundary_if_idle(),
         }
-        self.boundary_if_idle();
         self.membership.notify_waiters();
         Ok(())
     }
@@ -416,48 +170,18 @@ impl World {
     /// Whether `presented` is the secret object `object_id` joined with (`NotFound` when it is
     /// not in the world). An object joined in-process has none and matches nothing.
     pub fn secret_matches(&self, object_id: u64, presented: Option<&str>) -> Result<bool, EnvError> {
-        let st = self.state();
-        let Some(e) = st.objects.get(&object_id) else {
-            return Err(EnvError::NotFound(format!("object_id {object_id} is not in this world")));
-        };
-        Ok(e.presents_secret(presented))
+        self.state().secret_matches(object_id, presented)
     }
 
     /// An object's agent renews its lease. A removed object learns why; an id this world never
     /// gave out (the environment restarted since) is `Unknown`. A member must present its secret.
     pub fn heartbeat(&self, object_id: u64, presented: Option<&str>) -> Result<Membership, EnvError> {
-        let mut st = self.state();
-        if let Some(e) = st.objects.get_mut(&object_id) {
-            if !e.presents_secret(presented) {
-                return Err(EnvError::Unauthenticated(format!(
-                    "Heartbeat for object {object_id} needs that object's secret as {} metadata",
-                    paprl_core::auth::OBJECT_SECRET_HEADER
-                )));
-            }
-            e.last_heartbeat = Instant::now();
-            // A leaving object is a member until the boundary: it still gets the EndEpisode of
-            // the episode it is in, and hears of its removal once that is over.
-            return Ok(Membership::Active);
-        }
-        if let Some(reason) = st.removed.get(&object_id) {
-            return Ok(Membership::Removed(reason.clone()));
-        }
-        if object_id > 0 && object_id < st.next_id {
-            return Ok(Membership::Removed("removed".into()));
-        }
-        Ok(Membership::Unknown)
+        self.state().heartbeat(object_id, presented)
     }
 
     /// Removes every object whose lease lapsed (no heartbeat for its lease); returns their ids.
     pub fn expire_leases(&self) -> Vec<u64> {
-        let now = Instant::now();
-        let lapsed: Vec<(u64, Duration)> = self
-            .state()
-            .objects
-            .values()
-            .filter(|e| e.phase != Phase::Leaving)
-            .filter_map(|e| e.lease.filter(|&l| now.duration_since(e.last_heartbeat) > l).map(|l| (e.id, l)))
-            .collect();
+        let lapsed = self.state().lapsed(Instant::now());
         for (id, lease) in &lapsed {
             let reason = format!("lease lapsed: no heartbeat for {} ms (--lease-ms)", lease.as_millis());
             tracing::warn!(object_id = id, %reason, "removing the object");
@@ -472,73 +196,25 @@ impl World {
     /// waiting for an episode that may never come.
     pub fn boundary_if_idle(&self) {
         if let Ok(_guard) = self.runner.try_lock() {
-            let notices = Self::apply_boundary(&mut self.state());
+            let notices = self.state().apply_boundary();
             let _ = notify_removed(notices);
         }
     }
 
-    fn apply_boundary(st: &mut State) -> Vec<Notice> {
-        let leaving: Vec<(u64, String)> =
-            st.objects.values().filter(|e| e.phase == Phase::Leaving).map(|e| (e.id, e.leave_reason.clone())).collect();
-        let mut notices = Vec::new();
-        for (id, reason) in leaving {
-            notices.extend(take_out(st, id, reason));
-        }
-        for e in st.objects.values_mut() {
-            if e.phase == Phase::Joining {
-                e.phase = Phase::Active;
-            }
-        }
-        notices
-    }
-
     pub fn list_objects(&self) -> Vec<ObjectInfo> {
-        let st = self.state();
-        st.objects
-            .values()
-            .map(|e| {
-                let s = &self.scene.slots[e.slot];
-                ObjectInfo {
-                    object_id: e.id,
-                    class_name: e.class.as_str().into(),
-                    slot: e.slot as u32,
-                    position: Some(Vec2 { x: s.x, y: s.y }),
-                    endpoint: e.link.endpoint(),
-                    method: e.method.clone(),
-                    state: e.phase.as_str().into(),
-                    decisions: e.decisions,
-                    failures: e.failures,
-                    consecutive_failures: e.consecutive_failures,
-                    model_in_use: e.model_in_use.clone(),
-                    trust_factor: e.trust_factor,
-                }
-            })
-            .collect()
+        self.state().list(&self.scene)
     }
 
     pub fn slots(&self) -> Vec<SlotInfo> {
-        let st = self.state();
-        self.scene
-            .slots
-            .iter()
-            .enumerate()
-            .map(|(i, s)| SlotInfo {
-                slot: i as u32,
-                class_name: s.class.as_str().into(),
-                position: Some(Vec2 { x: s.x, y: s.y }),
-                size: s.size,
-                default_action: s.default_action(),
-                object_id: st.objects.values().find(|e| e.slot == i).map_or(0, |e| e.id),
-            })
-            .collect()
+        self.state().slots(&self.scene)
     }
 
     pub fn next_episode(&self) -> u64 {
-        self.state().next_episode
+        self.state().next_episode()
     }
 
     pub fn object_count(&self) -> usize {
-        self.state().objects.len()
+        self.state().len()
     }
 
     /// Resolves when an object joins or leaves (for `--autorun`).
@@ -579,7 +255,7 @@ impl World {
 
     /// Applies pending joins and leaves now; the runner proves no episode is running.
     pub fn boundary(&self, _runner: &mut Runner) {
-        let notices = Self::apply_boundary(&mut self.state());
+        let notices = self.state().apply_boundary();
         let _ = notify_removed(notices);
     }
 
@@ -591,14 +267,8 @@ impl World {
     /// for the environment to come back and joins again).
     /// Returns the tasks sending the `Removed` notices, for a caller that wants to see them off.
     pub fn remove_all(&self, reason: &str) -> Vec<tokio::task::JoinHandle<()>> {
-        let notices: Vec<Notice> = {
-            let mut st = self.state();
-            let ids: Vec<u64> = st.objects.keys().copied().collect();
-            ids.into_iter().filter_map(|id| take_out(&mut st, id, reason.to_string())).collect()
-        };
-        let stopping =
-            notices.into_iter().map(|(l, n)| (l, RemovedRequest { environment_stopping: true, ..n })).collect();
-        notify_removed(stopping)
+        let notices = self.state().remove_all(reason);
+        notify_removed(notices)
     }
 
     /// Runs one episode: applies the boundary, runs the wait-and-see loop, delivers every
@@ -649,18 +319,7 @@ impl World {
     /// The episode boundary: pending joins and leaves take effect, and the episode index is
     /// taken. Returns the objects that take part, in ascending id (the trigger service order).
     fn begin_episode(&self) -> (Vec<Participant>, u64) {
-        let (participants, episode, notices) = {
-            let mut st = self.state();
-            let notices = Self::apply_boundary(&mut st);
-            let participants: Vec<Participant> = st
-                .objects
-                .values()
-                .map(|e| Participant { id: e.id, class: e.class, slot: e.slot, link: e.link.clone() })
-                .collect();
-            let episode = st.next_episode;
-            st.next_episode += 1;
-            (participants, episode, notices)
-        };
+        let (participants, episode, notices) = self.state().begin_episode();
         let _ = notify_removed(notices);
         (participants, episode)
     }
@@ -750,34 +409,7 @@ impl World {
     /// Updates the table from the episode's outcomes: counters, model in use, failures; removes
     /// objects past `max_consecutive_failures` (telling their agents) and returns their ids.
     fn settle(&self, outcomes: &[ObjectOutcome]) -> Vec<u64> {
-        let mut removed = Vec::new();
-        let notices = {
-            let mut st = self.state();
-            let mut notices = Vec::new();
-            for out in outcomes {
-                let Some(e) = st.objects.get_mut(&out.object_id) else { continue };
-                if out.acted {
-                    e.decisions += 1;
-                    e.model_in_use = out.model_in_use.clone();
-                    e.trust_factor = out.trust_factor;
-                }
-                if out.failed {
-                    e.failures += 1;
-                    e.consecutive_failures += 1;
-                } else if out.acted {
-                    e.consecutive_failures = 0;
-                }
-                if e.consecutive_failures >= self.cfg.max_consecutive_failures {
-                    let reason = format!(
-                        "{} consecutive failed calls (--max-failures {})",
-                        e.consecutive_failures, self.cfg.max_consecutive_failures
-                    );
-                    removed.push(out.object_id);
-                    notices.extend(take_out(&mut st, out.object_id, reason));
-                }
-            }
-            notices
-        };
+        let (removed, notices) = self.state().settle(outcomes, self.cfg.max_consecutive_failures);
         let _ = notify_removed(notices);
         removed
     }
@@ -802,7 +434,9 @@ impl Runner {
 mod tests {
     use super::*;
     use async_trait::async_trait;
+    use paprl_core::{ClassName, ObjectLink};
     use paprl_proto::v1::DecideResponse;
+    use paprl_proto::v1::RemovedRequest;
     use std::sync::atomic::{AtomicU64, Ordering};
     use tonic::Status;
 
