@@ -15,18 +15,18 @@ use crate::error::EnvError;
 use crate::scene::{SLOT_MATCH_TOLERANCE_M, SceneSpec};
 
 #[derive(Clone, Copy, Debug, PartialEq, Eq)]
-enum Phase {
+enum Standing {
     Joining,
     Active,
     Leaving,
 }
 
-impl Phase {
+impl Standing {
     fn as_str(self) -> &'static str {
         match self {
-            Phase::Joining => "joining",
-            Phase::Active => "active",
-            Phase::Leaving => "leaving",
+            Standing::Joining => "joining",
+            Standing::Active => "active",
+            Standing::Leaving => "leaving",
         }
     }
 }
@@ -44,7 +44,7 @@ struct Entry {
     last_heartbeat: Instant,
     /// Why a `Leaving` object goes (left, lease lapsed).
     leave_reason: String,
-    phase: Phase,
+    phase: Standing,
     decisions: u64,
     failures: u64,
     consecutive_failures: u32,
@@ -222,7 +222,7 @@ impl Table {
                 lease: spec.lease,
                 last_heartbeat: Instant::now(),
                 leave_reason: "left".into(),
-                phase: Phase::Joining,
+                phase: Standing::Joining,
                 decisions: 0,
                 failures: 0,
                 consecutive_failures: 0,
@@ -248,12 +248,12 @@ impl Table {
         };
         match e.phase {
             // It never took part: nothing to wait for.
-            Phase::Joining => return Ok(self.take_out(object_id, reason.to_string())),
-            Phase::Active => {
-                e.phase = Phase::Leaving;
+            Standing::Joining => return Ok(self.take_out(object_id, reason.to_string())),
+            Standing::Active => {
+                e.phase = Standing::Leaving;
                 e.leave_reason = reason.to_string();
             }
-            Phase::Leaving => {}
+            Standing::Leaving => {}
         }
         Ok(None)
     }
@@ -295,7 +295,7 @@ impl Table {
     pub(crate) fn lapsed(&self, now: Instant) -> Vec<(u64, Duration)> {
         self.objects
             .values()
-            .filter(|e| e.phase != Phase::Leaving)
+            .filter(|e| e.phase != Standing::Leaving)
             .filter_map(|e| e.lease.filter(|&l| now.duration_since(e.last_heartbeat) > l).map(|l| (e.id, l)))
             .collect()
     }
@@ -305,7 +305,7 @@ impl Table {
         let leaving: Vec<(u64, String)> = self
             .objects
             .values()
-            .filter(|e| e.phase == Phase::Leaving)
+            .filter(|e| e.phase == Standing::Leaving)
             .map(|e| (e.id, e.leave_reason.clone()))
             .collect();
         let mut notices = Vec::new();
@@ -313,8 +313,8 @@ impl Table {
             notices.extend(self.take_out(id, reason));
         }
         for e in self.objects.values_mut() {
-            if e.phase == Phase::Joining {
-                e.phase = Phase::Active;
+            if e.phase == Standing::Joining {
+                e.phase = Standing::Active;
             }
         }
         notices

@@ -130,7 +130,7 @@ impl RegistryService {
         )))
     }
 
-    fn authorise<T>(&self, req: &Request<T>) -> Result<(), RegistryError> {
+    fn authorize<T>(&self, req: &Request<T>) -> Result<(), RegistryError> {
         let Some(token) = &self.token else { return Ok(()) };
         let given = req.metadata().get("authorization").and_then(|v| v.to_str().ok());
         match given {
@@ -185,7 +185,7 @@ impl ClassRegistry for RegistryService {
     }
 
     async fn put_model(&self, request: Request<PutModelRequest>) -> Result<Response<PutModelResponse>, Status> {
-        self.authorise(&request)?;
+        self.authorize(&request)?;
         let r = request.into_inner();
         let Some(info) = r.info else {
             return Err(

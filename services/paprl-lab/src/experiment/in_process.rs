@@ -20,8 +20,8 @@ use crate::error::LabError;
 use crate::harness::agent_seed;
 use crate::preset::{ExpMethod, Preset};
 
-/// One object of a run.
-struct Member {
+/// The object standing in one slot of a run, and where its publications arrive.
+struct Occupant {
     object_id: u64,
     class: ClassName,
     handle: Arc<AgentHandle>,
@@ -52,9 +52,9 @@ pub async fn run_in_process(
             store.put(class, ModelKind::Transition, tensors);
         }
     }
-    let mut members: BTreeMap<usize, Member> = BTreeMap::new();
+    let mut occupants: BTreeMap<usize, Occupant> = BTreeMap::new();
     let mut joins = 0usize;
-    let mut join = |slot: usize, store: &ClassStore, newcomer: bool| -> Result<Member, LabError> {
+    let mut join = |slot: usize, store: &ClassStore, newcomer: bool| -> Result<Occupant, LabError> {
         let s = &scene.slots[slot];
         // Initial objects take their slot's seed; each newcomer a seed of its own.
         let agent_seed = if newcomer { agent_seed(seed, 1000 + joins) } else { agent_seed(seed, slot) };
@@ -76,18 +76,18 @@ pub async fn run_in_process(
             Arc::new(LocalLink { handle: handle.clone() }),
         ))?;
         handle.lock().set_object_id(j.object_id);
-        Ok(Member { object_id: j.object_id, class: s.class, handle, publications: rx })
+        Ok(Occupant { object_id: j.object_id, class: s.class, handle, publications: rx })
     };
     for slot in preset.initial_slots(scene.slots.len()) {
         let m = join(slot, &store, false)?;
-        members.insert(slot, m);
+        occupants.insert(slot, m);
     }
     let mut runner = world.runner().await;
     let mut results = Vec::with_capacity(preset.episodes as usize);
     for episode in 0..preset.episodes {
         for change in preset.schedule.iter().filter(|c| c.after == episode) {
             for slot in &change.leave {
-                if let Some(m) = members.remove(slot) {
+                if let Some(m) = occupants.remove(slot) {
                     world.leave(m.object_id)?;
                     // Leaving, an agent offers what it learned (the same rule as its cadence).
                     if let Some(p) = m.handle.lock().final_publication() {
@@ -97,12 +97,12 @@ pub async fn run_in_process(
             }
             for &slot in &change.join {
                 let m = join(slot, &store, true)?;
-                members.insert(slot, m);
+                occupants.insert(slot, m);
             }
         }
         let r = world.run_episode(&mut runner).await;
         // Publications arrive in object-id order, as a registry would number them.
-        let mut by_id: Vec<&mut Member> = members.values_mut().collect();
+        let mut by_id: Vec<&mut Occupant> = occupants.values_mut().collect();
         by_id.sort_by_key(|m| m.object_id);
         for m in by_id {
             while let Ok(p) = m.publications.try_recv() {
