@@ -7,6 +7,12 @@
 //! factor, no class model. With `--ensemble K` either method holds K own models, each trained on
 //! its own minibatches, and scores a candidate by their mean.
 //!
+//! This file is the method as the paper states it: what scores an action ([`Scoring`]), how an
+//! object acts (`act`: ε-greedy over `argmax` of the scores) and learns (`learn`: the trust
+//! factor's evidence, the replay, training). The rest is one concern a file: training
+//! (`learner/train.rs`), checkpoints (`learner/persist.rs`), inheritance and publication's
+//! model files (`learner/inherit.rs`).
+//!
 //! Every random draw comes from our seeded RNG keyed by `(seed, stream, counter)`, so a seeded
 //! agent fed the same requests returns the same actions and ends with the same weights.
 
@@ -17,17 +23,54 @@ use paprl_core::{ActionBox, ClassName, ModelKind, seed};
 use rand::Rng;
 
 use crate::candidates;
-use crate::config::{LearnConfig, RewardInput};
+use crate::config::LearnConfig;
 use crate::error::AgentError;
-use crate::model::{Arch, Mlp, NamedTensor, Normalizer, Scratch};
+use crate::model::{Arch, Mlp, NamedTensor, Scratch};
 use crate::policy::{Decision, Policy, PolicyState, Publication, Transition};
 use crate::replay::Replay;
 use crate::state::LearnerMeta;
 use crate::trust::{InUse, Trust};
 
-/// The paper's method (`pap`) or PHYRE's baseline (`dqn`).
+mod inherit;
+mod persist;
+mod train;
+
+/// What scores a candidate action: the one difference between the paper's method and PHYRE's
+/// baseline. Every other difference follows from it — `Q(s, a)` needs no transition model, so a
+/// DQN object has nothing to inherit, publish, or weigh a trust factor between.
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub enum Scoring {
+    /// `pap`: the reward model over the transition model's prediction, `Q(p(s, a), a)`.
+    RewardOfPrediction,
+    /// `dqn`: `Q(s, a)` on the pre-interaction state.
+    QOfState,
+}
+
+impl Scoring {
+    /// The method's name on the wire and in files.
+    pub fn method(self) -> &'static str {
+        match self {
+            Scoring::RewardOfPrediction => "pap",
+            Scoring::QOfState => "dqn",
+        }
+    }
+
+    /// Whether it predicts the post-state: a transition model, and with it a class model, a
+    /// trust factor and publications.
+    fn predicts(self) -> bool {
+        self == Scoring::RewardOfPrediction
+    }
+
+    /// The reward model's architecture: `[s' ⊕ a]` or `[s ⊕ a]` in, one value out.
+    fn q_arch(self, hidden: usize) -> Arch {
+        let input = if self.predicts() { ModelKind::Reward.input_dim() } else { STATE_DIM + ACTION_DIM };
+        Arch { input, hidden, output: 1 }
+    }
+}
+
+/// The paper's method (`pap`) or PHYRE's baseline (`dqn`), as its [`Scoring`] says.
 pub struct Learner {
-    dqn: bool,
+    scoring: Scoring,
     class: ClassName,
     action_box: ActionBox,
     seed: u64,
@@ -78,10 +121,10 @@ struct Buffers {
 /// One model pair's scores of `actions` from `pre` into `b.q`: `Q(p(s, a), a)` (pap) or
 /// `Q(s, a)` (dqn). The state is the same for every candidate, so it enters the first layer
 /// once.
-fn score_one(dqn: bool, transition: &Mlp, q: &Mlp, pre: &[f32], actions: &[f32], b: &mut Buffers) {
+fn score_one(scoring: Scoring, transition: &Mlp, q: &Mlp, pre: &[f32], actions: &[f32], b: &mut Buffers) {
     b.rows.clear();
     b.rows.extend_from_slice(actions);
-    if dqn {
+    if !scoring.predicts() {
         q.predict_with_prefix(pre, &mut b.rows, &mut b.q, &mut b.scratch);
         return;
     }
@@ -90,19 +133,8 @@ fn score_one(dqn: bool, transition: &Mlp, q: &Mlp, pre: &[f32], actions: &[f32],
     q.predict(&mut b.rows, &mut b.q, &mut b.scratch);
 }
 
-fn q_arch(dqn: bool, hidden: usize) -> Arch {
-    let input = if dqn { STATE_DIM + ACTION_DIM } else { ModelKind::Reward.input_dim() };
-    Arch { input, hidden, output: 1 }
-}
-
 fn transition_arch(hidden: usize) -> Arch {
     Arch { input: ModelKind::Transition.input_dim(), hidden, output: ModelKind::Transition.output_dim() }
-}
-
-/// Where member `k` (≥ 1) of an ensemble keeps a model in a checkpoint: `ens{k}.` before the
-/// model's own prefix.
-fn member_prefix(k: usize, prefix: &str) -> String {
-    format!("ens{k}.{prefix}")
 }
 
 /// `out` = the rows `[post ⊕ action]`, the reward model's inputs, from flat columns.
@@ -122,7 +154,7 @@ fn post_action_rows(post: &[f32], actions: &[f32], out: &mut Vec<f32>) {
 }
 
 impl Learner {
-    pub fn new(class: ClassName, dqn: bool, seed_value: u64, cfg: LearnConfig) -> Result<Learner, AgentError> {
+    pub fn new(class: ClassName, scoring: Scoring, seed_value: u64, cfg: LearnConfig) -> Result<Learner, AgentError> {
         cfg.validate()?;
         // Member k draws its initial weights at index k of the streams (member 0 at 0).
         let init = |arch: Arch, stream: u64, k: u64| {
@@ -131,18 +163,18 @@ impl Learner {
             )
         };
         let transition = init(transition_arch(cfg.hidden), seed::stream::INIT_TRANSITION, 0)?;
-        let own_q = init(q_arch(dqn, cfg.hidden), seed::stream::INIT_OWN_Q, 0)?;
-        let class_q = init(q_arch(dqn, cfg.hidden), seed::stream::INIT_CLASS_Q, 0)?;
+        let own_q = init(scoring.q_arch(cfg.hidden), seed::stream::INIT_OWN_Q, 0)?;
+        let class_q = init(scoring.q_arch(cfg.hidden), seed::stream::INIT_CLASS_Q, 0)?;
         let extra = (1..cfg.ensemble as u64)
             .map(|k| {
                 Ok(Member {
                     transition: init(transition_arch(cfg.hidden), seed::stream::INIT_TRANSITION, k)?,
-                    q: init(q_arch(dqn, cfg.hidden), seed::stream::INIT_OWN_Q, k)?,
+                    q: init(scoring.q_arch(cfg.hidden), seed::stream::INIT_OWN_Q, k)?,
                 })
             })
             .collect::<Result<Vec<_>, AgentError>>()?;
         let mut l = Learner {
-            dqn,
+            scoring,
             class,
             action_box: class.action_box(),
             seed: seed_value,
@@ -162,7 +194,7 @@ impl Learner {
             cfg,
         };
         l.mask_models()?;
-        if let (Some(path), false) = (l.cfg.class_model.clone(), dqn) {
+        if let (Some(path), true) = (l.cfg.class_model.clone(), scoring.predicts()) {
             let file = crate::checkpoint::read(&path).map_err(|e| AgentError::Config(format!("--class-model {e}")))?;
             l.inherit_reward(&file.tensors, &path.display().to_string())
                 .map_err(|e| AgentError::Config(format!("--class-model {}: {e}", path.display())))?;
@@ -182,7 +214,7 @@ impl Learner {
         for m in &mut self.extra {
             m.transition.zero_input_columns(cols)?;
         }
-        if self.dqn {
+        if !self.scoring.predicts() {
             self.own_q.zero_input_columns(cols)?;
             self.extra.iter_mut().try_for_each(|m| m.q.zero_input_columns(cols))?;
         }
@@ -201,7 +233,7 @@ impl Learner {
     }
 
     fn q(&self, own: bool) -> &Mlp {
-        if self.dqn || own { &self.own_q } else { &self.class_q }
+        if !self.scoring.predicts() || own { &self.own_q } else { &self.class_q }
     }
 
     /// Scores `actions` (`[n, 3]`) from `pre` into `self.buffers.q` with the own (`own`) or
@@ -209,16 +241,16 @@ impl Learner {
     /// ensemble's members. The class model is one network; each member's transition model
     /// feeds it.
     fn score(&mut self, pre: &[f32], actions: &[f32], own: bool) {
-        let own = self.dqn || own;
+        let own = !self.scoring.predicts() || own;
         let b = &mut self.buffers;
-        score_one(self.dqn, &self.transition, if own { &self.own_q } else { &self.class_q }, pre, actions, b);
+        score_one(self.scoring, &self.transition, if own { &self.own_q } else { &self.class_q }, pre, actions, b);
         if self.extra.is_empty() {
             return;
         }
         b.sum.clear();
         b.sum.extend_from_slice(&b.q);
         for m in &self.extra {
-            score_one(self.dqn, &m.transition, if own { &m.q } else { &self.class_q }, pre, actions, b);
+            score_one(self.scoring, &m.transition, if own { &m.q } else { &self.class_q }, pre, actions, b);
             b.sum.iter_mut().zip(&b.q).for_each(|(s, &x)| *s += x);
         }
         let k = (1 + self.extra.len()) as f32;
@@ -232,265 +264,6 @@ impl Learner {
         let a: Vec<f32> = t.action.iter().map(|&x| x as f32).collect();
         self.score(&pre, &a, own);
         (t.reward - f64::from(self.buffers.q[0])).abs()
-    }
-
-    /// The reward model's training inputs for the replay rows `idx`: `[s ⊕ a]` (dqn),
-    /// `[s' ⊕ a]` (pap, observed) or `[p(s, a) ⊕ a]` (pap, predicted: the rows the decision
-    /// would feed `Q` for these actions, from member `member`'s transition model as it is now).
-    fn q_inputs(&mut self, idx: &[usize], member: usize) -> Vec<f32> {
-        let r = &self.replay;
-        let transition = if member == 0 { &self.transition } else { &self.extra[member - 1].transition };
-        match (self.dqn, self.cfg.reward_input) {
-            (true, _) => r.pre_action(idx),
-            (false, RewardInput::Observed) => r.post_action(idx),
-            (false, RewardInput::Predicted) => {
-                let b = &mut self.buffers;
-                let mut pa = r.pre_action(idx);
-                transition.predict(&mut pa, &mut b.post, &mut b.scratch);
-                let mut rows = Vec::new();
-                post_action_rows(&b.post, &r.actions(idx), &mut rows);
-                rows
-            }
-        }
-    }
-
-    /// Refits the normalisers on everything observed so far, then `updates_per_episode`
-    /// minibatch updates of each model. Member 0 draws its minibatches as a single model
-    /// does (so `--ensemble 1` is the paper's learner bit for bit); the others draw theirs,
-    /// one after another, from a stream of their own.
-    fn train(&mut self) -> Result<(), AgentError> {
-        let n = self.replay.len();
-        if n < self.cfg.learning_starts.max(1) {
-            return Ok(());
-        }
-        // A normaliser's statistics are per column, so those of `[s ⊕ a]` or `[s' ⊕ a]` rows
-        // are those of the replay's own columns side by side: each column group is fitted
-        // once, in place, with the bits of fitting the joined rows (and no copy of them).
-        let r = &self.replay;
-        let (pre, action) = (Normalizer::fit(&r.pre, STATE_DIM), Normalizer::fit(&r.action, ACTION_DIM));
-        let reward = Normalizer::fit(&r.reward, 1);
-        let (q_norms, t_norms) = if self.dqn {
-            ((pre.beside(&action), reward), None)
-        } else {
-            let post = Normalizer::fit(&r.post, POST_STATE_DIM);
-            ((post.beside(&action), reward), Some((pre.beside(&action), post)))
-        };
-        let members = std::iter::once((&mut self.own_q, &mut self.transition))
-            .chain(self.extra.iter_mut().map(|m| (&mut m.q, &mut m.transition)));
-        for (q, transition) in members {
-            (q.input_norm, q.output_norm) = q_norms.clone();
-            if let Some(t) = &t_norms {
-                (transition.input_norm, transition.output_norm) = t.clone();
-            }
-        }
-        let batch = self.cfg.batch.min(n);
-        for _ in 0..self.cfg.updates_per_episode {
-            let mut first = seed::rng(self.seed, seed::stream::MINIBATCH, self.updates);
-            let mut others = seed::rng(self.seed, seed::stream::ENSEMBLE_MINIBATCH, self.updates);
-            self.updates += 1;
-            for member in 0..=self.extra.len() {
-                let draw = if member == 0 { &mut first } else { &mut others };
-                let idx: Vec<usize> = (0..batch).map(|_| draw.random_range(0..n)).collect();
-                let x = self.q_inputs(&idx, member);
-                let r = &self.replay;
-                let (q, transition) = match member {
-                    0 => (&mut self.own_q, &mut self.transition),
-                    k => {
-                        let m = &mut self.extra[k - 1];
-                        (&mut m.q, &mut m.transition)
-                    }
-                };
-                let loss_q = q.train_raw(&x, &r.rewards(&idx))?;
-                let loss_t =
-                    if self.dqn { None } else { Some(transition.train_raw(&r.pre_action(&idx), &r.posts(&idx))?) };
-                if member == 0 {
-                    self.last_loss.1 = Some(loss_q);
-                    self.last_loss.0 = loss_t.or(self.last_loss.0);
-                }
-            }
-        }
-        Ok(())
-    }
-
-    pub fn meta(&self) -> LearnerMeta {
-        LearnerMeta {
-            method: self.method().into(),
-            class: self.class,
-            seed: self.seed,
-            config: self.cfg.clone(),
-            learned: self.learned,
-            updates: self.updates,
-            trust: self.trust.state(),
-            explore_offset: self.explore_offset,
-            class_model_source: self.class_model_source.clone(),
-            replay_next: self.replay.next(),
-            last_loss_transition: self.last_loss.0,
-            last_loss_reward: self.last_loss.1,
-        }
-    }
-
-    /// Everything a restart needs, as named tensors (models, optimiser moments, replay).
-    pub fn tensors(&self) -> Result<Vec<NamedTensor>, AgentError> {
-        let mut t = self.own_q.export("q.", true)?;
-        if !self.dqn {
-            t.extend(self.transition.export(ModelKind::Transition.prefix(), true)?);
-            t.extend(self.class_q.export("class_q.", false)?);
-        }
-        for (k, m) in self.extra.iter().enumerate() {
-            t.extend(m.q.export(&member_prefix(k + 1, "q."), true)?);
-            if !self.dqn {
-                t.extend(m.transition.export(&member_prefix(k + 1, ModelKind::Transition.prefix()), true)?);
-            }
-        }
-        t.extend(self.replay.export());
-        Ok(t)
-    }
-
-    /// Restores from a checkpoint written by the same method, class and architecture; a bad
-    /// checkpoint changes nothing.
-    pub fn restore(&mut self, meta: &LearnerMeta, tensors: &HashMap<String, NamedTensor>) -> Result<(), AgentError> {
-        if meta.method != self.method() || meta.class != self.class {
-            return Err(AgentError::Model(format!(
-                "checkpoint is of a {} {} agent; this one is {} {}",
-                meta.class,
-                meta.method,
-                self.class,
-                self.method()
-            )));
-        }
-        if meta.config.hidden != self.cfg.hidden {
-            return Err(AgentError::Model(format!(
-                "checkpoint has hidden width {}; this agent {}",
-                meta.config.hidden, self.cfg.hidden
-            )));
-        }
-        if meta.config.ensemble != self.cfg.ensemble {
-            return Err(AgentError::Model(format!(
-                "checkpoint has an ensemble of {} members; this agent {}",
-                meta.config.ensemble, self.cfg.ensemble
-            )));
-        }
-        if meta.config.hidden_state_entries()? != self.hidden_entries {
-            return Err(AgentError::Model(format!(
-                "checkpoint's models see the pre-state entries {:?}; this agent's --state-features are {:?}",
-                meta.config.state_features, self.cfg.state_features
-            )));
-        }
-        let replay = Replay::import(self.cfg.replay, meta.replay_next, tensors)?;
-        // Import into copies first so that a bad file changes nothing.
-        let own_q = self.imported(&self.own_q.arch, "q.", tensors, true)?;
-        let models = if self.dqn {
-            None
-        } else {
-            Some((
-                self.imported(&self.transition.arch, ModelKind::Transition.prefix(), tensors, true)?,
-                self.imported(&self.class_q.arch, "class_q.", tensors, false)?,
-            ))
-        };
-        let extra = (1..self.cfg.ensemble)
-            .map(|k| {
-                let q = self.imported(&self.own_q.arch, &member_prefix(k, "q."), tensors, true)?;
-                let transition = if self.dqn {
-                    self.placeholder(&self.transition.arch)?
-                } else {
-                    let prefix = member_prefix(k, ModelKind::Transition.prefix());
-                    self.imported(&self.transition.arch, &prefix, tensors, true)?
-                };
-                Ok(Member { transition, q })
-            })
-            .collect::<Result<Vec<_>, AgentError>>()?;
-        self.own_q = own_q;
-        self.extra = extra;
-        if let Some((transition, class_q)) = models {
-            self.transition = transition;
-            self.class_q = class_q;
-        }
-        self.replay = replay;
-        self.learned = meta.learned;
-        self.updates = meta.updates;
-        self.trust.restore(&meta.trust);
-        self.explore_offset = meta.explore_offset;
-        self.class_model_source = meta.class_model_source.clone();
-        self.last_loss = (meta.last_loss_transition, meta.last_loss_reward);
-        Ok(())
-    }
-
-    /// A model of `arch` whose weights nothing reads before they are overwritten (or ever, for
-    /// a DQN member's transition slot), so their fixed seed does not matter.
-    fn placeholder(&self, arch: &Arch) -> Result<Mlp, AgentError> {
-        // The learning rate and weight decay travel with it: an imported or restored own model
-        // trains on after this.
-        Ok(Mlp::new(arch.clone(), self.cfg.lr, &mut seed::rng(0, seed::stream::PLACEHOLDER, 0))?
-            .with_weight_decay(self.cfg.weight_decay))
-    }
-
-    /// A new model of `arch` holding `tensors` under `prefix`; the learner itself is untouched.
-    fn imported(
-        &self,
-        arch: &Arch,
-        prefix: &str,
-        tensors: &HashMap<String, NamedTensor>,
-        with_optimizer: bool,
-    ) -> Result<Mlp, AgentError> {
-        let mut m = self.placeholder(arch)?;
-        m.import(prefix, tensors, with_optimizer)?;
-        Ok(m)
-    }
-
-    /// Makes `tensors` (`q.*`, a class reward model) this object's c.Q. Before the first
-    /// episode the object then starts on it (it inherited); later it becomes the alternative.
-    pub fn inherit_reward(&mut self, tensors: &HashMap<String, NamedTensor>, source: &str) -> Result<(), AgentError> {
-        if self.dqn {
-            return Err(AgentError::Model("dqn agents inherit nothing (PHYRE's baseline has no class model)".into()));
-        }
-        let q = self.imported(&self.class_q.arch, ModelKind::Reward.prefix(), tensors, false).map_err(|e| {
-            AgentError::Model(format!(
-                "cannot inherit {source}: {e} (this object's reward model has architecture {:?})",
-                self.class_q.arch
-            ))
-        })?;
-        self.class_q = q;
-        self.class_model_source = source.to_string();
-        self.trust.class_arrived();
-        if self.learned == 0 {
-            self.trust.start_on(InUse::Class);
-            // It starts from what its class knows: no random-exploration phase.
-            self.explore_offset = self.cfg.epsilon_decay_episodes;
-        }
-        Ok(())
-    }
-
-    /// Plugs a class transition model (`transition.*`) in as this object's own, which keeps
-    /// learning online from there (PaP-offline when it was pretrained).
-    pub fn inherit_transition(
-        &mut self,
-        tensors: &HashMap<String, NamedTensor>,
-        source: &str,
-    ) -> Result<(), AgentError> {
-        if self.dqn {
-            return Err(AgentError::Model("dqn agents have no transition model".into()));
-        }
-        let t = self.imported(&self.transition.arch, ModelKind::Transition.prefix(), tensors, false).map_err(|e| {
-            AgentError::Model(format!(
-                "cannot inherit {source}: {e} (this object's transition model has architecture {:?})",
-                self.transition.arch
-            ))
-        })?;
-        // Every member starts from it; their own minibatches set them apart from there.
-        let mut members = Vec::with_capacity(self.extra.len());
-        for _ in &self.extra {
-            members.push(self.imported(&self.transition.arch, ModelKind::Transition.prefix(), tensors, false)?);
-        }
-        self.transition = t;
-        self.extra.iter_mut().zip(members).for_each(|(m, t)| m.transition = t);
-        // A model that read the entries this object hides would otherwise take their 0 as a
-        // real value; with its weights there zeroed it is projected onto what this one sees.
-        self.mask_models()
-    }
-
-    /// The reward model in use, as a model file (`q.*` tensors) another object can inherit.
-    pub fn export_q(&self) -> Result<Vec<NamedTensor>, AgentError> {
-        Ok(self.q(self.trust.in_use() == InUse::Own).export(ModelKind::Reward.prefix(), false)?)
     }
 
     pub fn learned(&self) -> u64 {
@@ -521,7 +294,7 @@ impl Policy for Learner {
             masked = Transition { pre_state: self.seen(&t.pre_state), ..t.clone() };
             &masked
         };
-        if !self.dqn {
+        if self.scoring.predicts() {
             let own = self.trust.in_use() == InUse::Own;
             let (in_use, other) = (self.error(t, own), self.error(t, !own));
             if let Some((from, to)) = self.trust.record(in_use, other) {
@@ -541,15 +314,15 @@ impl Policy for Learner {
     }
 
     fn method(&self) -> &'static str {
-        if self.dqn { "dqn" } else { "pap" }
+        self.scoring.method()
     }
 
     fn model_in_use(&self) -> String {
-        if self.dqn { "dqn".into() } else { self.trust.in_use().as_str().into() }
+        if self.scoring.predicts() { self.trust.in_use().as_str().into() } else { self.method().into() }
     }
 
     fn trust_factor_now(&self) -> f64 {
-        if self.dqn { 0.0 } else { self.trust.trust_factor() }
+        if self.scoring.predicts() { self.trust.trust_factor() } else { 0.0 }
     }
 
     fn switches(&self) -> u32 {
@@ -557,7 +330,7 @@ impl Policy for Learner {
     }
 
     fn class_model(&self) -> String {
-        if self.dqn { String::new() } else { self.class_model_source.clone() }
+        if self.scoring.predicts() { self.class_model_source.clone() } else { String::new() }
     }
 
     fn checkpoint_state(&self) -> Result<Option<PolicyState>, AgentError> {
@@ -580,7 +353,7 @@ impl Policy for Learner {
     /// young own model for a while, and comparing with it held back a class's first
     /// publication for no reason.
     fn publication(&self, min_episodes: u64) -> Option<Publication> {
-        if self.dqn || self.learned < min_episodes || !self.trust.has_evidence() {
+        if !self.scoring.predicts() || self.learned < min_episodes || !self.trust.has_evidence() {
             return None;
         }
         let (own, class) = self.trust.trust_factors();
@@ -614,6 +387,7 @@ impl Policy for Learner {
 #[cfg(test)]
 mod tests {
     use super::*;
+    use crate::config::RewardInput;
 
     fn cfg() -> LearnConfig {
         LearnConfig { candidates: 500, learning_starts: 4, ..LearnConfig::default() }
@@ -658,12 +432,13 @@ mod tests {
     #[test]
     fn same_seed_same_requests_same_actions_and_weights() {
         for dqn in [false, true] {
-            let mut a = Learner::new(ClassName::RotatingWall, dqn, 9, cfg()).unwrap();
-            let mut b = Learner::new(ClassName::RotatingWall, dqn, 9, cfg()).unwrap();
+            let scoring = if dqn { Scoring::QOfState } else { Scoring::RewardOfPrediction };
+            let mut a = Learner::new(ClassName::RotatingWall, scoring, 9, cfg()).unwrap();
+            let mut b = Learner::new(ClassName::RotatingWall, scoring, 9, cfg()).unwrap();
             assert_eq!(drive(&mut a, 60), drive(&mut b, 60));
             assert_eq!(a.tensors().unwrap(), b.tensors().unwrap());
             assert_eq!(a.meta(), b.meta());
-            let mut c = Learner::new(ClassName::RotatingWall, dqn, 10, cfg()).unwrap();
+            let mut c = Learner::new(ClassName::RotatingWall, scoring, 10, cfg()).unwrap();
             assert_ne!(drive(&mut c, 60), drive(&mut a, 60), "the seed does nothing");
         }
     }
@@ -699,8 +474,9 @@ mod tests {
         let greedy = LearnConfig { epsilon_start: 0.0, epsilon_end: 0.0, ..cfg() };
         let masked = LearnConfig { state_features: vec!["x".into(), "e".into()], ..greedy.clone() };
         for dqn in [false, true] {
-            let mut a = Learner::new(ClassName::RotatingWall, dqn, 4, masked.clone()).unwrap();
-            let mut b = Learner::new(ClassName::RotatingWall, dqn, 4, masked.clone()).unwrap();
+            let scoring = if dqn { Scoring::QOfState } else { Scoring::RewardOfPrediction };
+            let mut a = Learner::new(ClassName::RotatingWall, scoring, 4, masked.clone()).unwrap();
+            let mut b = Learner::new(ClassName::RotatingWall, scoring, 4, masked.clone()).unwrap();
             assert_eq!(run(&mut a, false), run(&mut b, true), "dqn {dqn}");
             assert_eq!(a.tensors().unwrap(), b.tensors().unwrap(), "dqn {dqn}");
             let name = if dqn { "q.fc0.weight" } else { "transition.fc0.weight" };
@@ -713,16 +489,16 @@ mod tests {
                     assert_eq!(w.data[r * cols + c] == 0.0, hidden, "{name}[{r}, {c}] = {}", w.data[r * cols + c]);
                 }
             }
-            let mut c = Learner::new(ClassName::RotatingWall, dqn, 4, greedy.clone()).unwrap();
-            let mut d = Learner::new(ClassName::RotatingWall, dqn, 4, greedy.clone()).unwrap();
+            let mut c = Learner::new(ClassName::RotatingWall, scoring, 4, greedy.clone()).unwrap();
+            let mut d = Learner::new(ClassName::RotatingWall, scoring, 4, greedy.clone()).unwrap();
             assert_ne!(run(&mut c, false), run(&mut d, true), "dqn {dqn}: the change changes nothing unmasked");
         }
         // A transition model that read every entry is projected onto x and e when plugged in,
         // and a checkpoint of one mask does not restore into an agent of another.
-        let full = Learner::new(ClassName::RotatingWall, false, 5, cfg()).unwrap();
+        let full = Learner::new(ClassName::RotatingWall, Scoring::RewardOfPrediction, 5, cfg()).unwrap();
         let tensors: HashMap<String, NamedTensor> =
             full.transition.export("transition.", false).unwrap().into_iter().map(|t| (t.name.clone(), t)).collect();
-        let mut m = Learner::new(ClassName::RotatingWall, false, 6, masked.clone()).unwrap();
+        let mut m = Learner::new(ClassName::RotatingWall, Scoring::RewardOfPrediction, 6, masked.clone()).unwrap();
         m.inherit_transition(&tensors, "test").unwrap();
         let w = m.transition.export("transition.", false).unwrap().into_iter().find(|t| t.name.ends_with("fc0.weight"));
         let w = w.unwrap();
@@ -740,7 +516,7 @@ mod tests {
         // Threshold 1 and the paper's rule: any error at all switches, but never before K episodes.
         let c =
             LearnConfig { trust_window: 5, trust_threshold: 1.0, trust_rule: crate::trust::TrustRule::Paper, ..cfg() };
-        let mut l = Learner::new(ClassName::RotatingWall, false, 1, c).unwrap();
+        let mut l = Learner::new(ClassName::RotatingWall, Scoring::RewardOfPrediction, 1, c).unwrap();
         assert_eq!(l.model_in_use(), "own");
         drive(&mut l, 4);
         assert_eq!(l.switches(), 0, "switched before the trust window was full");
@@ -752,8 +528,13 @@ mod tests {
     fn the_reward_model_trains_on_the_post_state_its_reward_input_names() {
         let idx = [0, 3, 7];
         let rows = |input| {
-            let mut l =
-                Learner::new(ClassName::RotatingWall, false, 5, LearnConfig { reward_input: input, ..cfg() }).unwrap();
+            let mut l = Learner::new(
+                ClassName::RotatingWall,
+                Scoring::RewardOfPrediction,
+                5,
+                LearnConfig { reward_input: input, ..cfg() },
+            )
+            .unwrap();
             drive(&mut l, 12);
             let mut pa = l.replay.pre_action(&idx);
             let mut predicted = Vec::new();
@@ -774,7 +555,7 @@ mod tests {
         // And a dqn learner's rows are the pre-state's, whatever the setting says.
         let mut d = Learner::new(
             ClassName::RotatingWall,
-            true,
+            Scoring::QOfState,
             5,
             LearnConfig { reward_input: RewardInput::Predicted, ..cfg() },
         )
@@ -786,20 +567,25 @@ mod tests {
     #[test]
     fn it_publishes_after_min_episodes_unless_a_real_class_model_is_better() {
         // No class model yet: the fresh c.Q is no bar, whatever the two trust factors say.
-        let mut l = Learner::new(ClassName::RotatingWall, false, 2, cfg()).unwrap();
+        let mut l = Learner::new(ClassName::RotatingWall, Scoring::RewardOfPrediction, 2, cfg()).unwrap();
         drive(&mut l, 10);
         assert!(l.publication(20).is_none(), "published before min_episodes");
         assert!(l.publication(10).is_some(), "a fresh c.Q held the first publication back");
         // A real class model, far better than a new object's untrained own model: no publication.
-        let mut teacher = Learner::new(ClassName::RotatingWall, false, 3, cfg()).unwrap();
+        let mut teacher = Learner::new(ClassName::RotatingWall, Scoring::RewardOfPrediction, 3, cfg()).unwrap();
         drive(&mut teacher, 300);
         let published = teacher.publication(1).expect("the teacher publishes");
         let map = |t: Vec<NamedTensor>| -> HashMap<String, NamedTensor> {
             t.into_iter().map(|t| (t.name.clone(), t)).collect()
         };
         // The heir never trains (learning_starts), so its own o.Q stays the untrained one.
-        let mut heir =
-            Learner::new(ClassName::RotatingWall, false, 4, LearnConfig { learning_starts: 1000, ..cfg() }).unwrap();
+        let mut heir = Learner::new(
+            ClassName::RotatingWall,
+            Scoring::RewardOfPrediction,
+            4,
+            LearnConfig { learning_starts: 1000, ..cfg() },
+        )
+        .unwrap();
         heir.inherit_transition(&map(published.transition), "test").unwrap();
         heir.inherit_reward(&map(published.reward), "test").unwrap();
         drive(&mut heir, 10);
@@ -811,7 +597,7 @@ mod tests {
     #[test]
     fn an_ensemble_scores_its_members_mean_and_checkpoints_every_member() {
         let c = LearnConfig { ensemble: 3, ..cfg() };
-        let mut a = Learner::new(ClassName::RotatingWall, false, 3, c.clone()).unwrap();
+        let mut a = Learner::new(ClassName::RotatingWall, Scoring::RewardOfPrediction, 3, c.clone()).unwrap();
         drive(&mut a, 40);
         let pre: Vec<f32> = (0..STATE_DIM).map(|i| i as f32 * 0.1).collect();
         let actions = candidates::sample(&a.action_box, 50, 1, 0);
@@ -821,7 +607,7 @@ mod tests {
         let mut sum = [0f32; 50];
         let mut each = Vec::new();
         for (t, q) in std::iter::once((&a.transition, &a.own_q)).chain(a.extra.iter().map(|m| (&m.transition, &m.q))) {
-            score_one(false, t, q, &pre, &actions, &mut b);
+            score_one(Scoring::RewardOfPrediction, t, q, &pre, &actions, &mut b);
             sum.iter_mut().zip(&b.q).for_each(|(s, &x)| *s += x);
             each.push(b.q.clone());
         }
@@ -830,26 +616,27 @@ mod tests {
         // A restart holds every member: the same tensors and, from there, the same actions.
         let state = a.checkpoint_state().unwrap().unwrap();
         assert!(state.tensors.iter().any(|t| t.name == "ens2.transition.fc1.weight.adam_m"));
-        let mut r = Learner::new(ClassName::RotatingWall, false, 3, c.clone()).unwrap();
+        let mut r = Learner::new(ClassName::RotatingWall, Scoring::RewardOfPrediction, 3, c.clone()).unwrap();
         r.restore_state(&state).unwrap();
         assert_eq!(r.tensors().unwrap(), a.tensors().unwrap());
         assert_eq!(drive(&mut r, 5), drive(&mut a, 5));
         // A single-model agent refuses it and is unchanged.
-        let mut single = Learner::new(ClassName::RotatingWall, false, 4, cfg()).unwrap();
+        let mut single = Learner::new(ClassName::RotatingWall, Scoring::RewardOfPrediction, 4, cfg()).unwrap();
         let before = single.tensors().unwrap();
         let e = single.restore_state(&state).unwrap_err().to_string();
         assert!(e.contains("ensemble of 3 members; this agent 1"), "{e}");
         assert_eq!(single.tensors().unwrap(), before);
         // DQN's ensemble: same seed, same actions; a member's Q is checkpointed, no transition.
         let d = LearnConfig { ensemble: 2, ..cfg() };
-        let mut x = Learner::new(ClassName::RotatingWall, true, 5, d.clone()).unwrap();
-        let mut y = Learner::new(ClassName::RotatingWall, true, 5, d).unwrap();
+        let mut x = Learner::new(ClassName::RotatingWall, Scoring::QOfState, 5, d.clone()).unwrap();
+        let mut y = Learner::new(ClassName::RotatingWall, Scoring::QOfState, 5, d).unwrap();
         assert_eq!(drive(&mut x, 40), drive(&mut y, 40));
         let names: Vec<String> = x.tensors().unwrap().into_iter().map(|t| t.name).collect();
         assert!(
             names.iter().any(|n| n == "ens1.q.fc0.weight") && !names.iter().any(|n| n.starts_with("ens1.transition."))
         );
-        let mut z = Learner::new(ClassName::RotatingWall, true, 5, LearnConfig { ensemble: 2, ..cfg() }).unwrap();
+        let mut z =
+            Learner::new(ClassName::RotatingWall, Scoring::QOfState, 5, LearnConfig { ensemble: 2, ..cfg() }).unwrap();
         z.restore_state(&x.checkpoint_state().unwrap().unwrap()).unwrap();
         assert_eq!(z.tensors().unwrap(), x.tensors().unwrap());
         assert_eq!(drive(&mut z, 5), drive(&mut x, 5));
@@ -866,9 +653,10 @@ mod tests {
             }
         };
         for dqn in [false, true] {
+            let scoring = if dqn { Scoring::QOfState } else { Scoring::RewardOfPrediction };
             let mut plain =
-                Learner::new(ClassName::RotatingWall, dqn, 3, LearnConfig { ensemble: 2, ..cfg() }).unwrap();
-            let mut a = Learner::new(ClassName::RotatingWall, dqn, 3, decayed.clone()).unwrap();
+                Learner::new(ClassName::RotatingWall, scoring, 3, LearnConfig { ensemble: 2, ..cfg() }).unwrap();
+            let mut a = Learner::new(ClassName::RotatingWall, scoring, 3, decayed.clone()).unwrap();
             run(&mut plain, 0..30);
             run(&mut a, 0..30);
             // Every trained tensor (each member's models; the frozen c.Q aside) differs.
@@ -882,7 +670,7 @@ mod tests {
             }
             // A learner restored from a checkpoint trains on with its own λ: it stays with `a`.
             let state = a.checkpoint_state().unwrap().unwrap();
-            let mut b = Learner::new(ClassName::RotatingWall, dqn, 3, decayed.clone()).unwrap();
+            let mut b = Learner::new(ClassName::RotatingWall, scoring, 3, decayed.clone()).unwrap();
             b.restore_state(&state).unwrap();
             run(&mut a, 30..50);
             run(&mut b, 30..50);
@@ -892,15 +680,15 @@ mod tests {
 
     #[test]
     fn checkpoint_state_restores_exactly_and_a_bad_one_changes_nothing() {
-        let mut a = Learner::new(ClassName::RotatingWall, false, 3, cfg()).unwrap();
+        let mut a = Learner::new(ClassName::RotatingWall, Scoring::RewardOfPrediction, 3, cfg()).unwrap();
         drive(&mut a, 30);
         let state = a.checkpoint_state().unwrap().unwrap();
-        let mut b = Learner::new(ClassName::RotatingWall, false, 4, cfg()).unwrap();
+        let mut b = Learner::new(ClassName::RotatingWall, Scoring::RewardOfPrediction, 4, cfg()).unwrap();
         b.restore_state(&state).unwrap();
         assert_eq!((b.tensors().unwrap(), b.meta().learned), (a.tensors().unwrap(), 30));
         let mut bad = state.clone();
         bad.tensors.retain(|t| t.name != "replay.post");
-        let mut c = Learner::new(ClassName::RotatingWall, false, 4, cfg()).unwrap();
+        let mut c = Learner::new(ClassName::RotatingWall, Scoring::RewardOfPrediction, 4, cfg()).unwrap();
         let before = c.tensors().unwrap();
         assert!(c.restore_state(&bad).unwrap_err().to_string().contains("replay.post"));
         assert_eq!(c.tensors().unwrap(), before);

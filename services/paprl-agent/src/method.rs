@@ -6,7 +6,7 @@ use paprl_core::ClassName;
 
 use crate::config::LearnConfig;
 use crate::error::AgentError;
-use crate::learner::Learner;
+use crate::learner::{Learner, Scoring};
 use crate::policy::{FixedPolicy, Policy, RandomPolicy};
 
 #[derive(Clone, Copy, Debug, PartialEq, Eq, Hash, ValueEnum, serde::Serialize, serde::Deserialize)]
@@ -55,7 +55,8 @@ pub fn build_policy(
     fixed_action: Option<Vec<f64>>,
 ) -> Result<Box<dyn Policy>, AgentError> {
     Ok(match method {
-        Method::Pap | Method::Dqn => Box::new(Learner::new(class, method == Method::Dqn, seed, learn.clone())?),
+        Method::Pap => Box::new(Learner::new(class, Scoring::RewardOfPrediction, seed, learn.clone())?),
+        Method::Dqn => Box::new(Learner::new(class, Scoring::QOfState, seed, learn.clone())?),
         Method::Random => Box::new(RandomPolicy::new(class, seed)),
         Method::Fixed => {
             Box::new(FixedPolicy::new(class, fixed_action.unwrap_or_else(|| class.action_box().midpoint()))?)

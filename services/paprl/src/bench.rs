@@ -389,7 +389,7 @@ fn pre_state(rng: &mut rand_chacha::ChaCha8Rng) -> Vec<f64> {
 async fn agent(b: AgentBench) -> anyhow::Result<()> {
     use paprl_agent::LearnConfig;
     use paprl_agent::agent::{Agent, AgentHandle};
-    use paprl_agent::learner::Learner;
+    use paprl_agent::learner::{Learner, Scoring};
     use paprl_agent::policy::{Policy, Transition};
     use paprl_core::ClassName;
     use paprl_proto::v1::DecideRequest;
@@ -404,7 +404,7 @@ async fn agent(b: AgentBench) -> anyhow::Result<()> {
         epsilon_end: 0.0,
         ..LearnConfig::default()
     };
-    let mut learner = Learner::new(class, false, 1, cfg)?;
+    let mut learner = Learner::new(class, Scoring::RewardOfPrediction, 1, cfg)?;
     let mut rng = seed::rng(7, seed::stream::BENCH, 0);
     // Training throughput on synthetic interactions (4 minibatch updates of each model of each member per call).
     let warm = 64;

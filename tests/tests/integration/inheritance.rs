@@ -88,8 +88,13 @@ async fn an_unreachable_registry_means_fresh_models_then_inheritance_in_the_back
     let store = tempfile::tempdir().unwrap();
     let listener = socket.listen(128).unwrap();
     let reg = InProcessRegistry::start_on(Some(listener), &["--store", store.path().to_str().unwrap()]).await;
-    let m =
-        paprl_agent::learner::Learner::new(paprl_core::ClassName::RotatingWall, false, 9, Default::default()).unwrap();
+    let m = paprl_agent::learner::Learner::new(
+        paprl_core::ClassName::RotatingWall,
+        paprl_agent::learner::Scoring::RewardOfPrediction,
+        9,
+        Default::default(),
+    )
+    .unwrap();
     let weights = paprl_agent::checkpoint::encode(&m.export_q().unwrap(), Default::default()).unwrap();
     let mut rc = class_registry_client::ClassRegistryClient::connect(format!("http://{addr}")).await.unwrap();
     rc.put_model(PutModelRequest {
@@ -146,8 +151,13 @@ async fn pretrain_publishes_a_transition_model_objects_can_plug_in() {
     assert!(info.metadata_json.contains("\"pretrained\":true"), "{}", info.metadata_json);
     assert!(info.loss > 0.0 && info.loss < 1.0, "held-out MSE {} is no better than predicting the mean", info.loss);
     let tensors = paprl_agent::checkpoint::decode(&m.weights).unwrap().tensors;
-    let mut l =
-        paprl_agent::learner::Learner::new(paprl_core::ClassName::ArcWall, false, 1, Default::default()).unwrap();
+    let mut l = paprl_agent::learner::Learner::new(
+        paprl_core::ClassName::ArcWall,
+        paprl_agent::learner::Scoring::RewardOfPrediction,
+        1,
+        Default::default(),
+    )
+    .unwrap();
     l.inherit_transition(&tensors, "registry").unwrap();
     // What was published is exactly what was trained.
     let trained: std::collections::HashMap<_, _> = model.tensors.iter().map(|t| (t.name.clone(), t.clone())).collect();

@@ -3,7 +3,7 @@
 //! input leaves the models untouched.
 
 use paprl_agent::agent::Agent;
-use paprl_agent::learner::Learner;
+use paprl_agent::learner::{Learner, Scoring};
 use paprl_agent::policy::Policy;
 use paprl_agent::{LearnConfig, Method};
 use paprl_core::ClassName;
@@ -61,7 +61,7 @@ fn learner(seed: u64) -> Box<dyn Policy> {
     Box::new(
         Learner::new(
             ClassName::RotatingWall,
-            false,
+            Scoring::RewardOfPrediction,
             seed,
             LearnConfig { candidates: 300, learning_starts: 8, ..LearnConfig::default() },
         )
@@ -103,7 +103,7 @@ fn a_restarted_agent_resumes_exactly_where_it_stopped() {
 
     // A checkpoint of another method is refused, not half-loaded.
     let dqn: Box<dyn Policy> =
-        Box::new(Learner::new(ClassName::RotatingWall, true, 3, LearnConfig::default()).unwrap());
+        Box::new(Learner::new(ClassName::RotatingWall, Scoring::QOfState, 3, LearnConfig::default()).unwrap());
     let e = Agent::new(ClassName::RotatingWall, dqn).with_state_dir(dir.path().to_path_buf(), 10).err().unwrap();
     let e = e.to_string();
     assert!(e.contains("pap") && e.contains("dqn"), "{e}");
@@ -159,7 +159,7 @@ fn a_class_model_file_is_inherited_as_c_q() {
         candidates: 300,
         ..LearnConfig::default()
     };
-    let heir = Learner::new(ClassName::RotatingWall, false, 12, cfg).unwrap();
+    let heir = Learner::new(ClassName::RotatingWall, Scoring::RewardOfPrediction, 12, cfg).unwrap();
     assert_eq!(heir.model_in_use(), "class", "an object with an inherited c.Q starts on it");
     // c.Q is exactly the source's o.Q: same tensors under the reward model's names.
     let src: Vec<_> =
@@ -172,7 +172,7 @@ fn a_class_model_file_is_inherited_as_c_q() {
         hidden: 2 * paprl_agent::config::DEFAULT_HIDDEN,
         ..LearnConfig::default()
     };
-    let e = Learner::new(ClassName::RotatingWall, false, 12, wide).err().unwrap().to_string();
+    let e = Learner::new(ClassName::RotatingWall, Scoring::RewardOfPrediction, 12, wide).err().unwrap().to_string();
     assert!(e.contains("architecture") && e.contains("shape"), "{e}");
 }
 
@@ -188,10 +188,11 @@ async fn an_object_that_inherits_learns_faster_than_one_from_scratch() {
     let scene = paprl_env::scene::builtin("single-rotating").unwrap();
     let slot = &scene.slots[0];
     // One object of the class learns for 600 episodes; its models are what the class knows.
-    let mut teacher = Learner::new(ClassName::RotatingWall, false, 100, small()).unwrap();
+    let mut teacher = Learner::new(ClassName::RotatingWall, Scoring::RewardOfPrediction, 100, small()).unwrap();
     {
         let world = World::new(scene.clone(), WorldConfig { seed: 50, ..WorldConfig::in_process() });
-        let teacher_policy = Box::new(Learner::new(ClassName::RotatingWall, false, 100, small()).unwrap());
+        let teacher_policy =
+            Box::new(Learner::new(ClassName::RotatingWall, Scoring::RewardOfPrediction, 100, small()).unwrap());
         let handle = join_in_process(&world, slot, "pap", teacher_policy).unwrap();
         let mut runner = world.runner().await;
         for _ in 0..600 {
@@ -220,7 +221,8 @@ async fn an_object_that_inherits_learns_faster_than_one_from_scratch() {
     for world_seed in [1u64, 2, 3] {
         let run = async |inherit: bool| -> Vec<f64> {
             let world = World::new(scene.clone(), WorldConfig { seed: world_seed, ..WorldConfig::in_process() });
-            let mut l = Learner::new(ClassName::RotatingWall, false, 200 + world_seed, small()).unwrap();
+            let mut l =
+                Learner::new(ClassName::RotatingWall, Scoring::RewardOfPrediction, 200 + world_seed, small()).unwrap();
             if inherit {
                 l.inherit_reward(&class_q, "class").unwrap();
                 l.inherit_transition(&class_t, "class").unwrap();
