@@ -1,5 +1,6 @@
 //! A PaPRL object agent: one active object's policy served over gRPC as `ObjectAgent`
-//! (`service`, `server`), and callable in-process through the same core (`agent::LocalLink`),
+//! (`service`, `server`; its flags `args`, its membership of the environment `membership`, its
+//! publications to the registry `publish`), and callable in-process through the same core (`agent::LocalLink`),
 //! so that the episode loop gets the same answers either way.
 //!
 //! The learning method is composed of one concept per file: hyperparameters (`config`), the
@@ -11,6 +12,7 @@
 //! offline training of class transition models (`pretrain`).
 
 pub mod agent;
+pub mod args;
 pub mod bias_op;
 pub mod candidates;
 pub mod checkpoint;
@@ -19,10 +21,12 @@ pub mod error;
 pub mod evaluate;
 pub mod kernel;
 pub mod learner;
+pub mod membership;
 pub mod method;
 pub mod model;
 pub mod policy;
 pub mod pretrain;
+pub mod publish;
 pub mod registry_client;
 pub mod replay;
 pub mod server;
