@@ -35,7 +35,7 @@ pub fn encode(tensors: &[NamedTensor], metadata: HashMap<String, String>) -> Res
 /// Decodes safetensors bytes; every tensor must be f32.
 pub fn decode(bytes: &[u8]) -> Result<File, AgentError> {
     if bytes.len() as u64 > MAX_FILE_BYTES {
-        return Err(AgentError::TooLarge(bytes.len() as u64));
+        return Err(AgentError::TooLarge(bytes.len() as u64, MAX_FILE_BYTES));
     }
     let st = SafeTensors::deserialize(bytes).map_err(|e| AgentError::Format(e.to_string()))?;
     let (_, header) = SafeTensors::read_metadata(bytes).map_err(|e| AgentError::Format(e.to_string()))?;
@@ -57,7 +57,7 @@ pub fn read(path: &Path) -> Result<File, AgentError> {
     let go = || {
         let len = std::fs::metadata(path)?.len();
         if len > MAX_FILE_BYTES {
-            return Err(AgentError::TooLarge(len));
+            return Err(AgentError::TooLarge(len, MAX_FILE_BYTES));
         }
         decode(&std::fs::read(path)?)
     };

@@ -24,8 +24,9 @@ pub enum AgentError {
     /// Model or checkpoint bytes that are not valid safetensors.
     #[error("not a valid safetensors file: {0}")]
     Format(String),
-    #[error("file is {0} bytes; at most {max}", max = crate::checkpoint::MAX_FILE_BYTES)]
-    TooLarge(u64),
+    /// A file's size and the limit (`checkpoint::MAX_FILE_BYTES`).
+    #[error("file is {0} bytes; at most {1}")]
+    TooLarge(u64, u64),
     #[error(transparent)]
     Io(#[from] std::io::Error),
     /// The math library failed (a bug or resource exhaustion, never a request's content).
@@ -70,7 +71,7 @@ impl From<AgentError> for Status {
             e @ (AgentError::Config(_) | AgentError::Model(_) | AgentError::Format(_)) => {
                 Status::invalid_argument(e.to_string())
             }
-            e @ AgentError::TooLarge(_) => Status::resource_exhausted(e.to_string()),
+            e @ AgentError::TooLarge(..) => Status::resource_exhausted(e.to_string()),
             e @ (AgentError::File { .. }
             | AgentError::Io(_)
             | AgentError::Tensor(_)

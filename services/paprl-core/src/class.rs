@@ -125,7 +125,7 @@ impl ActionBox {
     pub fn validate(&self, class: ClassName, action: &[f64]) -> Result<(), CoreError> {
         if action.len() != self.dims.len() {
             return Err(CoreError::ActionLength {
-                class,
+                class: class.as_str(),
                 got: action.len(),
                 expected: self.dims.len(),
                 names: self.dims.iter().map(|d| d.name).collect::<Vec<_>>().join(", "),

@@ -1,17 +1,15 @@
 //! The shared vocabulary's one error type. Each variant's message names the field or value and
 //! what is allowed, because these messages reach users through every service.
 
-use crate::class::ClassName;
-
 #[derive(Debug, thiserror::Error, PartialEq)]
 pub enum CoreError {
     // A bad value is echoed at most 64 characters long (a megabyte-long name must not come back).
-    #[error("unknown class {}; expected one of: rotating-wall, arc-wall", crate::server::echo(.0))]
+    #[error("unknown class {}; expected one of: rotating-wall, arc-wall", crate::text::echo(.0))]
     UnknownClass(String),
-    #[error("kind = {}; expected \"reward\" or \"transition\"", crate::server::echo(.0))]
+    #[error("kind = {}; expected \"reward\" or \"transition\"", crate::text::echo(.0))]
     UnknownKind(String),
     #[error("action has {got} values; {class} expects {expected} ({names})")]
-    ActionLength { class: ClassName, got: usize, expected: usize, names: String },
+    ActionLength { class: &'static str, got: usize, expected: usize, names: String },
     #[error("action[{index}] ({name}) = {value} is not finite")]
     ActionNotFinite { index: usize, name: &'static str, value: f64 },
     #[error("action[{index}] ({name}) = {value} is outside [{min}, {max}] {unit}")]
@@ -20,7 +18,7 @@ pub enum CoreError {
     WrongLength { field: String, got: usize, expected: usize },
     #[error("{field}[{index}] = {value} is not finite")]
     NotFinite { field: String, index: usize, value: f64 },
-    #[error("{field}[{index}] ({name}) = {} is outside [{min}, {max}] {unit}; no ball of this world has it", crate::features::compact(*.value))]
+    #[error("{field}[{index}] ({name}) = {} is outside [{min}, {max}] {unit}; no ball of this world has it", crate::text::compact(*.value))]
     Implausible { field: String, index: usize, name: &'static str, value: f64, min: f64, max: f64, unit: &'static str },
     #[error("info.metadata_json: {0}")]
     Metadata(String),

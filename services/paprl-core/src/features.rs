@@ -85,10 +85,7 @@ pub fn check_post_state(field: &str, v: &[f64]) -> Result<(), CoreError> {
     check_bounds(field, v, &post_state_bounds())
 }
 
-/// A number as a message shows it: in full unless huge or tiny (1e308 is not 309 digits).
-pub fn compact(v: f64) -> String {
-    if v != 0.0 && !(1e-3..1e6).contains(&v.abs()) { format!("{v:e}") } else { format!("{v}") }
-}
+pub use crate::text::compact;
 
 /// A pre-state and a post-state that pass the checks above, for tests, probes and examples.
 pub const EXAMPLE_PRE_STATE: [f64; STATE_DIM] = [0.5, -0.2, 1.0, -3.0, 0.0, -1.25, 0.7, 0.7, 12.0];

@@ -15,6 +15,7 @@ pub mod link;
 pub mod model_file;
 pub mod seed;
 pub mod server;
+pub mod text;
 pub mod tls;
 
 pub use class::{ActionBox, ClassName};

@@ -255,19 +255,7 @@ pub struct DialAddr {
     pub port: u16,
 }
 
-/// At most this many characters of a bad value are echoed back in an error message.
-pub const ECHO_MAX: usize = 64;
-
-/// `s` for an error message: quoted, and cut to [`ECHO_MAX`] characters when longer (a
-/// megabyte-long field must not come back as a megabyte-long message).
-pub fn echo(s: &str) -> String {
-    if s.chars().count() <= ECHO_MAX {
-        format!("{s:?}")
-    } else {
-        let head: String = s.chars().take(ECHO_MAX).collect();
-        format!("{head:?}… ({} bytes)", s.len())
-    }
-}
+pub use crate::text::{ECHO_MAX, echo};
 
 impl DialAddr {
     pub fn parse(s: &str) -> Result<DialAddr, String> {
@@ -346,14 +334,7 @@ pub async fn check_health(
     }
 }
 
-/// Normalises an agent address to a URI tonic can dial (`host:port` → `http://host:port`).
-pub fn to_uri(endpoint: &str) -> String {
-    if endpoint.starts_with("http://") || endpoint.starts_with("https://") {
-        endpoint.to_string()
-    } else {
-        format!("http://{endpoint}")
-    }
-}
+pub use crate::tls::to_uri;
 
 /// Keeps candle's matrix products on one thread (it reads `RAYON_NUM_THREADS` on every call):
 /// the nets are small, so threads only add overhead, and one thread keeps timings honest.

@@ -91,7 +91,7 @@ impl Dialer {
         let uri = match (self.tls.is_some(), addr.split_once("://")) {
             (true, None) => format!("https://{addr}"),
             (true, Some(("http", rest))) => format!("https://{rest}"),
-            _ => crate::server::to_uri(addr),
+            _ => to_uri(addr),
         };
         let ep = Endpoint::from_shared(uri)
             .map_err(|e| format!("{addr:?} is not a valid address ({e}); expected host:port"))?;
@@ -99,5 +99,14 @@ impl Dialer {
             Some(cfg) => ep.tls_config(cfg.clone()).map_err(|e| format!("TLS for {addr}: {e}")),
             None => Ok(ep),
         }
+    }
+}
+
+/// Normalises an agent address to a URI tonic can dial (`host:port` → `http://host:port`).
+pub fn to_uri(endpoint: &str) -> String {
+    if endpoint.starts_with("http://") || endpoint.starts_with("https://") {
+        endpoint.to_string()
+    } else {
+        format!("http://{endpoint}")
     }
 }

@@ -3,8 +3,6 @@
 
 use tonic::Status;
 
-use crate::scene::BUILTIN_NAMES;
-
 #[derive(Debug, thiserror::Error)]
 pub enum EnvError {
     #[error("{0}")]
@@ -17,10 +15,11 @@ pub enum EnvError {
     ResourceExhausted(String),
     #[error("{0}")]
     Unauthenticated(String),
-    #[error("unknown scene {0:?}; built-in scenes: {names} (or the path of a TOML file)", names = BUILTIN_NAMES.join(", "))]
-    UnknownScene(String),
-    #[error("no such scene file {0} (built-in scenes: {names})", names = BUILTIN_NAMES.join(", "))]
-    NoSuchSceneFile(String),
+    /// The name, and the built-in scenes' names (given by `scene.rs`, which owns them).
+    #[error("unknown scene {0:?}; built-in scenes: {names} (or the path of a TOML file)", names = .1.join(", "))]
+    UnknownScene(String, &'static [&'static str]),
+    #[error("no such scene file {0} (built-in scenes: {names})", names = .1.join(", "))]
+    NoSuchSceneFile(String, &'static [&'static str]),
     #[error("reading scene file {path}: {source}")]
     SceneIo { path: String, source: std::io::Error },
     #[error("parsing scene file {path}: {source}")]
@@ -42,8 +41,8 @@ impl From<EnvError> for Status {
             EnvError::FailedPrecondition(m) => Status::failed_precondition(m),
             EnvError::ResourceExhausted(m) => Status::resource_exhausted(m),
             EnvError::Unauthenticated(m) => Status::unauthenticated(m),
-            e @ (EnvError::UnknownScene(_)
-            | EnvError::NoSuchSceneFile(_)
+            e @ (EnvError::UnknownScene(..)
+            | EnvError::NoSuchSceneFile(..)
             | EnvError::SceneParse { .. }
             | EnvError::SceneInvalid { .. }) => Status::invalid_argument(e.to_string()),
             e @ (EnvError::SceneIo { .. } | EnvError::Process(_) | EnvError::Transport(_)) => {

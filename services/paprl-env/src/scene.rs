@@ -157,9 +157,9 @@ impl SceneSpec {
             // A name with a path separator or an extension was meant as a file.
             let looks_like_file = name_or_path.contains(std::path::MAIN_SEPARATOR) || path.extension().is_some();
             return Err(if looks_like_file {
-                EnvError::NoSuchSceneFile(name_or_path.into())
+                EnvError::NoSuchSceneFile(name_or_path.into(), &BUILTIN_NAMES)
             } else {
-                EnvError::UnknownScene(name_or_path.into())
+                EnvError::UnknownScene(name_or_path.into(), &BUILTIN_NAMES)
             });
         }
         let text =
@@ -471,7 +471,7 @@ mod tests {
         let mut s = builtin("single-arc").unwrap();
         s.slots[0].size = f64::NAN;
         assert!(s.validate().is_err());
-        assert!(matches!(SceneSpec::load("no-such-scene"), Err(EnvError::UnknownScene(_))));
+        assert!(matches!(SceneSpec::load("no-such-scene"), Err(EnvError::UnknownScene(..))));
         let e = SceneSpec::load("scenes/missing.toml").unwrap_err();
         assert!(e.to_string().starts_with("no such scene file scenes/missing.toml"), "{e}");
     }

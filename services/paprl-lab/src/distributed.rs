@@ -23,7 +23,7 @@ use paprl_proto::v1::{DescribeRequest, EpisodeResult, LeaveRequest, ListObjectsR
 use tonic::transport::Channel;
 
 use crate::error::LabError;
-use crate::experiment::RunInputs;
+use crate::experiment::in_process::RunInputs;
 use crate::harness::agent_seed;
 use crate::launch::{self, START_TIMEOUT, Service};
 use crate::preset::ExpMethod;

@@ -28,7 +28,7 @@ use crate::stats;
 
 mod class_store;
 mod csv;
-mod in_process;
+pub(crate) mod in_process;
 mod options;
 mod phase;
 mod reference;
@@ -274,6 +274,7 @@ pub fn run_preset(
     let orderings = orderings(&methods);
     let mean_ref = |f: fn(&Reference) -> f64| reference_mean(&references, f);
     let mut fig = crate::plot::Figure {
+        smoothing: SMOOTHING,
         title: format!("{} — {}", preset.name, scene.name),
         series: figure_series,
         references: Vec::new(),

@@ -27,6 +27,8 @@ pub struct Figure {
     pub references: Vec<(String, f64)>,
     /// Vertical markers: (episode, label).
     pub markers: Vec<(u64, String)>,
+    /// Episodes in the series' moving average, for the axis label.
+    pub smoothing: usize,
 }
 
 /// Points drawn per line: enough for the eye, few enough that the band's per-point bootstrap
@@ -92,7 +94,7 @@ where
         .configure_mesh()
         .x_desc("episode")
         .x_label_formatter(&|x| format!("{x:.0}"))
-        .y_desc(format!("reward ({}-episode moving average)", crate::experiment::SMOOTHING))
+        .y_desc(format!("reward ({}-episode moving average)", fig.smoothing))
         .label_style(("sans-serif", 14))
         .draw()
         .map_err(plot_err)?;
@@ -176,6 +178,7 @@ mod tests {
         let dir = tempfile::tempdir().unwrap();
         let curve = |k: f64| (0..1000).map(|i| (i as f64 / 1000.0) * k).collect::<Vec<_>>();
         let fig = Figure {
+            smoothing: 100,
             title: "test".into(),
             series: vec![
                 Series { label: "a".into(), per_seed: vec![curve(0.9), curve(0.8), curve(0.7)] },
