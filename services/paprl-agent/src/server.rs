@@ -76,7 +76,7 @@ async fn run_with(
     let handle = AgentHandle::new(agent);
     let token = CancellationToken::new();
     let secret_slot = SecretSlot::default();
-    let dialer = args.server.tls.dialer().map_err(AgentError::Config)?;
+    let dialer = args.server.tls.dialer().map_err(|e| AgentError::Config(e.to_string()))?;
     let registry = args.registry.as_ref().map(|addr| {
         Arc::new(crate::registry_client::Registry {
             addr: addr.clone(),
@@ -94,8 +94,9 @@ async fn run_with(
         tokio::spawn(deliver_publications(r.clone(), class, rx, publisher_handle, t));
     }
     const SERVICE: &str = "paprl.v1.ObjectAgent";
-    let (router, health) =
-        paprl_core::server::router_with_tls(SERVICE, &args.server.tls).await.map_err(AgentError::Process)?;
+    let (router, health) = paprl_core::server::router_with_tls(SERVICE, &args.server.tls)
+        .await
+        .map_err(|e| AgentError::Process(e.to_string()))?;
     let svc = ObjectAgentServer::new(AgentService::new(handle.clone(), advertise.clone(), secret_slot.clone()));
     let t = token.clone();
     let server =

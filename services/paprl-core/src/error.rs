@@ -22,4 +22,13 @@ pub enum CoreError {
     Implausible { field: String, index: usize, name: &'static str, value: f64, min: f64, max: f64, unit: &'static str },
     #[error("info.metadata_json: {0}")]
     Metadata(String),
+    /// A TLS file that cannot be read or used (the message names the flag).
+    #[error("{0}")]
+    Tls(String),
+    /// An address that cannot be dialled (the message names it and the expected form).
+    #[error("{0}")]
+    Address(String),
+    /// A health check that did not say SERVING (the message says what it said, or that it was late).
+    #[error("{0}")]
+    Health(String),
 }

@@ -3,6 +3,7 @@
 //! and reflection services, serving until shutdown with health NOT_SERVING while draining, the
 //! shutdown signal, and tracing set-up for the binaries.
 
+use crate::error::CoreError;
 use std::future::Future;
 use std::io::IsTerminal;
 use std::net::SocketAddr;
@@ -163,7 +164,7 @@ pub async fn router_with_standard_services(service_name: &str) -> (Router, tonic
 pub async fn router_with_tls(
     service_name: &str,
     tls: &crate::tls::TlsFlags,
-) -> Result<(Router, tonic_health::server::HealthReporter), String> {
+) -> Result<(Router, tonic_health::server::HealthReporter), CoreError> {
     let (reporter, health) = tonic_health::server::health_reporter();
     reporter.set_service_status(service_name, tonic_health::ServingStatus::Serving).await;
     reporter.set_service_status("", tonic_health::ServingStatus::Serving).await;
@@ -182,7 +183,9 @@ pub async fn router_with_tls(
     let oversize: fn(HttpResponse) -> HttpResponse = oversize_is_resource_exhausted;
     let mut builder = tonic::transport::Server::builder();
     if let Some(cfg) = tls.server_config()? {
-        builder = builder.tls_config(cfg).map_err(|e| format!("TLS (--tls-cert, --tls-key, --tls-ca): {e}"))?;
+        builder = builder
+            .tls_config(cfg)
+            .map_err(|e| CoreError::Tls(format!("TLS (--tls-cert, --tls-key, --tls-ca): {e}")))?;
     }
     let router = builder
         .layer(tower::util::MapResponseLayer::new(oversize))
@@ -258,28 +261,28 @@ pub struct DialAddr {
 pub use crate::text::{ECHO_MAX, echo};
 
 impl DialAddr {
-    pub fn parse(s: &str) -> Result<DialAddr, String> {
+    pub fn parse(s: &str) -> Result<DialAddr, CoreError> {
         let (https, rest) = match s.split_once("://") {
             Some(("http", rest)) => (false, rest),
             Some(("https", rest)) => (true, rest),
             Some((scheme, _)) => {
-                return Err(format!(
+                return Err(CoreError::Address(format!(
                     "scheme {} is not supported; expected host:port, http://host:port or https://host:port",
                     echo(scheme)
-                ));
+                )));
             }
             None => (false, s),
         };
         let rest = rest.strip_suffix('/').unwrap_or(rest);
         if rest.contains(['/', '?', '#', '@', ' ']) {
-            return Err("expected host:port with no path, query or user".into());
+            return Err(CoreError::Address("expected host:port with no path, query or user".into()));
         }
         let Some((host, port)) = rest.rsplit_once(':') else {
-            return Err("has no port; expected host:port".into());
+            return Err(CoreError::Address("has no port; expected host:port".into()));
         };
         let port = match port.parse::<u16>() {
             Ok(p) if p > 0 => p,
-            _ => return Err(format!("port {} is not in 1..=65535", echo(port))),
+            _ => return Err(CoreError::Address(format!("port {} is not in 1..=65535", echo(port)))),
         };
         let host_ok = if let Some(inner) = host.strip_prefix('[').and_then(|h| h.strip_suffix(']')) {
             inner.parse::<std::net::Ipv6Addr>().is_ok()
@@ -289,7 +292,7 @@ impl DialAddr {
                 && host.bytes().all(|b| b.is_ascii_alphanumeric() || b == b'.' || b == b'-' || b == b'_')
         };
         if !host_ok {
-            return Err(format!("host {} is not a DNS name or an IP address", echo(host)));
+            return Err(CoreError::Address(format!("host {} is not a DNS name or an IP address", echo(host))));
         }
         Ok(DialAddr { https, host: host.to_string(), port })
     }
@@ -318,18 +321,20 @@ pub async fn check_health(
     channel: tonic::transport::Channel,
     service: &str,
     deadline: std::time::Duration,
-) -> Result<(), String> {
+) -> Result<(), CoreError> {
     use tonic_health::pb::health_check_response::ServingStatus;
     let mut client = tonic_health::pb::health_client::HealthClient::new(channel);
     let req = tonic::Request::new(tonic_health::pb::HealthCheckRequest { service: service.to_string() });
-    let late = || format!("did not answer the health check within {} ms", deadline.as_millis());
+    let late = || CoreError::Health(format!("did not answer the health check within {} ms", deadline.as_millis()));
     match tokio::time::timeout(deadline, client.check(req)).await {
         Err(_) => Err(late()),
         Ok(Err(s)) if matches!(s.code(), tonic::Code::DeadlineExceeded | tonic::Code::Cancelled) => Err(late()),
-        Ok(Err(s)) => Err(format!("health check for {service} failed: {}: {}", s.code(), echo(s.message()))),
+        Ok(Err(s)) => {
+            Err(CoreError::Health(format!("health check for {service} failed: {}: {}", s.code(), echo(s.message()))))
+        }
         Ok(Ok(r)) => match r.into_inner().status() {
             ServingStatus::Serving => Ok(()),
-            other => Err(format!("{service} is {}", other.as_str_name())),
+            other => Err(CoreError::Health(format!("{service} is {}", other.as_str_name()))),
         },
     }
 }

@@ -8,6 +8,8 @@ use std::path::{Path, PathBuf};
 
 use tonic::transport::{Certificate, ClientTlsConfig, Endpoint, Identity, ServerTlsConfig};
 
+use crate::error::CoreError;
+
 /// The TLS flags every PaPRL process takes (flattened into each one's clap struct).
 #[derive(clap::Args, Debug, Clone, Default, PartialEq)]
 pub struct TlsFlags {
@@ -27,12 +29,12 @@ pub struct TlsFlags {
     pub tls_require_client_cert: bool,
 }
 
-fn read(flag: &str, path: &Path) -> Result<Vec<u8>, String> {
-    std::fs::read(path).map_err(|e| format!("{flag} {}: {e}", path.display()))
+fn read(flag: &str, path: &Path) -> Result<Vec<u8>, CoreError> {
+    std::fs::read(path).map_err(|e| CoreError::Tls(format!("{flag} {}: {e}", path.display())))
 }
 
 impl TlsFlags {
-    fn identity(&self) -> Result<Option<Identity>, String> {
+    fn identity(&self) -> Result<Option<Identity>, CoreError> {
         match (&self.tls_cert, &self.tls_key) {
             (Some(c), Some(k)) => Ok(Some(Identity::from_pem(read("--tls-cert", c)?, read("--tls-key", k)?))),
             _ => Ok(None),
@@ -40,7 +42,7 @@ impl TlsFlags {
     }
 
     /// What this process's servers serve with (`None`: plaintext).
-    pub fn server_config(&self) -> Result<Option<ServerTlsConfig>, String> {
+    pub fn server_config(&self) -> Result<Option<ServerTlsConfig>, CoreError> {
         let Some(identity) = self.identity()? else { return Ok(None) };
         let mut cfg = ServerTlsConfig::new().identity(identity);
         if self.tls_require_client_cert
@@ -52,7 +54,7 @@ impl TlsFlags {
     }
 
     /// What this process's clients dial with (`None`: plaintext).
-    pub fn client_config(&self) -> Result<Option<ClientTlsConfig>, String> {
+    pub fn client_config(&self) -> Result<Option<ClientTlsConfig>, CoreError> {
         let Some(ca) = &self.tls_ca else { return Ok(None) };
         let mut cfg = ClientTlsConfig::new().ca_certificate(Certificate::from_pem(read("--tls-ca", ca)?));
         if let Some(identity) = self.identity()? {
@@ -63,12 +65,12 @@ impl TlsFlags {
 
     /// What this process dials with, its files read once (a process that dials often, like the
     /// environment at every Join, keeps one).
-    pub fn dialer(&self) -> Result<Dialer, String> {
+    pub fn dialer(&self) -> Result<Dialer, CoreError> {
         Ok(Dialer { tls: self.client_config()? })
     }
 
     /// An endpoint for `addr`; see [`Dialer::endpoint`]. Reads the files each time.
-    pub fn endpoint(&self, addr: &str) -> Result<Endpoint, String> {
+    pub fn endpoint(&self, addr: &str) -> Result<Endpoint, CoreError> {
         self.dialer()?.endpoint(addr)
     }
 }
@@ -87,16 +89,16 @@ impl Dialer {
 
     /// An endpoint for `addr` (`host:port` or a URI): `https://` and verified against --tls-ca
     /// when this process dials TLS, `http://` otherwise.
-    pub fn endpoint(&self, addr: &str) -> Result<Endpoint, String> {
+    pub fn endpoint(&self, addr: &str) -> Result<Endpoint, CoreError> {
         let uri = match (self.tls.is_some(), addr.split_once("://")) {
             (true, None) => format!("https://{addr}"),
             (true, Some(("http", rest))) => format!("https://{rest}"),
             _ => to_uri(addr),
         };
         let ep = Endpoint::from_shared(uri)
-            .map_err(|e| format!("{addr:?} is not a valid address ({e}); expected host:port"))?;
+            .map_err(|e| CoreError::Address(format!("{addr:?} is not a valid address ({e}); expected host:port")))?;
         match &self.tls {
-            Some(cfg) => ep.tls_config(cfg.clone()).map_err(|e| format!("TLS for {addr}: {e}")),
+            Some(cfg) => ep.tls_config(cfg.clone()).map_err(|e| CoreError::Tls(format!("TLS for {addr}: {e}"))),
             None => Ok(ep),
         }
     }

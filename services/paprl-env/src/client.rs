@@ -53,7 +53,7 @@ impl GrpcLink {
     }
 
     /// The agent answers its health check as a serving `paprl.v1.ObjectAgent` within `deadline`.
-    pub async fn check(&self, deadline: Duration) -> Result<(), String> {
+    pub async fn check(&self, deadline: Duration) -> Result<(), paprl_core::CoreError> {
         paprl_core::server::check_health(self.channel.clone(), "paprl.v1.ObjectAgent", deadline).await
     }
 

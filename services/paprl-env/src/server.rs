@@ -113,8 +113,9 @@ pub async fn run(
     let world = World::new(scene, args.world_config());
     let token = CancellationToken::new();
     const SERVICE: &str = "paprl.v1.Environment";
-    let (router, health) =
-        paprl_core::server::router_with_tls(SERVICE, &args.server.tls).await.map_err(EnvError::Process)?;
+    let (router, health) = paprl_core::server::router_with_tls(SERVICE, &args.server.tls)
+        .await
+        .map_err(|e| EnvError::Process(e.to_string()))?;
     let lease = (args.lease_ms > 0).then(|| Duration::from_millis(args.lease_ms.into()));
     let admission = Admission {
         token: args.token.clone(),
@@ -124,7 +125,7 @@ pub async fn run(
         // Not from the seed: two runs with one seed are still two runs.
         instance: paprl_core::auth::new_secret().expose()[..16].to_string(),
         // Read once, so a bad file fails here, not at a Join.
-        dialer: args.server.tls.dialer().map_err(EnvError::Process)?,
+        dialer: args.server.tls.dialer().map_err(|e| EnvError::Process(e.to_string()))?,
     };
     tracing::info!(instance = %admission.instance, lease_ms = args.lease_ms, token = args.token.is_some(), "admission");
     let svc = EnvironmentServer::new(EnvService::new(world.clone(), args.autorun, token.clone(), admission))

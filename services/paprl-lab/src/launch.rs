@@ -161,7 +161,7 @@ pub async fn wait_healthy_tls(
     tls: &paprl_core::tls::TlsFlags,
 ) -> Result<(), LabError> {
     let started = Instant::now();
-    let endpoint = tls.endpoint(addr).map_err(LabError::Process)?;
+    let endpoint = tls.endpoint(addr).map_err(|e| LabError::Process(e.to_string()))?;
     loop {
         let probe = async {
             let ch = endpoint.clone().connect().await.ok()?;

@@ -178,31 +178,33 @@ impl Preset {
         Preset::from_toml(&text, &path.display().to_string())
     }
 
-    fn validate(&self) -> Result<(), String> {
+    /// Checks the preset's own numbers; the caller names the file.
+    fn validate(&self) -> Result<(), LabError> {
+        let bad = |m: String| LabError::Preset(m);
         if self.episodes == 0 {
-            return Err("episodes must be at least 1".into());
+            return Err(bad("episodes must be at least 1".into()));
         }
         if self.seeds == 0 {
-            return Err("seeds must be at least 1".into());
+            return Err(bad("seeds must be at least 1".into()));
         }
         if self.methods.is_empty() {
-            return Err("methods must name at least one method".into());
+            return Err(bad("methods must name at least one method".into()));
         }
-        self.learn.validate().map_err(|e| format!("[learn]: {e}"))?;
+        self.learn.validate().map_err(|e| bad(format!("[learn]: {e}")))?;
         for (&class, &size) in &self.pretrain_size {
             // The simulator's world is the one pre-training builds: refuse here, at load, what
             // it would refuse after the runs started.
             paprl_env::simulator::solo_scene(class, size)
                 .validate()
-                .map_err(|e| format!("[pretrain_size] {class} = {size}: {e}"))?;
+                .map_err(|e| bad(format!("[pretrain_size] {class} = {size}: {e}")))?;
         }
         let mut last = 0;
         for c in &self.schedule {
             if c.after == 0 || c.after >= self.episodes || c.after < last {
-                return Err(format!(
+                return Err(bad(format!(
                     "schedule: after = {} must be in 1..{} and in ascending order",
                     c.after, self.episodes
-                ));
+                )));
             }
             last = c.after;
         }

@@ -55,8 +55,9 @@ pub async fn run(
     let token = args.token.as_ref().map(|t| t.expose().to_string());
     let svc = RegistryService::open(store, token, args.max_upload_bytes).await?;
     const SERVICE: &str = "paprl.v1.ClassRegistry";
-    let (router, health) =
-        paprl_core::server::router_with_tls(SERVICE, &args.server.tls).await.map_err(RegistryError::Internal)?;
+    let (router, health) = paprl_core::server::router_with_tls(SERVICE, &args.server.tls)
+        .await
+        .map_err(|e| RegistryError::Internal(e.to_string()))?;
     // Let oversized uploads reach our own check (a precise RESOURCE_EXHAUSTED naming the flag).
     let limit = args.max_upload_bytes.saturating_mul(2).max(4 << 20);
     let svc = ClassRegistryServer::new(svc).max_decoding_message_size(limit).max_encoding_message_size(limit);

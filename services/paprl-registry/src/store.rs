@@ -95,7 +95,7 @@ impl ModelStore {
         let url = url::Url::parse(location).map_err(|e| err(e.to_string()))?;
         #[cfg(feature = "s3")]
         if matches!(url.scheme(), "s3" | "s3a") {
-            let store = open_s3(&url, options).map_err(err)?;
+            let store = open_s3(&url, options)?;
             let prefix = Path::from_url_path(url.path()).map_err(|e| err(e.to_string()))?;
             return Ok(ModelStore::prefixed(Arc::new(store), prefix, location));
         }
@@ -152,7 +152,8 @@ impl ModelStore {
 
 /// An S3 store: `AWS_*` variables, then the options; brief retries and bounded timeouts.
 #[cfg(feature = "s3")]
-fn open_s3(url: &url::Url, options: &[StoreOption]) -> Result<object_store::aws::AmazonS3, String> {
+fn open_s3(url: &url::Url, options: &[StoreOption]) -> Result<object_store::aws::AmazonS3, RegistryError> {
+    let err = |e: String| RegistryError::Open(url.to_string(), e);
     use object_store::ClientConfigKey;
     use object_store::aws::{AmazonS3Builder, AmazonS3ConfigKey};
     // Timeouts as settings (not `with_client_options`, which would replace what the variables
@@ -171,11 +172,11 @@ fn open_s3(url: &url::Url, options: &[StoreOption]) -> Result<object_store::aws:
     b = b.with_url(url.as_str());
     for o in options {
         let key: AmazonS3ConfigKey = o.key.parse().map_err(|_| {
-            format!(
+            err(format!(
                 "--store-option {}: not an S3 setting (e.g. aws_endpoint, aws_allow_http, aws_region, \
                  aws_access_key_id)",
                 o.key
-            )
+            ))
         })?;
         b = b.with_config(key, &o.value);
     }
@@ -184,7 +185,7 @@ fn open_s3(url: &url::Url, options: &[StoreOption]) -> Result<object_store::aws:
         max_retries: S3_MAX_RETRIES,
         retry_timeout: S3_RETRY_TIMEOUT,
     };
-    b.with_retry(retry).build().map_err(|e| e.to_string())
+    b.with_retry(retry).build().map_err(|e| err(e.to_string()))
 }
 
 /// The `ModelInfo` a stored file carries in its metadata.

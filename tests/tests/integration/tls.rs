@@ -43,7 +43,7 @@ async fn client(
     addr: &str,
     tls: &TlsFlags,
 ) -> Result<environment_client::EnvironmentClient<tonic::transport::Channel>, String> {
-    let ch = tls.endpoint(addr)?.connect().await.map_err(|e| format!("{e:?}"))?;
+    let ch = tls.endpoint(addr).map_err(|e| e.to_string())?.connect().await.map_err(|e| format!("{e:?}"))?;
     Ok(environment_client::EnvironmentClient::new(ch))
 }
 
