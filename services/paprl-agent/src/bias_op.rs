@@ -3,9 +3,9 @@
 //! Written as candle writes it — `h.broadcast_add(b)?.relu()?` — a layer's backward pass sums
 //! the bias gradient with candle's generic reduction, which pays an integer division per
 //! element when it reduces over the batch (the first) dimension, and builds the ReLU mask as a
-//! comparison, a cast and a product, each a new tensor. On a 2-core Skylake-SP VM those were
-//! about a fifth of a training step (`perf record` on `paprl experiment`). [`bias_relu`]
-//! computes the same thing in two passes over plain slices.
+//! comparison, a cast and a product, each a new tensor — a sizeable share of a training step
+//! (the profile is in docs/benchmarks.md, Training). [`bias_relu`] computes the same thing in
+//! two passes over plain slices.
 //!
 //! It computes the same bits as candle's composition, not merely close ones, because the
 //! committed results are reproduced bit for bit (docs/guide.md, Determinism): the forward pass is

@@ -45,8 +45,8 @@ pub(super) unsafe fn dense(
     relu: bool,
 ) {
     // Rows along the register only where the row layout leaves at least half of the 8
-    // lanes idle: measured on a Skylake-SP (`paprl bench layers`, AVX2), 64 → 1 took half
-    // the time, 64 → 6 no less than with the row layout (6 of 8 lanes busy there).
+    // lanes idle: there it pays (`paprl bench layers`); at 6 outputs the row layout already
+    // keeps 6 of 8 lanes busy, and the narrow path was measured no faster.
     if layer.n <= HALF / 2 {
         // SAFETY: as for this function.
         let done = unsafe { narrow(layer, src, src_stride, dst, dst_stride, rows, relu) };
