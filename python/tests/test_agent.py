@@ -151,3 +151,25 @@ def test_python_m_paprl_agent_leaves_on_sigterm(env_server: local.Child) -> None
 def test_a_refused_join_names_the_reason(env_server: local.Child) -> None:
     with pytest.raises(paprl.Refused, match="no arc-wall slot"):
         paprl.run_agent(Counting(), env=env_server.address, class_name="arc-wall", handle_signals=False)
+
+
+def test_an_environment_with_a_token_admits_only_agents_that_present_it(paprl_bin: Path) -> None:
+    from paprl.connect import Credentials
+
+    env = local.start_env("single-rotating", 0, driven=True, extra=["--token", "s3cr3t-t0ken-for-tests"])
+    try:
+        with pytest.raises(paprl.Refused, match="UNAUTHENTICATED"):
+            paprl.run_agent(
+                Counting(), env=env.address, class_name="rotating-wall", handle_signals=False, credentials=Credentials()
+            )
+        agent = Counting()
+        t = serve_in_thread(agent, env.address, episodes=3, credentials=Credentials(token="s3cr3t-t0ken-for-tests"))
+        eventually(lambda: len(objects(env.address)) == 1, "the agent with the token joined")
+        c = Connection(env.address, Credentials(token="s3cr3t-t0ken-for-tests"))
+        results = list(c.call("RunEpisodes", c.stub.RunEpisodes, environment_pb2.RunEpisodesRequest(episodes=5)))
+        c.close()
+        assert any(o.acted for r in results for o in r.objects)
+        t.join(timeout=60)
+        assert not t.is_alive() and len(agent.ended) == 3
+    finally:
+        env.close()
