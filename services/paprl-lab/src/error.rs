@@ -15,6 +15,9 @@ pub enum LabError {
     /// An experiment preset that cannot be used; the message names the file and field.
     #[error("{0}")]
     Preset(String),
+    /// Recording episodes from a live viewer failed; the message names the address.
+    #[error("{0}")]
+    Record(String),
 }
 
 impl LabError {

@@ -15,6 +15,7 @@ pub mod plot;
 pub mod preset;
 pub mod pretrain;
 pub mod probe;
+pub mod record;
 pub mod stats;
 
 pub use error::LabError;

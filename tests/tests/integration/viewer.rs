@@ -276,10 +276,10 @@ async fn a_page_that_never_reads_never_slows_the_world() {
 /// records exactly the episode the oracle found.
 #[test]
 fn recordings_are_deterministic_and_well_formed() {
-    use paprl::record;
+    use paprl_lab::record;
     let spec = paprl_env::scene::builtin("single-rotating").unwrap();
-    let a = record::in_process(&spec, record::Policy::Random, 3, 0, 2, 100, 2);
-    let b = record::in_process(&spec, record::Policy::Random, 3, 0, 2, 100, 2);
+    let a = record::in_process(&spec, record::Actions::Random, 3, 0, 2, 100, 2);
+    let b = record::in_process(&spec, record::Actions::Random, 3, 0, 2, 100, 2);
     let sa = record::render(&record::drawing_of(&spec), &a, "random", 320, 1.0);
     assert_eq!(sa, record::render(&record::drawing_of(&spec), &b, "random", 320, 1.0), "same flags, same file");
     assert!(sa.starts_with("<svg") && sa.trim_end().ends_with("</svg>"));
@@ -291,7 +291,7 @@ fn recordings_are_deterministic_and_well_formed() {
         assert_eq!(field("values").split(';').count(), field("keyTimes").split(';').count(), "{anim:.200}");
     }
     // With the oracle's actions, the recorded episode is the one the oracle found.
-    let o = record::in_process(&spec, record::Policy::Oracle, 3, 0, 2, 200, 2);
+    let o = record::in_process(&spec, record::Actions::Oracle, 3, 0, 2, 200, 2);
     let template = paprl_env::template::Template::new(&spec, &[0]);
     for rec in &o {
         let draw = paprl_env::ball::BallDraw::for_episode(&spec, 3, rec.episode);
