@@ -1,15 +1,16 @@
 //! A PaPRL object agent: one active object's policy served over gRPC as `ObjectAgent`
 //! (`service`, `server`; its flags `args`, its membership of the environment `membership`, its
-//! publications to the registry `publish`), and callable in-process through the same core (`agent::LocalLink`),
-//! so that the episode loop gets the same answers either way.
+//! publications to the registry `publish`), and callable in-process through the same core
+//! (`agent::LocalLink`), so that the episode loop gets the same answers either way.
 //!
 //! The learning method is composed of one concept per file: hyperparameters (`config`), the
 //! replay buffer (`replay`), the candidate search (`candidates`), the trust factor (`trust`),
-//! the MLPs (`model`, their training layers in `bias_op`) and their inference kernels (`kernel`), and the learner that composes them (`learner`). Policies behind one trait
+//! the MLPs (`model`, their training layers in `bias_op`) and their inference kernels
+//! (`kernel`), and the learner that composes them (`learner`). Policies behind one trait
 //! (`policy`), built from a method name in one place (`method`); checkpoint files
 //! (`checkpoint`) and what they carry (`state`); a class-model file evaluated as an heir does
-//! (`evaluate`); the registry client (`registry_client`);
-//! offline training of class transition models (`pretrain`).
+//! (`evaluate`); the registry client (`registry_client`); offline training of class transition
+//! models (`pretrain`).
 
 pub mod agent;
 pub mod args;
