@@ -10,7 +10,8 @@ use paprl_core::server::ServerFlags;
 use crate::method::{Method, build_policy};
 use crate::policy::Policy;
 
-fn parse_class(s: &str) -> Result<ClassName, String> {
+/// `--class` (the CLI's `join` shares it).
+pub fn parse_class(s: &str) -> Result<ClassName, String> {
     s.parse().map_err(|e: paprl_core::CoreError| e.to_string())
 }
 
@@ -26,7 +27,8 @@ fn parse_action(s: &str) -> Result<Floats, String> {
     parse_floats(s).map(Floats)
 }
 
-fn parse_xy(s: &str) -> Result<(f64, f64), String> {
+/// `--at X,Y` (the CLI's `join` shares it).
+pub fn parse_xy(s: &str) -> Result<(f64, f64), String> {
     match parse_floats(s)?.as_slice() {
         [x, y] if x.is_finite() && y.is_finite() => Ok((*x, *y)),
         _ => Err(format!("{s:?}: expected X,Y (two finite numbers, metres)")),

@@ -9,7 +9,9 @@
 //! (`kernel`), and the learner that composes them (`learner`). Policies behind one trait
 //! (`policy`), built from a method name in one place (`method`); checkpoint files
 //! (`checkpoint`) and what they carry (`state`); a class-model file evaluated as an heir does
-//! (`evaluate`); the registry client (`registry_client`); offline training of class transition
+//! (`evaluate`); where class models are published and inherited from, one interface over the
+//! registry and an in-memory store with the rules they share (`class_models`), and the
+//! registry client (`registry_client`); offline training of class transition
 //! models (`pretrain`).
 
 pub mod agent;
@@ -17,6 +19,7 @@ pub mod args;
 pub mod bias_op;
 pub mod candidates;
 pub mod checkpoint;
+pub mod class_models;
 pub mod config;
 pub mod error;
 pub mod evaluate;

@@ -93,16 +93,10 @@ async fn run_with(
         let publisher_handle = handle.clone();
         tokio::spawn(deliver_publications(r.clone(), class, rx, publisher_handle, t));
     }
-    const SERVICE: &str = "paprl.v1.ObjectAgent";
-    let (router, health) = paprl_core::server::router_with_tls(SERVICE, &args.server.tls)
-        .await
-        .map_err(|e| AgentError::Process(e.to_string()))?;
-    let svc = ObjectAgentServer::new(AgentService::new(handle.clone(), advertise.clone(), secret_slot.clone()));
     let t = token.clone();
+    let service = AgentService::new(handle.clone(), advertise.clone(), secret_slot.clone());
     let server =
-        tokio::spawn(paprl_core::server::serve(router.add_service(svc), listener, health, SERVICE, async move {
-            t.cancelled().await
-        }));
+        tokio::spawn(serve_agent(listener, service, args.server.tls.clone(), async move { t.cancelled().await }));
     let t = token.clone();
     let signal = tokio::spawn(async move {
         shutdown.await;
@@ -127,6 +121,23 @@ async fn run_with(
         }
     }
     outcome
+}
+
+/// Serves `service` as `paprl.v1.ObjectAgent` on `listener`, with the standard health and
+/// reflection services (TLS when `tls` says so), until `shutdown`. The agent process serves
+/// through this, and so does `paprl bench agent`, so that the benchmark times the real server.
+pub async fn serve_agent(
+    listener: TcpListener,
+    service: AgentService,
+    tls: paprl_core::tls::TlsFlags,
+    shutdown: impl Future<Output = ()> + Send + 'static,
+) -> Result<(), AgentError> {
+    const SERVICE: &str = "paprl.v1.ObjectAgent";
+    let (router, health) =
+        paprl_core::server::router_with_tls(SERVICE, &tls).await.map_err(|e| AgentError::Process(e.to_string()))?;
+    let svc = ObjectAgentServer::new(service);
+    paprl_core::server::serve(router.add_service(svc), listener, health, SERVICE, shutdown).await?;
+    Ok(())
 }
 
 /// The whole `paprl-agent` process.

@@ -15,6 +15,8 @@ pub mod link;
 pub mod model_file;
 pub mod seed;
 pub mod server;
+#[cfg(feature = "proptest")]
+pub mod testing;
 pub mod text;
 pub mod tls;
 

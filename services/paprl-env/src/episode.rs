@@ -441,15 +441,38 @@ pub fn run_episode(
     template: &Template,
     draw: &BallDraw,
     pipeline: &mut PhysicsPipeline,
-    mut policy: impl FnMut(usize, &[f64; STATE_DIM]) -> Option<Vec<f64>>,
+    policy: impl FnMut(usize, &[f64; STATE_DIM]) -> Option<Vec<f64>>,
 ) -> Outcome {
+    drive(Episode::new(template, draw), pipeline, policy).0
+}
+
+/// [`run_episode`], keeping every `every`-th frame of the ball and the objects (what the viewer
+/// and `paprl record` draw); the outcome is the same as without frames.
+pub fn run_episode_with_frames(
+    template: &Template,
+    draw: &BallDraw,
+    pipeline: &mut PhysicsPipeline,
+    every: u32,
+    policy: impl FnMut(usize, &[f64; STATE_DIM]) -> Option<Vec<f64>>,
+) -> (Outcome, Frames) {
     let mut ep = Episode::new(template, draw);
+    ep.record_frames(every);
+    let (outcome, frames) = drive(ep, pipeline, policy);
+    (outcome, frames.expect("frames were recorded"))
+}
+
+/// The one loop of a synchronous episode: advance to each decision, apply the policy's answer.
+fn drive(
+    mut ep: Episode,
+    pipeline: &mut PhysicsPipeline,
+    mut policy: impl FnMut(usize, &[f64; STATE_DIM]) -> Option<Vec<f64>>,
+) -> (Outcome, Option<Frames>) {
     while let Advance::Decide { index, pre_state } = ep.advance(pipeline) {
         let a = policy(index, &pre_state);
         ep.apply(a.as_deref());
     }
     // advance() returned Done, so the termination is set.
-    ep.outcome().expect("episode finished")
+    (ep.outcome().expect("episode finished"), ep.take_frames())
 }
 
 #[cfg(test)]

@@ -370,14 +370,7 @@ mod tests {
     }
 
     proptest! {
-        #![proptest_config(ProptestConfig {
-            cases: 2000,
-            // The same cases every run: CI stays deterministic (a wider random search is a
-            // PROPTEST_CASES-sized run by hand with this line removed).
-            rng_seed: proptest::test_runner::RngSeed::Fixed(1),
-            failure_persistence: None,
-            ..ProptestConfig::default()
-        })]
+        #![proptest_config(paprl_core::testing::fixed_cases(2000))]
 
         /// Whatever text arrives, parsing answers (Ok or Err) and never panics.
         #[test]

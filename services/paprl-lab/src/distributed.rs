@@ -15,17 +15,16 @@ use std::path::Path;
 use std::time::{Duration, Instant};
 
 use futures::StreamExt;
-use paprl_agent::registry_client::{ModelRecord, connect, publish_model};
-use paprl_core::{ModelKind, ModelMetadata};
-use paprl_proto::v1::environment_client::EnvironmentClient;
+use paprl_agent::class_models::{ModelRecord, publish_model};
+use paprl_agent::registry_client::connect;
 use paprl_proto::v1::object_agent_client::ObjectAgentClient;
-use paprl_proto::v1::{DescribeRequest, EpisodeResult, LeaveRequest, ListObjectsRequest, RunEpisodesRequest};
+use paprl_proto::v1::{DescribeRequest, EpisodeResult, LeaveRequest, RunEpisodesRequest};
 use tonic::transport::Channel;
 
 use crate::error::LabError;
 use crate::experiment::in_process::RunInputs;
 use crate::harness::agent_seed;
-use crate::launch::{self, START_TIMEOUT, Service};
+use crate::launch::{self, AgentSpec, LocalWorld};
 use crate::preset::ExpMethod;
 
 /// Deadlines of the world's calls: no decision or training step may be cut short, or the run
@@ -45,9 +44,10 @@ fn with_token<T>(msg: T, token: &paprl_core::server::Secret) -> Result<tonic::Re
     Ok(r)
 }
 
+/// One object of the run: the child `name`, and a client of its agent.
 struct Object {
     object_id: u64,
-    service: Service,
+    name: String,
     client: ObjectAgentClient<Channel>,
 }
 
@@ -109,33 +109,21 @@ pub async fn run_distributed(
         Placement::Scheduler => Vec::new(),
         Placement::PinAgents => launch::allowed_cpus()?,
     };
-    let mut services: Vec<Service> = Vec::new();
+    // The driver is the operator: only it may run episodes or make objects leave. The token
+    // goes in the children's environment, not on their command lines.
+    let env_token = paprl_core::auth::new_secret();
+    let token_var = [("PAPRL_ENV_TOKEN".to_string(), env_token.expose().to_string())];
+    let mut world = LocalWorld::new(exe, dir).with_vars(&token_var);
     let outcome = async {
-        let store = dir.join("registry-store");
-        let reg =
-            launch::spawn(exe, dir, "registry", &["registry".into(), "--store".into(), store.display().to_string()])
-                .await?;
-        launch::wait_healthy(&reg.addr, "paprl.v1.ClassRegistry", START_TIMEOUT).await?;
-        let reg_addr = reg.addr.clone();
-        services.push(reg);
+        let reg_addr = world.start_registry(&dir.join("registry-store"), None).await?;
         if method == ExpMethod::PapOffline {
             let mut c = connect(&reg_addr).await?;
             for (&class, tensors) in pretrained {
-                let record = ModelRecord {
-                    class,
-                    kind: ModelKind::Transition,
-                    metadata: ModelMetadata { pretrained: true, ..ModelMetadata::new(preset.learn.hidden) },
-                    producer_object_id: 0,
-                    trust_factor: 0.0,
-                    loss: 0.0,
-                };
+                let record = ModelRecord::pretrained_transition(class, preset.learn.hidden);
                 publish_model(&mut c, None, &record, tensors).await?;
             }
         }
-        // The driver is the operator: only it may run episodes or make objects leave.
-        let env_token = paprl_core::auth::new_secret();
         let env_args: Vec<String> = [
-            "env",
             "--scene",
             &preset.scene,
             "--seed",
@@ -153,67 +141,38 @@ pub async fn run_distributed(
         .iter()
         .map(|s| s.to_string())
         .collect();
-        // In the children's environment, not on their command lines.
-        let token_var = [("PAPRL_ENV_TOKEN".to_string(), env_token.expose().to_string())];
-        let env = launch::spawn_with_vars(exe, dir, "env", &env_args, &token_var).await?;
-        launch::wait_healthy(&env.addr, "paprl.v1.Environment", START_TIMEOUT).await?;
-        let env_addr = env.addr.clone();
-        services.push(env);
-        let mut envc = EnvironmentClient::connect(paprl_core::server::to_uri(&env_addr))
-            .await
-            .map_err(|e| LabError::Process(format!("connecting to the environment: {e}")))?;
+        world.start_env(&env_args).await?;
+        let mut envc = world.env_client().expect("the environment was just started");
 
         let mut objects: std::collections::BTreeMap<usize, Object> = Default::default();
         let mut joins = 0usize;
         let mut next_id = 1u64;
-        let mut start =
-            async |slot: usize, newcomer: bool, envc: &mut EnvironmentClient<Channel>| -> Result<Object, LabError> {
-                let s = &scene.slots[slot];
-                let agent_seed = if newcomer { agent_seed(seed, 1000 + joins) } else { agent_seed(seed, slot) };
-                joins += usize::from(newcomer);
-                let mut args: Vec<String> =
-                    ["agent", "--env", &env_addr, "--class", s.class.as_str()].iter().map(|x| x.to_string()).collect();
-                args.extend([
-                    "--at".into(),
-                    format!("{},{}", s.x, s.y),
-                    "--method".into(),
-                    method.agent_method().to_string(),
-                ]);
-                args.extend(["--seed".into(), agent_seed.to_string(), "--join-timeout-s".into(), "30".into()]);
-                args.extend(["--publish-after".into(), preset.publish_every.to_string()]);
-                args.extend(["--publish-every".into(), preset.publish_every.to_string()]);
-                if method.inherits() || (method == ExpMethod::PapFresh && !newcomer) {
-                    args.extend(["--registry".into(), reg_addr.clone()]);
-                }
-                args.extend(preset.learn.to_args());
-                let name = format!("agent-{slot}-{}", next_id);
-                let cpu = (!cpus.is_empty()).then(|| cpus[slot % cpus.len()]);
-                let service = launch::spawn_on(exe, dir, &name, &args, &token_var, cpu).await?;
-                launch::wait_healthy(&service.addr, "paprl.v1.ObjectAgent", START_TIMEOUT).await?;
-                let mut client = agent_client(&service.addr).await?;
-                // Listed by the env, and its own id known to the agent, before the next step.
-                let deadline = Instant::now() + START_TIMEOUT;
-                let object_id = next_id;
-                loop {
-                    let listed =
-                        envc.list_objects(ListObjectsRequest {}).await.map_err(status("ListObjects"))?.into_inner();
-                    let d = client.describe(DescribeRequest {}).await.map_err(status("Describe"))?.into_inner();
-                    if listed.objects.iter().any(|o| o.object_id == object_id) && d.object_id == object_id {
-                        break;
-                    }
-                    if Instant::now() > deadline {
-                        return Err(LabError::Process(format!(
-                            "{name} did not join as object {object_id}; see {}",
-                            service.log.display()
-                        )));
-                    }
-                    tokio::time::sleep(Duration::from_millis(10)).await;
-                }
-                next_id += 1;
-                Ok(Object { object_id, service, client })
-            };
+        let mut start = async |slot: usize, newcomer: bool, world: &mut LocalWorld| -> Result<Object, LabError> {
+            let s = &scene.slots[slot];
+            let agent_seed = if newcomer { agent_seed(seed, 1000 + joins) } else { agent_seed(seed, slot) };
+            joins += usize::from(newcomer);
+            let mut spec = AgentSpec::new(s.class.as_str(), method.agent_method().as_str(), agent_seed);
+            spec.at = Some((s.x, s.y));
+            spec.join_timeout_s = 30;
+            spec.publish = Some((preset.publish_every, preset.publish_every));
+            if method.inherits() || (method == ExpMethod::PapFresh && !newcomer) {
+                spec.registry = Some(reg_addr.clone());
+            }
+            spec.extra = preset.learn.to_args();
+            spec.cpu = (!cpus.is_empty()).then(|| cpus[slot % cpus.len()]);
+            let name = format!("agent-{slot}-{next_id}");
+            let object_id = world.start_agent(&name, &spec).await?;
+            // Objects join one at a time, so ids follow the order of the schedule: the in-process
+            // runner numbers them the same way.
+            if object_id != next_id {
+                return Err(LabError::Process(format!("{name} joined as object {object_id}, not {next_id}")));
+            }
+            next_id += 1;
+            let addr = world.service(&name).map(|s| s.addr.clone()).unwrap_or_default();
+            Ok(Object { object_id, name, client: agent_client(&addr).await? })
+        };
         for slot in preset.initial_slots(scene.slots.len()) {
-            let o = start(slot, false, &mut envc).await?;
+            let o = start(slot, false, &mut world).await?;
             objects.insert(slot, o);
         }
         let mut results = Vec::with_capacity(preset.episodes as usize);
@@ -239,31 +198,23 @@ pub async fn run_distributed(
             wait_agents(&mut all, "publications to land", SETTLE_TIMEOUT, |d| d.publications_pending == 0).await?;
             for change in preset.schedule.iter().filter(|c| c.after == end) {
                 for slot in &change.leave {
-                    if let Some(mut o) = objects.remove(slot) {
+                    if let Some(o) = objects.remove(slot) {
                         envc.leave(with_token(LeaveRequest { object_id: o.object_id }, &env_token)?)
                             .await
                             .map_err(status("Leave"))?;
                         // The agent is told, publishes what it learned on leaving, and exits.
-                        let exited = tokio::time::timeout(SETTLE_TIMEOUT, o.service.child.wait()).await;
-                        if !matches!(exited, Ok(Ok(_))) {
-                            return Err(LabError::Process(format!(
-                                "object {} did not exit after leaving; see {}",
-                                o.object_id,
-                                o.service.log.display()
-                            )));
-                        }
+                        world.wait_exit(&o.name, SETTLE_TIMEOUT).await?;
                     }
                 }
                 for &slot in &change.join {
-                    let o = start(slot, true, &mut envc).await?;
+                    let o = start(slot, true, &mut world).await?;
                     objects.insert(slot, o);
                 }
             }
         }
-        services.extend(objects.into_values().map(|o| o.service));
         Ok(results)
     }
     .await;
-    launch::stop_all(&mut services).await;
+    world.stop().await;
     outcome
 }

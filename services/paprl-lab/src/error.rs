@@ -18,6 +18,12 @@ pub enum LabError {
     /// Recording episodes from a live viewer failed; the message names the address.
     #[error("{0}")]
     Record(String),
+    /// A benchmark that could not run, or whose kernels disagreed; the message says which.
+    #[error("{0}")]
+    Bench(String),
+    /// Writing a report (a benchmark's table) to its output failed.
+    #[error("writing the report: {0}")]
+    Output(#[from] std::io::Error),
 }
 
 impl LabError {

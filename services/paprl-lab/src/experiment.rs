@@ -1,14 +1,15 @@
 //! The experiment runner: every (method, seed) run of a preset as a whole world in one process
 //! — the env's episode loop with every agent called directly, objects joining and leaving at the
-//! preset's episodes, newcomers inheriting their class's latest models from an in-memory class
-//! store that follows the registry's rules (latest version wins; objects publish on the
-//! `publish_every` cadence and when they leave) — and its outputs: one CSV row per episode and
+//! preset's episodes, newcomers inheriting their class's latest models from the in-memory class
+//! store (`paprl_agent::class_models::MemoryStore`, the registry's rules shared, not copied;
+//! objects publish on the `publish_every` cadence and when they leave) — and its outputs: one CSV row per episode and
 //! object, the oracle and random references on the same episodes (cached on disk), and the
 //! summary statistics (`stats.rs`) as JSON.
 //!
-//! One concept a file under `experiment/`: the class store (`class_store`), one in-process run
+//! One concept a file under `experiment/`: one in-process run
 //! (`in_process`), the CSV files (`csv`), the reference lines (`reference`), phases
-//! (`phase`), method summaries and orderings (`summary`), run options (`options`); this file
+//! (`phase`), method summaries and orderings (`summary`), run options (`options`), the printed
+//! and Markdown tables (`tables`); this file
 //! runs a whole preset and writes its report.
 
 use std::collections::BTreeMap;
@@ -26,21 +27,21 @@ use crate::error::LabError;
 use crate::preset::{ExpMethod, Preset};
 use crate::stats;
 
-mod class_store;
 mod csv;
 pub(crate) mod in_process;
 mod options;
 mod phase;
 mod reference;
 mod summary;
+mod tables;
 
-pub use class_store::*;
 pub use csv::*;
 pub use in_process::*;
 pub use options::*;
 pub use phase::*;
 pub use reference::*;
 pub use summary::*;
+pub use tables::*;
 
 /// Where a run's CSV goes: `{dir}/{preset}__{method}__{seed}.csv` (cleanrl's naming).
 pub fn run_path(dir: &Path, preset: &str, method: ExpMethod, seed: u64) -> PathBuf {

@@ -1,8 +1,9 @@
 //! Starting PaPRL services as child processes of a `paprl` binary (`paprl serve …`), waiting
 //! until their health check says SERVING, and stopping them: SIGTERM, a grace period, then
 //! SIGKILL. Also the detached agent `paprl join` leaves running, and a child pinned to one CPU
-//! (`--pin-agents`). Used by `paprl demo`, `paprl join`, distributed experiment runs and the
-//! integration tests.
+//! (`--pin-agents`). [`LocalWorld`] (`launch/world.rs`) composes these into a world of
+//! processes started from typed specs; `paprl demo`, `paprl join`, distributed experiment runs
+//! and the integration tests launch through it.
 
 use std::path::{Path, PathBuf};
 use std::process::Stdio;
@@ -14,6 +15,9 @@ use tonic_health::pb::health_check_response::ServingStatus;
 use tonic_health::pb::health_client::HealthClient;
 
 use crate::error::LabError;
+
+mod world;
+pub use world::*;
 
 /// `exe serve <args…>` with every inherited `PAPRL_*` variable removed but those in `keep`: the
 /// child gets explicit flags only (a shared `PAPRL_LISTEN` or `PAPRL_SEED` would collide).

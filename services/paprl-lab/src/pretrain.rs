@@ -6,9 +6,10 @@
 use std::path::Path;
 use std::time::Instant;
 
+use paprl_agent::class_models::{ModelRecord, publish_model};
 use paprl_agent::model::NamedTensor;
 use paprl_agent::pretrain::{TrainReport, train_transition};
-use paprl_agent::registry_client::{ModelRecord, connect, publish_model};
+use paprl_agent::registry_client::connect;
 use paprl_core::{ClassName, ModelKind, ModelMetadata};
 use paprl_env::simulator::{default_size, simulate, solo_scene};
 

@@ -31,11 +31,13 @@ use crate::error::LabError;
 
 mod constant;
 mod fits;
+mod markdown;
 mod neighbours;
 mod parallel;
 mod sensitivity;
 pub use constant::*;
 pub use fits::*;
+pub use markdown::*;
 pub use neighbours::*;
 pub use sensitivity::*;
 

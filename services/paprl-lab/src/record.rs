@@ -10,7 +10,7 @@ use std::time::Duration;
 use clap::ValueEnum;
 use paprl_core::seed;
 use paprl_env::ball::BallDraw;
-use paprl_env::episode::{Advance, Episode};
+use paprl_env::episode::run_episode_with_frames;
 use paprl_env::scene::SceneSpec;
 use paprl_env::template::Template;
 use paprl_env::viewer::EpisodeObject;
@@ -63,17 +63,13 @@ pub fn in_process(
                 paprl_env::oracle::search(&template, &draw, oracle_budget, &mut rng)
             });
             let mut rng = seed::rng(world_seed, seed::stream::AGENT_POLICY, e);
-            let mut ep = Episode::new(&template, &draw);
-            ep.record_frames(every);
-            while let Advance::Decide { index, .. } = ep.advance(&mut pipeline) {
-                let action = match (&oracle, actions) {
+            // The same episode driver as the probes and the references run.
+            let (outcome, frames) =
+                run_episode_with_frames(&template, &draw, &mut pipeline, every, |index, _| match (&oracle, actions) {
                     (Some(found), _) => found.actions[index].clone(),
                     (None, Actions::Random) => Some(template.objects[index].class.action_box().sample(&mut rng)),
                     _ => None,
-                };
-                ep.apply(action.as_deref());
-            }
-            let outcome = ep.outcome().expect("the episode finished");
+                });
             EpisodeDrawing {
                 episode: e,
                 reward: outcome.reward,
@@ -100,7 +96,7 @@ pub fn in_process(
                     .collect(),
                 removed: Vec::new(),
                 step_s: paprl_env::physics::DT_S,
-                frames: ep.take_frames().map(|f| f.frames).unwrap_or_default(),
+                frames: frames.frames,
             }
         })
         .collect()

@@ -331,11 +331,11 @@ pub struct JoinArgs {
     #[command(flatten)]
     pub env: EnvAddr,
     /// rotating-wall or arc-wall.
-    #[arg(long)]
-    pub class: String,
+    #[arg(long, value_parser = paprl_agent::args::parse_class)]
+    pub class: paprl_core::ClassName,
     /// The slot centred at X,Y (default: the next free slot of the class).
-    #[arg(long, allow_hyphen_values = true)]
-    pub at: Option<String>,
+    #[arg(long, allow_hyphen_values = true, value_parser = paprl_agent::args::parse_xy)]
+    pub at: Option<(f64, f64)>,
     #[arg(long, value_enum, default_value_t = paprl_agent::Method::Pap)]
     pub method: paprl_agent::Method,
     #[arg(long, default_value_t = 0)]
@@ -354,57 +354,31 @@ pub struct JoinArgs {
 /// Starts `paprl serve agent` detached (its own process group, so the terminal's ctrl-c does not
 /// reach it), waits until the environment lists it, and reports its id and pid.
 pub async fn join(a: JoinArgs) -> anyhow::Result<()> {
-    let mut c = a.env.connect().await?;
-    let list = async |c: &mut EnvironmentClient<Channel>| -> anyhow::Result<Vec<paprl_proto::v1::ObjectInfo>> {
-        Ok(c.list_objects(ListObjectsRequest {}).await.map_err(|s| explain("listing objects", s))?.into_inner().objects)
-    };
-    let before: Vec<u64> = list(&mut c).await?.iter().map(|o| o.object_id).collect();
+    let c = a.env.connect().await?;
     std::fs::create_dir_all(&a.log_dir).with_context(|| format!("creating {}", a.log_dir.display()))?;
     let log = a.log_dir.join(format!("agent-{}-{}.log", a.class, std::process::id()));
-    let mut args: Vec<String> = ["agent", "--env", &a.env.env, "--class", &a.class, "--method", a.method.as_str()]
-        .iter()
-        .map(|s| s.to_string())
-        .collect();
-    args.extend(["--seed".into(), a.seed.to_string(), "--listen".into(), "127.0.0.1:0".into()]);
-    args.extend(["--join-timeout-s".into(), JOIN_TIMEOUT.as_secs().to_string()]);
-    if let Some(at) = &a.at {
-        args.extend(["--at".into(), at.clone()]);
-    }
-    if let Some(r) = &a.registry {
-        args.extend(["--registry".into(), r.clone()]);
-    }
-    if let Some(d) = &a.state_dir {
-        args.extend(["--state-dir".into(), d.display().to_string()]);
-    }
+    let mut spec = paprl_lab::launch::AgentSpec::new(a.class.as_str(), a.method.as_str(), a.seed);
+    spec.at = a.at;
+    spec.registry = a.registry.clone();
+    spec.state_dir = a.state_dir.clone();
+    spec.join_timeout_s = JOIN_TIMEOUT.as_secs();
     // A token given as a flag reaches the agent as its variable (never on its command line).
     let mut vars = Vec::new();
     if let Some(t) = &a.env.env_token {
         vars.push(("PAPRL_ENV_TOKEN".to_string(), t.expose().to_string()));
     }
-    let mut child = paprl_lab::launch::spawn_detached(&std::env::current_exe()?, &args, &vars, &log)?;
-    // The agent's own join timeout, plus a margin for it to start.
-    let deadline = Instant::now() + JOIN_TIMEOUT + std::time::Duration::from_secs(5);
-    loop {
-        let objs = list(&mut c).await?;
-        if let Some(o) = objs.iter().find(|o| !before.contains(&o.object_id)) {
-            println!(
-                "object {} ({} at slot {}) joined; agent pid {}, log {}",
-                o.object_id,
-                o.class_name,
-                o.slot,
-                child.id(),
-                log.display()
-            );
-            return Ok(());
-        }
-        if let Some(status) = child.try_wait()? {
-            anyhow::bail!("the agent exited with {status} before joining; see {}", log.display());
-        }
-        if Instant::now() > deadline {
-            anyhow::bail!("the agent did not join within {:?}; see {}", JOIN_TIMEOUT, log.display());
-        }
-        tokio::time::sleep(std::time::Duration::from_millis(50)).await;
-    }
+    let exe = std::env::current_exe()?;
+    let mut world = paprl_lab::launch::LocalWorld::around(&exe, &a.log_dir, &a.env.env, c).with_vars(&vars);
+    let (child, o) = world.start_detached_agent(&spec, &log).await?;
+    println!(
+        "object {} ({} at slot {}) joined; agent pid {}, log {}",
+        o.object_id,
+        o.class_name,
+        o.slot,
+        child.id(),
+        log.display()
+    );
+    Ok(())
 }
 
 /// How long a `paprl join` agent keeps trying to join.

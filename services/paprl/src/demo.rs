@@ -9,13 +9,11 @@
 
 use std::time::{Duration, Instant};
 
-use anyhow::{Context, bail};
+use anyhow::Context;
 use clap::Args;
 use paprl_env::scene::SceneSpec;
 use paprl_lab::harness::agent_seed;
-use paprl_lab::launch::{self, Service};
-use paprl_proto::v1::ListObjectsRequest;
-use paprl_proto::v1::environment_client::EnvironmentClient;
+use paprl_lab::launch::{AgentSpec, LocalWorld};
 
 #[derive(Args, Debug)]
 pub struct DemoArgs {
@@ -53,16 +51,16 @@ pub async fn run(a: DemoArgs) -> anyhow::Result<()> {
         }
         None => tmp.path().to_path_buf(),
     };
-    let mut services: Vec<Service> = Vec::new();
+    let mut world = LocalWorld::new(&exe, &dir);
     let outcome = tokio::select! {
-        r = drive(&a, &scene, &exe, &dir, &mut services) => r,
+        r = drive(&a, &scene, &mut world) => r,
         _ = tokio::signal::ctrl_c() => Err(anyhow::anyhow!("interrupted")),
     };
-    let outcome = match (outcome, &a.http) {
-        (Ok(()), Some(_)) => linger(&services[1].addr, a.http_pace_ms).await,
-        (o, _) => o,
+    let outcome = match (outcome, &a.http, world.env()) {
+        (Ok(()), Some(_), Some(env)) => linger(env, a.http_pace_ms).await,
+        (o, _, _) => o,
     };
-    launch::stop_all(&mut services).await;
+    world.stop().await;
     if outcome.is_err() && a.log_dir.is_none() {
         // Keep the logs of a failed demo where the user can read them.
         let kept = tmp.keep();
@@ -92,97 +90,54 @@ async fn linger(env_addr: &str, pace_ms: u64) -> anyhow::Result<()> {
     }
 }
 
-fn agent_args(a: &DemoArgs, env: &str, registry: &str, slot: &paprl_env::scene::SlotSpec, seed: u64) -> Vec<String> {
-    let mut v: Vec<String> = vec![
-        "agent".into(),
-        "--env".into(),
-        env.into(),
-        "--class".into(),
-        slot.class.as_str().into(),
-        "--at".into(),
-        format!("{},{}", slot.x, slot.y),
-        "--method".into(),
-        a.method.as_str().into(),
-        "--seed".into(),
-        seed.to_string(),
-        "--join-timeout-s".into(),
-        "20".into(),
-    ];
+fn agent_spec(a: &DemoArgs, registry: &str, slot: &paprl_env::scene::SlotSpec, seed: u64) -> AgentSpec {
+    let mut spec = AgentSpec::new(slot.class.as_str(), a.method.as_str(), seed);
+    spec.at = Some((slot.x, slot.y));
     if a.method == paprl_agent::Method::Pap {
-        v.extend([
-            "--registry".into(),
-            registry.into(),
-            "--publish-after".into(),
-            "100".into(),
-            "--publish-every".into(),
-            "100".into(),
-        ]);
+        spec.registry = Some(registry.into());
+        spec.publish = Some((100, 100));
     }
-    v
+    spec
 }
 
-async fn wait_objects(client: &mut EnvironmentClient<tonic::transport::Channel>, n: usize) -> anyhow::Result<Vec<u64>> {
-    let deadline = Instant::now() + launch::START_TIMEOUT;
-    loop {
-        let objs = client
-            .list_objects(ListObjectsRequest {})
-            .await
-            .map_err(|s| crate::commands::explain("listing objects", s))?
-            .into_inner()
-            .objects;
-        if objs.len() == n {
-            return Ok(objs.iter().map(|o| o.object_id).collect());
-        }
-        if Instant::now() > deadline {
-            bail!("{} of {n} agents joined within {:?}", objs.len(), launch::START_TIMEOUT);
-        }
-        tokio::time::sleep(Duration::from_millis(25)).await;
-    }
-}
-
+/// Starts one agent and waits until it has joined; prints where it is.
 async fn start_agent(
-    exe: &std::path::Path,
-    dir: &std::path::Path,
+    world: &mut LocalWorld,
     name: &str,
-    args: &[String],
+    spec: &AgentSpec,
     slot: &paprl_env::scene::SlotSpec,
-) -> anyhow::Result<Service> {
-    let s = launch::spawn(exe, dir, name, args).await?;
-    launch::wait_healthy(&s.addr, "paprl.v1.ObjectAgent", launch::START_TIMEOUT).await?;
-    eprintln!("{name:<12} {}  {} at ({}, {})  pid {}", s.addr, slot.class, slot.x, slot.y, s.child.id().unwrap_or(0));
-    Ok(s)
+) -> anyhow::Result<u64> {
+    let id = world.start_agent(name, spec).await?;
+    let s = world.service(name).context("the agent just started")?;
+    eprintln!(
+        "{name:<12} {}  {} at ({}, {})  object {id}  pid {}",
+        s.addr,
+        slot.class,
+        slot.x,
+        slot.y,
+        s.child.id().unwrap_or(0)
+    );
+    Ok(id)
 }
 
 /// The whole demo: registry, env, agents; halfway an object joins (or, in a one-object scene,
 /// replaces the first) and inherits what its class learned so far.
-async fn drive(
-    a: &DemoArgs,
-    scene: &SceneSpec,
-    exe: &std::path::Path,
-    dir: &std::path::Path,
-    services: &mut Vec<Service>,
-) -> anyhow::Result<()> {
+async fn drive(a: &DemoArgs, scene: &SceneSpec, world: &mut LocalWorld) -> anyhow::Result<()> {
     let t0 = Instant::now();
-    let store = dir.join("registry-store");
-    let reg_args: Vec<String> = vec!["registry".into(), "--store".into(), store.display().to_string()];
-    services.push(launch::spawn(exe, dir, "registry", &reg_args).await?);
-    let reg_addr = services[0].addr.clone();
-    launch::wait_healthy(&reg_addr, "paprl.v1.ClassRegistry", launch::START_TIMEOUT).await?;
+    let store = world.dir().join("registry-store");
+    let reg_addr = world.start_registry(&store, None).await?;
     eprintln!("registry     {reg_addr}  store {}", store.display());
     // The demo asks for its episodes in two calls; the env allows exactly that many per call.
-    let env_args: Vec<String> =
-        ["env", "--scene", &a.scene, "--seed", &a.seed.to_string(), "--max-episodes-per-call", &a.episodes.to_string()]
+    let mut env_args: Vec<String> =
+        ["--scene", &a.scene, "--seed", &a.seed.to_string(), "--max-episodes-per-call", &a.episodes.to_string()]
             .iter()
             .map(|s| s.to_string())
             .collect();
-    let mut env_args = env_args;
-    let http_file = dir.join("env.http");
+    let http_file = world.dir().join("env.http");
     if let Some(h) = &a.http {
         env_args.extend(["--http".into(), h.clone(), "--http-port-file".into(), http_file.display().to_string()]);
     }
-    services.push(launch::spawn(exe, dir, "env", &env_args).await?);
-    let env_addr = services[1].addr.clone();
-    launch::wait_healthy(&env_addr, "paprl.v1.Environment", launch::START_TIMEOUT).await?;
+    let env_addr = world.start_env(&env_args).await?;
     eprintln!("environment  {env_addr}  scene {}  seed {}", scene.name, a.seed);
     if a.http.is_some() {
         let http = std::fs::read_to_string(&http_file).context("reading the viewer's address")?;
@@ -198,23 +153,13 @@ async fn drive(
     let seed_of = |i: u64| agent_seed(a.seed, i as usize);
     let mut client = crate::commands::connect(&env_addr).await?;
     let env = crate::commands::EnvAddr::plain(&env_addr);
-    let mut agent_index = Vec::new();
     for &i in &initial {
-        let s = start_agent(
-            exe,
-            dir,
-            &format!("agent-{i}"),
-            &agent_args(a, &env_addr, &reg_addr, &scene.slots[i], seed_of(i as u64)),
-            &scene.slots[i],
-        )
-        .await?;
-        agent_index.push(services.len());
-        services.push(s);
-        wait_objects(&mut client, agent_index.len()).await?;
+        let slot = &scene.slots[i];
+        start_agent(world, &format!("agent-{i}"), &agent_spec(a, &reg_addr, slot, seed_of(i as u64)), slot).await?;
     }
     eprintln!(
         "{} processes up in {:.1} s; running {} episodes",
-        services.len(),
+        initial.len() + 2,
         t0.elapsed().as_secs_f64(),
         a.episodes
     );
@@ -224,45 +169,20 @@ async fn drive(
 
     if n < 2 {
         // Replace: the first object leaves (publishing what it learned), a newcomer takes its slot.
-        let idx = agent_index[0];
-        services[idx].stop().await;
-        wait_objects(&mut client, 0).await?;
+        world.stop_one("agent-0").await;
+        world.wait_objects(0).await?;
     }
     let name = format!("agent-{late}-late");
-    let s = start_agent(
-        exe,
-        dir,
-        &name,
-        &agent_args(a, &env_addr, &reg_addr, &scene.slots[late], seed_of(100 + late as u64)),
-        &scene.slots[late],
-    )
-    .await?;
-    let late_addr = s.addr.clone();
-    services.push(s);
-    let expected = if n >= 2 { n } else { 1 };
-    wait_objects(&mut client, expected).await?;
-    // The env lists the newcomer as soon as it answers Join; the agent stores its id a moment
-    // later, when the answer reaches it.
-    let late_describe = {
-        let mut c =
-            paprl_proto::v1::object_agent_client::ObjectAgentClient::connect(paprl_core::server::to_uri(&late_addr))
-                .await?;
-        let deadline = Instant::now() + launch::START_TIMEOUT;
-        loop {
-            let d = c
-                .describe(paprl_proto::v1::DescribeRequest {})
-                .await
-                .map_err(|s| crate::commands::explain("describing the newcomer", s))?
-                .into_inner();
-            if d.object_id != 0 {
-                break d;
-            }
-            if Instant::now() > deadline {
-                bail!("the newcomer did not learn its object id within {:?}", launch::START_TIMEOUT);
-            }
-            tokio::time::sleep(Duration::from_millis(20)).await;
-        }
-    };
+    let slot = &scene.slots[late];
+    start_agent(world, &name, &agent_spec(a, &reg_addr, slot, seed_of(100 + late as u64)), slot).await?;
+    let late_addr = world.service(&name).context("the newcomer just started")?.addr.clone();
+    let late_describe =
+        paprl_proto::v1::object_agent_client::ObjectAgentClient::connect(paprl_core::server::to_uri(&late_addr))
+            .await?
+            .describe(paprl_proto::v1::DescribeRequest {})
+            .await
+            .map_err(|s| crate::commands::explain("describing the newcomer", s))?
+            .into_inner();
     let rest = crate::commands::stream_episodes(&mut client, &env, a.episodes - first_half, None).await?;
     summary.results.extend(rest.results);
     let secs = t1.elapsed().as_secs_f64();

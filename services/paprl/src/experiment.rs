@@ -6,7 +6,7 @@ use std::path::PathBuf;
 
 use clap::Args;
 use paprl_lab::distributed::Placement;
-use paprl_lab::experiment::{Options, PresetReport, STAGE, run_preset};
+use paprl_lab::experiment::{Options, STAGE, run_preset};
 use paprl_lab::preset::{BUILTIN, ExpMethod, Preset};
 
 #[derive(Args, Debug)]
@@ -137,211 +137,6 @@ fn presets(a: &ExperimentArgs) -> anyhow::Result<Vec<Preset>> {
     Ok(list)
 }
 
-fn ci(e: &paprl_lab::stats::Estimate) -> String {
-    format!("{:.3} [{:.3}, {:.3}]", e.value, e.lo, e.hi)
-}
-
-/// The table printed after a preset.
-pub fn table(r: &PresetReport) -> String {
-    use std::fmt::Write as _;
-    let mut s = String::new();
-    let p = &r.preset;
-    let _ = writeln!(
-        s,
-        "\n{} — {} episodes × {} seeds; final window {} episodes; commit {}",
-        p.name, p.episodes, p.seeds, p.last, r.commit
-    );
-    if !r.references.is_empty() {
-        let o = r.reference_mean(|x| x.oracle_mean);
-        let rnd = r.reference_mean(|x| x.random_mean);
-        let c = r.constant.as_ref().map_or(String::new(), |c| format!(", best constant action {:.3}", c.mean()));
-        let _ = writeln!(s, "references on the same episodes: oracle {o:.3}, random actions {rnd:.3}{c}");
-    }
-    let _ = writeln!(
-        s,
-        "{:<12} {:>24} {:>24} {:>24} {:>26}",
-        "method", "mean reward [95% CI]", "IQM [95% CI]", "normalised [95% CI]", "episodes to 80% oracle"
-    );
-    for m in &r.methods {
-        let norm = m.normalised.as_ref().map_or("—".into(), ci);
-        let t = m.episodes_to_80pct_oracle.as_ref().map_or("—".into(), |e| {
-            format!("{:.0} [{:.0}, {:.0}] ({}/{})", e.value, e.lo, e.hi, m.seeds_reaching_80pct, m.seeds.len())
-        });
-        let _ =
-            writeln!(s, "{:<12} {:>24} {:>24} {:>24} {:>26}", m.method, ci(&m.final_mean), ci(&m.final_iqm), norm, t);
-    }
-    for o in &r.orderings {
-        let _ = writeln!(s, "P({} > {}) = {}", o.better, o.worse, ci(&o.probability_of_improvement));
-    }
-    s.push_str(&phase_table(r));
-    let _ = writeln!(
-        s,
-        "time: runs {:.0} s ({} episodes, {:.0} episodes/s on {} jobs); references {:.0} s; pre-training {:.0} s",
-        r.run_seconds,
-        r.episodes_run,
-        r.episodes_per_second(),
-        r.jobs,
-        r.reference_seconds,
-        r.pretrain_seconds
-    );
-    s
-}
-
-/// Per-phase statistics of a preset with a schedule, as a Markdown table (empty without one).
-pub fn phase_table(r: &PresetReport) -> String {
-    use std::fmt::Write as _;
-    let mut s = String::new();
-    let Some(first) = r.phases.first() else { return s };
-    let names: Vec<String> = first.methods.iter().map(|m| m.method.to_string()).collect();
-    let _ = writeln!(
-        s,
-        "\n| phase (episodes) | slots | window | oracle | random | {} |",
-        names.iter().map(|n| format!("{n}: mean [95 % CI] (normalised)")).collect::<Vec<_>>().join(" | ")
-    );
-    let _ = writeln!(s, "|{}", " --- |".repeat(5 + names.len()));
-    for p in &r.phases {
-        let opt = |v: Option<f64>| v.map_or("—".into(), |v| format!("{v:.3}"));
-        let cells: Vec<String> = p
-            .methods
-            .iter()
-            .map(|m| {
-                let n = m.normalised.as_ref().map_or(String::new(), |n| format!(" ({:.2})", n.value));
-                format!("{}{n}", ci(&m.mean))
-            })
-            .collect();
-        let _ = writeln!(
-            s,
-            "| {}–{} | {:?} | {}–{} | {} | {} | {} |",
-            p.phase.start,
-            p.phase.end,
-            p.phase.slots,
-            p.window.0,
-            p.window.1,
-            opt(p.oracle_mean),
-            opt(p.random_mean),
-            cells.join(" | ")
-        );
-    }
-    let pis: Vec<String> = r
-        .phases
-        .iter()
-        .flat_map(|p| {
-            p.orderings.iter().map(move |o| {
-                format!(
-                    "{}–{}: P({} > {}) = {}",
-                    p.phase.start,
-                    p.phase.end,
-                    o.better,
-                    o.worse,
-                    ci(&o.probability_of_improvement)
-                )
-            })
-        })
-        .collect();
-    if !pis.is_empty() {
-        let _ = writeln!(s, "\nPer phase, probability of improvement: {}.", pis.join("; "));
-    }
-    s
-}
-
-/// The Markdown tables of several presets' reports (the core of `docs/results.md`): one table
-/// per preset, with its plot.
-pub fn markdown(reports: &[(PresetReport, PathBuf)], root: &std::path::Path) -> String {
-    use std::fmt::Write as _;
-    let mut s = String::new();
-    for (r, out) in reports {
-        let p = &r.preset;
-        let rel = out.strip_prefix(root).unwrap_or(out).display().to_string();
-        let _ = writeln!(
-            s,
-            "### `{}` — {}
-",
-            p.name, p.description
-        );
-        let _ = writeln!(
-            s,
-            "![{}]({rel}/{}.png)
-",
-            p.name, p.name
-        );
-        let o = r.reference_mean(|x| x.oracle_mean);
-        let rnd = r.reference_mean(|x| x.random_mean);
-        let c = r.constant.as_ref().map_or(String::new(), |c| {
-            let a: Vec<String> = c
-                .constant
-                .actions
-                .iter()
-                .map(|a| format!("[{}]", a.iter().map(|v| format!("{v:.3}")).collect::<Vec<_>>().join(", ")))
-                .collect();
-            format!(", best constant action {:.3} ({})", c.mean(), a.join(" "))
-        });
-        let robust = r.reference_mean(|x| x.robust_oracle_mean);
-        let shifted = r.reference_mean(|x| x.start_shifted_mean);
-        let _ = writeln!(
-            s,
-            "{} episodes × {} seeds, final window {} episodes, {} candidates; oracle {o:.3}, robust oracle (±2 % action noise) {robust:.3}, oracle with the ball's start moved ±1 mm, ±1 mm/s {shifted:.3}, random actions {rnd:.3}{c} on the same episodes; commit `{}`.\n",
-            p.episodes, p.seeds, p.last, p.learn.candidates, r.commit
-        );
-        let _ = writeln!(
-            s,
-            "| method | mean reward [95 % CI] | IQM [95 % CI] | normalised [95 % CI] | to the robust oracle | episodes to 80 % of the oracle (seeds reaching it) |"
-        );
-        let _ = writeln!(s, "| --- | --- | --- | --- | --- | --- |");
-        for m in &r.methods {
-            let norm = m.normalised.as_ref().map_or("—".into(), ci);
-            let robust = m.normalised_robust.as_ref().map_or("—".into(), |e| format!("{:.2}", e.value));
-            let t = m.episodes_to_80pct_oracle.as_ref().map_or("—".into(), |e| {
-                format!("{:.0} [{:.0}, {:.0}] ({}/{})", e.value, e.lo, e.hi, m.seeds_reaching_80pct, m.seeds.len())
-            });
-            let _ = writeln!(
-                s,
-                "| {} | {} | {} | {norm} | {robust} | {t} |",
-                m.method,
-                ci(&m.final_mean),
-                ci(&m.final_iqm)
-            );
-        }
-        if let Some(c) = &r.constant {
-            let norm = |top: fn(&paprl_lab::experiment::Reference) -> f64| {
-                let v: Vec<f64> = c
-                    .per_seed
-                    .iter()
-                    .filter_map(|(seed, v)| {
-                        r.references.get(seed).map(|x| paprl_lab::stats::normalised(v.0, x.random_mean, top(x)))
-                    })
-                    .collect();
-                paprl_lab::stats::mean(&v)
-            };
-            let _ = writeln!(
-                s,
-                "| *best constant action* (reference) | {:.3} | — | {:.3} | {:.2} | — |",
-                c.mean(),
-                norm(|x| x.oracle_mean),
-                norm(|x| x.robust_oracle_mean)
-            );
-        }
-        if !r.orderings.is_empty() {
-            let list: Vec<String> = r
-                .orderings
-                .iter()
-                .map(|o| format!("P({} > {}) = {}", o.better, o.worse, ci(&o.probability_of_improvement)))
-                .collect();
-            let _ = writeln!(s, "\nProbability of improvement: {}.", list.join("; "));
-        }
-        s.push_str(&phase_table(r));
-        let _ = writeln!(
-            s,
-            "\nTime: runs {:.0} s ({:.0} episodes/s on {} jobs), references {:.0} s, pre-training {:.0} s.\n",
-            r.run_seconds,
-            r.episodes_per_second(),
-            r.jobs,
-            r.reference_seconds,
-            r.pretrain_seconds
-        );
-    }
-    s
-}
-
 pub async fn run(a: ExperimentArgs) -> anyhow::Result<()> {
     let list = presets(&a)?;
     let several = list.len() > 1;
@@ -367,13 +162,13 @@ pub async fn run(a: ExperimentArgs) -> anyhow::Result<()> {
         let p = preset.clone();
         let report = tokio::task::spawn_blocking(move || run_preset(&p, &opts, &on)).await??;
         bar.finish_and_clear();
-        print!("{}", table(&report));
+        print!("{}", paprl_lab::experiment::table(&report));
         println!("wrote {}/ (CSV per run, summary.json, {}.png, {}.svg)", out.display(), preset.name, preset.name);
         reports.push((report, out));
     }
     if several {
         let path = root.join("results.md");
-        std::fs::write(&path, markdown(&reports, &root))
+        std::fs::write(&path, paprl_lab::experiment::markdown(&reports, &root))
             .map_err(|e| anyhow::anyhow!("writing {}: {e}", path.display()))?;
         println!("wrote {} (a table and the plot of every preset)", path.display());
     }

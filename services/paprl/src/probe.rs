@@ -76,99 +76,6 @@ pub enum Part {
     Neighbours,
 }
 
-/// The report as Markdown: a sensitivity table over seeds and a fit table per object.
-pub fn markdown(r: &ProbeReport) -> String {
-    use std::fmt::Write as _;
-    let mut s = String::new();
-    let objs: Vec<String> = r.objects.iter().map(|(slot, c)| format!("slot {slot} {c}")).collect();
-    let _ = writeln!(
-        s,
-        "#### `{}` — scene `{}` ({}), episodes {}..{} of seeds {:?}\n",
-        r.preset,
-        r.scene,
-        objs.join(", "),
-        r.window.0,
-        r.window.1,
-        r.seeds
-    );
-    if let Some((_, first)) = r.sensitivity.first() {
-        let _ = writeln!(
-            s,
-            "| seed | oracle basket | oracle mean | kept under ±{:.0} % action noise | robust oracle mean | kept under ±{} mm, ±{} mm/s start shift | shifted mean |",
-            first.action_noise * 100.0,
-            first.start_shift * 1e3,
-            first.start_shift * 1e3
-        );
-        let _ = writeln!(s, "| --- | --- | --- | --- | --- | --- | --- |");
-    }
-    let kept = |v: Option<f64>| v.map_or("— (no successes)".into(), |v| format!("{v:.3}"));
-    for (seed, x) in &r.sensitivity {
-        let _ = writeln!(
-            s,
-            "| {seed} | {:.3} | {:.3} | {} | {:.3} | {} | {:.3} |",
-            x.oracle_basket,
-            x.oracle_mean,
-            kept(x.kept_under_action_noise),
-            x.robust_oracle_mean,
-            kept(x.kept_under_start_shift),
-            x.start_shifted_mean
-        );
-    }
-    if !r.fits.is_empty() {
-        let _ = writeln!(
-            s,
-            "\nHeld-out error per output (MSE / variance of the target: 0 exact, 1 no better than its mean), {} random-action episodes of tuning seed {}:\n",
-            r.fit_episodes,
-            paprl_lab::experiment::TUNING_SEEDS[0]
-        );
-        let _ = writeln!(s, "| object | model | rows (train / held out) | per output |");
-        let _ = writeln!(s, "| --- | --- | --- | --- |");
-    }
-    for f in &r.fits {
-        let per: Vec<String> = f.per_output.iter().map(|(n, v)| format!("{n} {v:.2}")).collect();
-        let _ = writeln!(
-            s,
-            "| {} {} | {} | {} / {} | {} |",
-            f.object,
-            f.class,
-            f.model,
-            f.train_rows,
-            f.held_out_rows,
-            per.join(", ")
-        );
-    }
-    if let Some(n) = &r.neighbours {
-        let _ = match n.data {
-            NeighbourData::EveryAction => writeln!(
-                s,
-                "\nNearest-neighbour policy of the state: each of {} grid actions simulated on {} episodes of seed {} ({} reached the object); each episode above takes the action with the best mean over its k nearest training states ({}, standardised):\n",
-                n.actions,
-                n.train_episodes,
-                n.train_seed,
-                n.train_states,
-                n.features.join(", ")
-            ),
-            NeighbourData::OneAction => writeln!(
-                s,
-                "\nNearest-neighbour policy of the state from one random action per episode (as much as a run observes): {} episodes of seed {} ({} reached the object); each episode above takes the one of {} grid actions whose k nearest training pairs ({} and the action, standardised) have the best mean reward:\n",
-                n.train_episodes,
-                n.train_seed,
-                n.train_states,
-                n.actions,
-                n.features.join(", ")
-            ),
-        };
-        let _ = writeln!(s, "| k | mean reward | basket |");
-        let _ = writeln!(s, "| --- | --- | --- |");
-        for row in &n.rows {
-            let all = row.k == n.train_states && n.data == NeighbourData::EveryAction;
-            let k = if all { format!("{} (all: the best constant)", row.k) } else { row.k.to_string() };
-            let _ = writeln!(s, "| {k} | {:.3} | {:.3} |", row.mean, row.basket);
-        }
-    }
-    s
-}
-
 pub async fn run(a: ProbeArgs) -> anyhow::Result<()> {
     if !(0.0..=0.5).contains(&a.action_noise) {
         anyhow::bail!("--action-noise {} must be in [0, 0.5] (a fraction of each attribute's range)", a.action_noise);
@@ -255,7 +162,7 @@ pub async fn run(a: ProbeArgs) -> anyhow::Result<()> {
             Ok(report)
         })
         .await??;
-        let md = markdown(&report);
+        let md = paprl_lab::probe::markdown(&report);
         print!("{md}");
         let path = a.out.join(format!("{}.json", preset.name));
         std::fs::write(&path, serde_json::to_string_pretty(&report)?)

@@ -67,7 +67,10 @@ async fn an_attached_object_decides_learns_and_leaves_over_one_stream() {
         }
         ended
     });
-    let results = run_episodes(&mut c, 6).await;
+    // Five episodes, so that the third `end_episode` (episode 4's) is the last: the answering
+    // task then ends the stream, and no episode can start after the object left.
+    let results = run_episodes(&mut c, 5).await;
+    assert!(results.iter().all(|r| r.objects.len() == 1), "the object is in every episode: {results:?}");
     let acted: Vec<u64> = results.iter().filter(|r| r.objects[0].acted).map(|r| r.episode).collect();
     assert_eq!(acted, vec![0, 2, 4], "{results:?}");
     let failed = &results[1].objects[0];

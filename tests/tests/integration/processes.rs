@@ -6,97 +6,74 @@ use std::path::Path;
 
 use futures::StreamExt;
 use paprl_proto::v1::*;
-use paprl_tests::launch::{self, Service};
+use paprl_tests::launch::{AgentSpec, LocalWorld};
 use paprl_tests::*;
 
 const EXE: &str = env!("CARGO_BIN_EXE_paprl-under-test");
 
-async fn start_env(dir: &Path, extra: &[&str]) -> Service {
+/// A world of processes launched as `paprl demo` launches them, with an env on `two-rotating`.
+async fn start_env(dir: &Path, extra: &[&str]) -> LocalWorld {
     // A generous Decide deadline: these tests count decisions and EndEpisodes exactly, and a
     // deadline missed under load would change the counts (a killed agent is refused at once).
-    let mut args = vec!["env".to_string(), "--scene".into(), "two-rotating".into(), "--seed".into(), "5".into()];
+    let mut args = vec!["--scene".to_string(), "two-rotating".into(), "--seed".into(), "5".into()];
     args.extend(["--decide-timeout-ms".into(), GENEROUS_DECIDE_MS.into()]);
     // These tests are the world's operator: Leave and RunEpisodes carry its token.
     args.extend(["--token".into(), OPERATOR_TOKEN.into()]);
     args.extend(extra.iter().map(|s| s.to_string()));
-    let env = launch::spawn(Path::new(EXE), dir, "env", &args).await.expect("env starts");
-    launch::wait_healthy(&env.addr, "paprl.v1.Environment", TIMEOUT).await.expect("env healthy");
-    env
+    let mut w = LocalWorld::new(Path::new(EXE), dir);
+    w.start_env(&args).await.expect("env starts and serves");
+    w
 }
 
-async fn start_agent(dir: &Path, name: &str, env: &str, at: &str, seed: u64) -> Service {
-    let args: Vec<String> = [
-        "agent",
-        "--env",
-        env,
-        "--class",
-        "rotating-wall",
-        "--at",
-        at,
-        "--method",
-        "random",
-        "--seed",
-        &seed.to_string(),
-        "--env-token",
-        OPERATOR_TOKEN,
-    ]
-    .iter()
-    .map(|s| s.to_string())
-    .collect();
-    let a = launch::spawn(Path::new(EXE), dir, name, &args).await.expect("agent starts");
-    launch::wait_healthy(&a.addr, "paprl.v1.ObjectAgent", TIMEOUT).await.expect("agent healthy");
-    a
+/// A random rotating wall at `at`, joined (the env lists it, and it knows its id).
+async fn start_agent(w: &mut LocalWorld, name: &str, at: (f64, f64), seed: u64) -> u64 {
+    let mut spec = AgentSpec::new("rotating-wall", "random", seed);
+    spec.at = Some(at);
+    spec.extra = vec!["--env-token".into(), OPERATOR_TOKEN.into()];
+    w.start_agent(name, &spec).await.expect("agent starts and joins")
 }
 
 /// An env process on `two-rotating` and one random agent process per wall, all joined.
 struct World {
-    env: Service,
-    a1: Service,
-    a2: Service,
+    w: LocalWorld,
     c: environment_client::EnvironmentClient<tonic::transport::Channel>,
     ids: Vec<u64>,
 }
 
 async fn two_agent_world(dir: &Path, env_flags: &[&str]) -> World {
-    let env = start_env(dir, env_flags).await;
-    let mut c = connect_env(&env.addr).await;
+    let mut w = start_env(dir, env_flags).await;
+    let c = w.env_client().unwrap();
     // One at a time, so that a1 is object 1 and a2 object 2 (a Join waits on the agent's health
     // check, so two joins in flight may finish in either order).
-    let a1 = start_agent(dir, "a1", &env.addr, "7,14", 1).await;
-    wait_objects(&mut c, 1).await;
-    let a2 = start_agent(dir, "a2", &env.addr, "12,8", 2).await;
-    let ids = wait_objects(&mut c, 2).await;
-    World { env, a1, a2, c, ids }
+    let ids = vec![start_agent(&mut w, "a1", (7.0, 14.0), 1).await, start_agent(&mut w, "a2", (12.0, 8.0), 2).await];
+    assert_eq!(ids, vec![1, 2]);
+    World { w, c, ids }
 }
 
-async fn describe(addr: &str) -> DescribeResponse {
+async fn describe(w: &mut LocalWorld, name: &str) -> DescribeResponse {
+    let addr = w.service(name).unwrap().addr.clone();
     let mut c = object_agent_client::ObjectAgentClient::connect(format!("http://{addr}")).await.unwrap();
     c.describe(DescribeRequest {}).await.unwrap().into_inner()
 }
 
-async fn wait_exit(s: &mut Service) -> std::process::ExitStatus {
-    match tokio::time::timeout(TIMEOUT, s.child.wait()).await {
-        Ok(status) => status.unwrap(),
-        Err(_) => panic!(
-            "{} did not exit within {TIMEOUT:?}; its log:\n{}",
-            s.name,
-            std::fs::read_to_string(&s.log).unwrap_or_default()
-        ),
-    }
+async fn wait_exit(w: &mut LocalWorld, name: &str) -> std::process::ExitStatus {
+    w.wait_exit(name, TIMEOUT).await.unwrap_or_else(|e| {
+        panic!("{e}; its log:\n{}", std::fs::read_to_string(w.dir().join(format!("{name}.log"))).unwrap_or_default())
+    })
 }
 
 #[tokio::test(flavor = "multi_thread", worker_threads = 2)]
 async fn every_acting_object_gets_exactly_one_end_episode_per_episode() {
     let dir = tempfile::tempdir().unwrap();
-    let World { mut env, mut a1, mut a2, mut c, ids } = two_agent_world(dir.path(), &[]).await;
+    let World { mut w, mut c, ids } = two_agent_world(dir.path(), &[]).await;
     let mut watch = c.watch_episodes(WatchEpisodesRequest {}).await.unwrap().into_inner();
 
     let results = run_episodes(&mut c, 100).await;
     assert_eq!(results.len(), 100);
     assert_eq!(results.iter().map(|r| r.episode).collect::<Vec<_>>(), (0..100).collect::<Vec<_>>());
-    for (agent, id) in [(&a1, ids[0]), (&a2, ids[1])] {
+    for (agent, id) in [("a1", ids[0]), ("a2", ids[1])] {
         let acted = results.iter().filter(|r| r.objects.iter().any(|o| o.object_id == id && o.acted)).count() as u64;
-        let d = describe(&agent.addr).await;
+        let d = describe(&mut w, agent).await;
         assert_eq!(d.object_id, id);
         assert!(acted > 0, "object {id} never acted");
         assert_eq!(d.decisions, acted, "object {id}: decisions");
@@ -110,12 +87,12 @@ async fn every_acting_object_gets_exactly_one_end_episode_per_episode() {
         let w = tokio::time::timeout(TIMEOUT, watch.next()).await.unwrap().unwrap().unwrap();
         assert_eq!(w.result.as_ref(), Some(want));
     }
-    for s in [&mut a1, &mut a2] {
-        assert!(s.stop().await, "agent did not exit on SIGTERM");
+    for s in ["a1", "a2"] {
+        assert!(w.stop_one(s).await, "agent did not exit on SIGTERM");
     }
     // Agents that exit on SIGTERM leave the world.
     wait_objects(&mut c, 0).await;
-    assert!(env.stop().await, "env did not exit on SIGTERM");
+    assert!(w.stop_one("env").await, "env did not exit on SIGTERM");
 }
 
 fn ids_in(r: &EpisodeResult) -> Vec<u64> {
@@ -125,38 +102,37 @@ fn ids_in(r: &EpisodeResult) -> Vec<u64> {
 #[tokio::test(flavor = "multi_thread", worker_threads = 2)]
 async fn join_and_leave_between_episodes() {
     let dir = tempfile::tempdir().unwrap();
-    let World { mut env, mut a1, mut a2, mut c, ids } = two_agent_world(dir.path(), &[]).await;
+    let World { mut w, mut c, ids } = two_agent_world(dir.path(), &[]).await;
     assert!(run_episodes(&mut c, 10).await.iter().all(|r| ids_in(r) == ids));
 
     // Leave: the object is gone from the next episode, and its agent is told and exits.
     c.leave(as_operator(LeaveRequest { object_id: ids[0] })).await.unwrap();
     let after = run_episodes(&mut c, 10).await;
     assert!(after.iter().all(|r| ids_in(r) == vec![ids[1]]), "left object still in episodes");
-    assert!(wait_exit(&mut a1).await.success(), "agent 1 did not exit cleanly after removal");
+    assert!(wait_exit(&mut w, "a1").await.success(), "agent 1 did not exit cleanly after removal");
 
     // Join: a new process takes the free slot with a new id, from the next episode on.
-    let mut a3 = start_agent(dir.path(), "a3", &env.addr, "7,14", 3).await;
-    let now = wait_objects(&mut c, 2).await;
-    let new_id = *now.iter().find(|&&i| i != ids[1]).unwrap();
+    let new_id = start_agent(&mut w, "a3", (7.0, 14.0), 3).await;
+    assert_eq!(wait_objects(&mut c, 2).await.len(), 2);
     assert!(new_id > ids[1], "ids are never reused");
     let later = run_episodes(&mut c, 10).await;
     assert_eq!(later[0].episode, 20);
     assert!(later.iter().all(|r| ids_in(r) == vec![ids[1], new_id]));
-    for s in [&mut a2, &mut a3, &mut env] {
-        assert!(s.stop().await);
+    for s in ["a2", "a3", "env"] {
+        assert!(w.stop_one(s).await);
     }
 }
 
 #[tokio::test(flavor = "multi_thread", worker_threads = 2)]
 async fn an_agent_killed_mid_run_does_not_stop_the_world() {
     let dir = tempfile::tempdir().unwrap();
-    let World { mut env, mut a1, mut a2, mut c, ids } = two_agent_world(dir.path(), &["--max-failures", "2"]).await;
+    let World { mut w, mut c, ids } = two_agent_world(dir.path(), &["--max-failures", "2"]).await;
     let mut s = c.run_episodes(as_operator(RunEpisodesRequest { episodes: 150 })).await.unwrap().into_inner();
     let mut results = Vec::new();
     while let Some(r) = tokio::time::timeout(TIMEOUT, s.next()).await.expect("the world stalled") {
         results.push(r.unwrap());
         if results.len() == 30 {
-            a2.kill().await;
+            w.service("a2").unwrap().kill().await;
         }
     }
     assert_eq!(results.len(), 150, "the run stopped early");
@@ -170,22 +146,22 @@ async fn an_agent_killed_mid_run_does_not_stop_the_world() {
     assert_eq!(failures, 2, "removed after --max-failures consecutive failures");
     assert!(results[removed_at + 1..].iter().all(|r| ids_in(r) == vec![ids[0]]));
     // The survivor (hit first in every episode) kept acting to the end, and got one EndEpisode for each of its decisions.
-    let d = describe(&a1.addr).await;
+    let d = describe(&mut w, "a1").await;
     assert_eq!(d.decisions, d.episodes_ended);
     assert!(results[120..].iter().any(|r| r.objects.iter().any(|o| o.object_id == ids[0] && o.acted)));
     assert_eq!(c.list_objects(ListObjectsRequest {}).await.unwrap().into_inner().objects.len(), 1);
-    for s in [&mut a1, &mut env] {
-        assert!(s.stop().await);
+    for s in ["a1", "env"] {
+        assert!(w.stop_one(s).await);
     }
 }
 
 #[tokio::test(flavor = "multi_thread", worker_threads = 2)]
 async fn join_and_leave_while_run_episodes_is_streaming() {
     let dir = tempfile::tempdir().unwrap();
-    let env = start_env(dir.path(), &[]).await;
-    let mut c = connect_env(&env.addr).await;
-    let mut a1 = start_agent(dir.path(), "a1", &env.addr, "7,14", 1).await;
-    let first = wait_objects(&mut c, 1).await[0];
+    let mut w = start_env(dir.path(), &[]).await;
+    let mut c = w.env_client().unwrap();
+    let env_addr = w.env().unwrap().to_string();
+    let first = start_agent(&mut w, "a1", (7.0, 14.0), 1).await;
     // Long enough for both changes whatever the timing; the stream is cancelled once they show.
     let mut stream = c.run_episodes(as_operator(RunEpisodesRequest { episodes: 20_000 })).await.unwrap().into_inner();
     let mut results: Vec<EpisodeResult> = Vec::new();
@@ -200,7 +176,7 @@ async fn join_and_leave_while_run_episodes_is_streaming() {
             // `paprl join` starts a detached agent process and returns once it is listed; it runs
             // while this loop keeps reading the stream.
             let mut cmd = tokio::process::Command::new(EXE);
-            cmd.args(["join", "--env", &env.addr, "--env-token", OPERATOR_TOKEN])
+            cmd.args(["join", "--env", &env_addr, "--env-token", OPERATOR_TOKEN])
                 .args(["--class", "rotating-wall", "--method", "random", "--log-dir"])
                 .arg(dir.path());
             join_cmd = Some(tokio::spawn(async move { cmd.output().await }));
@@ -235,13 +211,12 @@ async fn join_and_leave_while_run_episodes_is_streaming() {
     assert!(sets[..join_at].iter().all(|s| *s == vec![first]));
     assert!(sets[join_at..leave_at].iter().all(|s| *s == vec![first, new_id]));
     assert!(sets[leave_at..].iter().all(|s| *s == vec![new_id]));
-    assert!(wait_exit(&mut a1).await.success(), "the agent that left did not exit");
+    assert!(wait_exit(&mut w, "a1").await.success(), "the agent that left did not exit");
     // The detached agent leaves when asked, too.
     c.leave(as_operator(LeaveRequest { object_id: new_id })).await.unwrap();
     eventually("the joined agent's process to exit", TIMEOUT, || async move {
         nix::sys::signal::kill(nix::unistd::Pid::from_raw(pid), None).is_err().then_some(())
     })
     .await;
-    let mut env = env;
-    assert!(env.stop().await);
+    assert!(w.stop_one("env").await);
 }

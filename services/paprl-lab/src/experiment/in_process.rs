@@ -7,15 +7,14 @@ use std::sync::Arc;
 
 use paprl_agent::agent::{Agent, AgentHandle, LocalLink};
 use paprl_agent::build_policy;
+use paprl_agent::class_models::{MemoryStore, ModelRecord, inherit_fetched};
 use paprl_agent::model::NamedTensor;
 use paprl_agent::policy::Publication;
-use paprl_agent::registry_client::inherit_fetched;
-use paprl_core::{ClassName, ModelKind};
+use paprl_core::ClassName;
 use paprl_env::scene::SceneSpec;
 use paprl_env::world::{JoinSpec, World, WorldConfig};
 use paprl_proto::v1::EpisodeResult;
 
-use super::class_store::ClassStore;
 use crate::error::LabError;
 use crate::harness::agent_seed;
 use crate::preset::{ExpMethod, Preset};
@@ -46,15 +45,17 @@ pub async fn run_in_process(
     let RunInputs { preset, scene, method, seed, pretrained } = *inputs;
     preset.check_against(scene.slots.len())?;
     let world = World::new(scene.clone(), WorldConfig { seed, ..WorldConfig::in_process() });
-    let mut store = ClassStore::default();
+    // The class registry's numbering and rules, in memory (`paprl_agent::class_models`).
+    let mut store = MemoryStore::default();
     if method == ExpMethod::PapOffline {
         for (&class, tensors) in pretrained {
-            store.put(class, ModelKind::Transition, tensors);
+            let record = ModelRecord::pretrained_transition(class, preset.learn.hidden);
+            store.put_now(&record, tensors);
         }
     }
     let mut occupants: BTreeMap<usize, Occupant> = BTreeMap::new();
     let mut joins = 0usize;
-    let mut join = |slot: usize, store: &ClassStore, newcomer: bool| -> Result<Occupant, LabError> {
+    let mut join = |slot: usize, store: &mut MemoryStore, newcomer: bool| -> Result<Occupant, LabError> {
         let s = &scene.slots[slot];
         // Initial objects take their slot's seed; each newcomer a seed of its own.
         let agent_seed = if newcomer { agent_seed(seed, 1000 + joins) } else { agent_seed(seed, slot) };
@@ -64,7 +65,7 @@ pub async fn run_in_process(
         // As `paprl-agent --registry`: fetch the class's latest at start (pap-fresh newcomers
         // start from nothing, on purpose).
         if method.inherits() || (method == ExpMethod::PapFresh && !newcomer) {
-            inherit_fetched(&mut agent, "class store", store.fetch(s.class));
+            inherit_fetched(&mut agent, "class store", store.fetch_now(s.class));
         }
         let (tx, rx) = tokio::sync::mpsc::unbounded_channel();
         agent.publish_to(tx, preset.publish_every, preset.publish_every);
@@ -79,7 +80,7 @@ pub async fn run_in_process(
         Ok(Occupant { object_id: j.object_id, class: s.class, handle, publications: rx })
     };
     for slot in preset.initial_slots(scene.slots.len()) {
-        let m = join(slot, &store, false)?;
+        let m = join(slot, &mut store, false)?;
         occupants.insert(slot, m);
     }
     let mut runner = world.runner().await;
@@ -91,12 +92,12 @@ pub async fn run_in_process(
                     world.leave(m.object_id)?;
                     // Leaving, an agent offers what it learned (the same rule as its cadence).
                     if let Some(p) = m.handle.lock().final_publication() {
-                        store.publish(m.class, &p);
+                        store.publish_now(m.class, &p, m.object_id);
                     }
                 }
             }
             for &slot in &change.join {
-                let m = join(slot, &store, true)?;
+                let m = join(slot, &mut store, true)?;
                 occupants.insert(slot, m);
             }
         }
@@ -106,7 +107,7 @@ pub async fn run_in_process(
         by_id.sort_by_key(|m| m.object_id);
         for m in by_id {
             while let Ok(p) = m.publications.try_recv() {
-                store.publish(m.class, &p);
+                store.publish_now(m.class, &p, m.object_id);
             }
         }
         on_episode(&r);
