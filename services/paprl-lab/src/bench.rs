@@ -3,88 +3,15 @@
 //! each dense layer of a decision with every kernel (`layers`), and one experiment run over the
 //! two transports (`transport`). Each writes its table to the writer it is given.
 
-use clap::Args;
-
 mod agent;
 mod layers;
 mod physics;
 mod transport;
 
-pub use agent::agent;
-pub use layers::layers;
-pub use physics::physics;
-pub use transport::transports;
-
-#[derive(Args, Debug)]
-pub struct LayersBench {
-    /// Rows per layer call: the candidates a decision scores.
-    #[arg(long, default_value_t = 10_000, value_parser = clap::value_parser!(u64).range(1..=1_000_000))]
-    pub rows: u64,
-    /// Hidden width (default: the agents' own).
-    #[arg(long, default_value_t = paprl_agent::config::DEFAULT_HIDDEN, value_parser = parse_hidden)]
-    pub hidden: usize,
-    /// Timed repetitions per layer and kernel; the median is reported.
-    #[arg(long, default_value_t = 100, value_parser = clap::value_parser!(u64).range(1..=100_000))]
-    pub repeats: u64,
-}
-
-fn parse_hidden(s: &str) -> Result<usize, String> {
-    let max = paprl_core::model_file::MAX_HIDDEN;
-    match s.parse::<usize>() {
-        Ok(h) if (1..=max).contains(&h) => Ok(h),
-        _ => Err(format!("must be a whole number in [1, {max}]")),
-    }
-}
-
-#[derive(Args, Debug)]
-pub struct ExperimentBench {
-    /// The preset whose scene, schedule and configuration are run.
-    #[arg(long, default_value = "fig3-two-rotating")]
-    pub preset: String,
-    /// Method of every object.
-    #[arg(long, default_value = "pap-online")]
-    pub method: crate::preset::ExpMethod,
-    /// Episodes per transport (the preset's schedule is cut to them).
-    #[arg(long, default_value_t = 1000)]
-    pub episodes: u64,
-    #[arg(long, default_value_t = 0)]
-    pub seed: u64,
-}
-
-#[derive(Args, Debug)]
-pub struct AgentBench {
-    /// Timed decisions per transport.
-    #[arg(long, default_value_t = 300)]
-    pub decisions: u64,
-    /// Candidate actions per decision.
-    #[arg(long, default_value_t = 10_000)]
-    pub candidates: usize,
-    /// Hidden width (default: the agents' own).
-    #[arg(long, default_value_t = paprl_agent::config::DEFAULT_HIDDEN)]
-    pub hidden: usize,
-    /// Members of the learner's own models (default 1, the paper's single model).
-    #[arg(long, default_value_t = 1, value_parser = clap::value_parser!(u64).range(1..=paprl_agent::config::MAX_ENSEMBLE as u64))]
-    pub ensemble: u64,
-}
-
-#[derive(Args, Debug)]
-pub struct PhysicsBench {
-    /// Built-in scene, TOML file, or `all`.
-    #[arg(long, default_value = "all")]
-    pub scene: String,
-    #[arg(long, default_value_t = 3000)]
-    pub episodes: u64,
-    #[arg(long, default_value_t = 0)]
-    pub seed: u64,
-    /// Timed repetitions per scene; the median is reported (this machine's timings vary).
-    #[arg(long, default_value_t = 5)]
-    pub repeats: usize,
-}
-
-/// The `p`-quantile of sorted values (nearest rank).
-pub(crate) fn percentile(sorted: &[f64], p: f64) -> f64 {
-    sorted[((sorted.len() - 1) as f64 * p).round() as usize]
-}
+pub use agent::{AgentBench, agent};
+pub use layers::{LayersBench, layers};
+pub use physics::{PhysicsBench, physics};
+pub use transport::{ExperimentBench, transports};
 
 #[cfg(test)]
 mod tests {
@@ -124,11 +51,5 @@ mod tests {
             "{t}"
         );
         assert!(t.lines().any(|l| l.starts_with("all six")), "{t}");
-    }
-
-    #[test]
-    fn percentiles_are_nearest_rank() {
-        let v = [1.0, 2.0, 3.0, 4.0, 5.0];
-        assert_eq!((percentile(&v, 0.0), percentile(&v, 0.5), percentile(&v, 1.0)), (1.0, 3.0, 5.0));
     }
 }

@@ -4,11 +4,28 @@
 use std::io::Write;
 use std::time::Instant;
 
+use clap::Args;
 use paprl_core::seed;
 use rand::Rng;
 
-use super::{AgentBench, percentile};
 use crate::error::LabError;
+use crate::stats::percentile;
+
+#[derive(Args, Debug)]
+pub struct AgentBench {
+    /// Timed decisions per transport.
+    #[arg(long, default_value_t = 300)]
+    pub decisions: u64,
+    /// Candidate actions per decision.
+    #[arg(long, default_value_t = 10_000)]
+    pub candidates: usize,
+    /// Hidden width (default: the agents' own).
+    #[arg(long, default_value_t = paprl_agent::config::DEFAULT_HIDDEN)]
+    pub hidden: usize,
+    /// Members of the learner's own models (default 1, the paper's single model).
+    #[arg(long, default_value_t = 1, value_parser = clap::value_parser!(u64).range(1..=paprl_agent::config::MAX_ENSEMBLE as u64))]
+    pub ensemble: u64,
+}
 
 /// A synthetic pre-interaction state: the ball near the object, its attributes mid-range.
 fn pre_state(rng: &mut impl Rng) -> Vec<f64> {

@@ -5,11 +5,33 @@
 use std::io::Write;
 use std::time::Instant;
 
+use clap::Args;
 use paprl_core::seed;
 use rand::Rng;
 
-use super::{LayersBench, percentile};
 use crate::error::LabError;
+use crate::stats::percentile;
+
+#[derive(Args, Debug)]
+pub struct LayersBench {
+    /// Rows per layer call: the candidates a decision scores.
+    #[arg(long, default_value_t = 10_000, value_parser = clap::value_parser!(u64).range(1..=1_000_000))]
+    pub rows: u64,
+    /// Hidden width (default: the agents' own).
+    #[arg(long, default_value_t = paprl_agent::config::DEFAULT_HIDDEN, value_parser = parse_hidden)]
+    pub hidden: usize,
+    /// Timed repetitions per layer and kernel; the median is reported.
+    #[arg(long, default_value_t = 100, value_parser = clap::value_parser!(u64).range(1..=100_000))]
+    pub repeats: u64,
+}
+
+fn parse_hidden(s: &str) -> Result<usize, String> {
+    let max = paprl_core::model_file::MAX_HIDDEN;
+    match s.parse::<usize>() {
+        Ok(h) if (1..=max).contains(&h) => Ok(h),
+        _ => Err(format!("must be a whole number in [1, {max}]")),
+    }
+}
 
 pub fn layers(b: &LayersBench, out: &mut impl Write) -> Result<(), LabError> {
     use paprl_agent::kernel::{Dense, Kernel, fma_peak};

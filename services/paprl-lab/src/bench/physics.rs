@@ -4,6 +4,7 @@
 use std::io::Write;
 use std::time::Instant;
 
+use clap::Args;
 use paprl_core::seed;
 use paprl_env::ball::BallDraw;
 use paprl_env::episode::run_episode;
@@ -11,8 +12,21 @@ use paprl_env::scene::{BUILTIN_NAMES, SceneSpec};
 use paprl_env::template::Template;
 use rapier2d::prelude::PhysicsPipeline;
 
-use super::PhysicsBench;
 use crate::error::LabError;
+
+#[derive(Args, Debug)]
+pub struct PhysicsBench {
+    /// Built-in scene, TOML file, or `all`.
+    #[arg(long, default_value = "all")]
+    pub scene: String,
+    #[arg(long, default_value_t = 3000)]
+    pub episodes: u64,
+    #[arg(long, default_value_t = 0)]
+    pub seed: u64,
+    /// Timed repetitions per scene; the median is reported (this machine's timings vary).
+    #[arg(long, default_value_t = 5)]
+    pub repeats: usize,
+}
 
 pub fn physics(b: &PhysicsBench, out: &mut impl Write) -> Result<(), LabError> {
     let scenes: Vec<SceneSpec> = if b.scene == "all" {

@@ -5,13 +5,28 @@
 use std::io::Write;
 use std::time::Instant;
 
+use clap::Args;
 use paprl_env::scene::SceneSpec;
 
-use super::ExperimentBench;
 use crate::distributed::{Placement, run_distributed};
 use crate::error::LabError;
 use crate::experiment::{RunInputs, run_in_process};
 use crate::preset::Preset;
+
+#[derive(Args, Debug)]
+pub struct ExperimentBench {
+    /// The preset whose scene, schedule and configuration are run.
+    #[arg(long, default_value = "fig3-two-rotating")]
+    pub preset: String,
+    /// Method of every object.
+    #[arg(long, default_value = "pap-online")]
+    pub method: crate::preset::ExpMethod,
+    /// Episodes per transport (the preset's schedule is cut to them).
+    #[arg(long, default_value_t = 1000)]
+    pub episodes: u64,
+    #[arg(long, default_value_t = 0)]
+    pub seed: u64,
+}
 
 pub async fn transports(b: &ExperimentBench, out: &mut impl Write) -> Result<(), LabError> {
     let mut preset = Preset::builtin(&b.preset)?;
