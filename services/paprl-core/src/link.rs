@@ -17,4 +17,15 @@ pub trait ObjectLink: Send + Sync + 'static {
     async fn removed(&self, notice: RemovedRequest);
     /// Where the agent lives, for logs and listings.
     fn endpoint(&self) -> String;
+    /// Whether [`probe`](ObjectLink::probe) can tell a frozen agent from a live one. Only then
+    /// does the world, after a missed deadline, go on without the object while it probes;
+    /// otherwise it asks the object again at its next turn.
+    fn probes(&self) -> bool {
+        false
+    }
+    /// Whether the agent answers at all within `deadline` (its health check), asked in the
+    /// background while the world goes on without it.
+    async fn probe(&self, _deadline: std::time::Duration) -> Result<(), Status> {
+        Ok(())
+    }
 }

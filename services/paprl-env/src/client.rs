@@ -90,4 +90,12 @@ impl ObjectLink for GrpcLink {
     fn endpoint(&self) -> String {
         self.endpoint.clone()
     }
+
+    fn probes(&self) -> bool {
+        true
+    }
+
+    async fn probe(&self, deadline: Duration) -> Result<(), Status> {
+        self.check(deadline).await.map_err(|e| Status::unavailable(e.to_string()))
+    }
 }

@@ -48,6 +48,9 @@ struct Entry {
     decisions: u64,
     failures: u64,
     consecutive_failures: u32,
+    /// The episode in which its agent missed a deadline, while the world goes on without it
+    /// and probes its health in the background (`None`: it is asked as usual).
+    unresponsive_since: Option<u64>,
     model_in_use: String,
     trust_factor: f64,
 }
@@ -131,10 +134,25 @@ pub(crate) struct Participant {
     pub(crate) class: ClassName,
     pub(crate) slot: usize,
     pub(crate) link: Arc<dyn ObjectLink>,
+    /// The episode its agent missed a deadline in, if it has not answered a health check since:
+    /// it is not asked this episode (it keeps its defaults).
+    pub(crate) unresponsive_since: Option<u64>,
+}
+
+/// What an episode's calls did besides their outcomes: which objects missed a deadline, and
+/// which were not asked because they were unresponsive.
+#[derive(Default)]
+pub(crate) struct CallFaults {
+    pub(crate) missed_deadline: Vec<u64>,
+    pub(crate) skipped: Vec<u64>,
 }
 
 /// A removal to announce to an agent, outside the state lock.
 pub(crate) type Notice = (Arc<dyn ObjectLink>, RemovedRequest);
+
+/// What settling an episode yields: the ids removed, their notices, and the unresponsive
+/// objects to probe.
+pub(crate) type Settled = (Vec<u64>, Vec<Notice>, Vec<(u64, Arc<dyn ObjectLink>)>);
 
 /// Sends each notice from a task of its own and returns the tasks (which end within 2 s).
 pub(crate) fn notify_removed(notices: Vec<Notice>) -> Vec<tokio::task::JoinHandle<()>> {
@@ -226,6 +244,7 @@ impl Table {
                 decisions: 0,
                 failures: 0,
                 consecutive_failures: 0,
+                unresponsive_since: None,
                 model_in_use: String::new(),
                 trust_factor: 0.0,
             },
@@ -327,17 +346,33 @@ impl Table {
         let participants: Vec<Participant> = self
             .objects
             .values()
-            .map(|e| Participant { id: e.id, class: e.class, slot: e.slot, link: e.link.clone() })
+            .map(|e| Participant {
+                id: e.id,
+                class: e.class,
+                slot: e.slot,
+                link: e.link.clone(),
+                unresponsive_since: e.unresponsive_since,
+            })
             .collect();
         let episode = self.next_episode;
         self.next_episode += 1;
         (participants, episode, notices)
     }
 
-    /// Updates counters, model in use and failures from an episode's outcomes; takes out the
-    /// objects past `max_failures` consecutive failures. Returns their ids and notices.
-    pub(crate) fn settle(&mut self, outcomes: &[ObjectOutcome], max_failures: u32) -> (Vec<u64>, Vec<Notice>) {
-        let (mut removed, mut notices) = (Vec::new(), Vec::new());
+    /// Updates counters, model in use and failures from episode `episode`'s outcomes; takes out
+    /// the objects past `max_failures` consecutive failures. An object that missed a deadline,
+    /// and whose link can probe, becomes unresponsive: the world goes on without it (a skipped
+    /// turn is not a failure) while a probe asks its health (each failed check is one), see
+    /// [`resume`](Table::resume) and [`check_failed`](Table::check_failed). Returns the ids taken
+    /// out, their notices, and the objects to probe.
+    pub(crate) fn settle(
+        &mut self,
+        outcomes: &[ObjectOutcome],
+        faults: &CallFaults,
+        episode: u64,
+        max_failures: u32,
+    ) -> Settled {
+        let (mut removed, mut notices, mut probe) = (Vec::new(), Vec::new(), Vec::new());
         for out in outcomes {
             let Some(e) = self.objects.get_mut(&out.object_id) else { continue };
             if out.acted {
@@ -345,20 +380,56 @@ impl Table {
                 e.model_in_use = out.model_in_use.clone();
                 e.trust_factor = out.trust_factor;
             }
-            if out.failed {
+            if faults.skipped.contains(&out.object_id) {
+                // Not asked: its health checks count, not its turns.
+            } else if out.failed {
                 e.failures += 1;
                 e.consecutive_failures += 1;
             } else if out.acted {
                 e.consecutive_failures = 0;
             }
             if e.consecutive_failures >= max_failures {
-                let reason =
-                    format!("{} consecutive failed calls (--max-failures {max_failures})", e.consecutive_failures);
+                let reason = match e.unresponsive_since {
+                    Some(since) => format!(
+                        "its agent missed a deadline in episode {since} and did not answer its health check since: \
+                         {} consecutive failures (--max-failures {max_failures})",
+                        e.consecutive_failures
+                    ),
+                    None => {
+                        format!("{} consecutive failed calls (--max-failures {max_failures})", e.consecutive_failures)
+                    }
+                };
                 removed.push(out.object_id);
                 notices.extend(self.take_out(out.object_id, reason));
+            } else if faults.missed_deadline.contains(&out.object_id)
+                && e.unresponsive_since.is_none()
+                && e.link.probes()
+            {
+                e.unresponsive_since = Some(episode);
+                probe.push((e.id, e.link.clone()));
             }
         }
-        (removed, notices)
+        (removed, notices, probe)
+    }
+
+    /// The object's agent answered its health check: it is asked again from the next episode.
+    pub(crate) fn resume(&mut self, object_id: u64) {
+        if let Some(e) = self.objects.get_mut(&object_id)
+            && let Some(since) = e.unresponsive_since.take()
+        {
+            tracing::info!(object_id, since, "the agent answers again: asking it from the next episode");
+        }
+    }
+
+    /// The object's agent failed a health check: one more consecutive failure (the next episode's
+    /// settlement removes it at `max_failures`). Returns whether to go on probing.
+    pub(crate) fn check_failed(&mut self, object_id: u64, max_failures: u32) -> bool {
+        let Some(e) = self.objects.get_mut(&object_id).filter(|e| e.unresponsive_since.is_some()) else {
+            return false;
+        };
+        e.failures += 1;
+        e.consecutive_failures += 1;
+        e.consecutive_failures < max_failures
     }
 
     /// Takes every object out (the environment stops); their notices say so.
@@ -382,7 +453,7 @@ impl Table {
                     position: Some(Vec2 { x: s.x, y: s.y }),
                     endpoint: e.link.endpoint(),
                     method: e.method.clone(),
-                    state: e.phase.as_str().into(),
+                    state: if e.unresponsive_since.is_some() { "unresponsive".into() } else { e.phase.as_str().into() },
                     decisions: e.decisions,
                     failures: e.failures,
                     consecutive_failures: e.consecutive_failures,

@@ -40,7 +40,7 @@ pub struct EnvArgs {
     #[arg(long, env = "PAPRL_DECIDE_TIMEOUT_MS", default_value_t = 1000)]
     pub decide_timeout_ms: u64,
     /// Deadline of one EndEpisode call, milliseconds.
-    #[arg(long, env = "PAPRL_END_EPISODE_TIMEOUT_MS", default_value_t = 5000)]
+    #[arg(long, env = "PAPRL_END_EPISODE_TIMEOUT_MS", default_value_t = 1000)]
     pub end_episode_timeout_ms: u64,
     /// Consecutive failed calls after which an object is removed.
     #[arg(long, env = "PAPRL_MAX_FAILURES", default_value_t = 3, value_parser = clap::value_parser!(u32).range(1..))]

@@ -13,8 +13,8 @@ use tokio::sync::broadcast;
 use crate::ball::BallDraw;
 use crate::episode::{Advance, Episode, Frames};
 use crate::error::EnvError;
+use crate::membership::{CallFaults, Participant, Table, notify_removed};
 pub use crate::membership::{JoinSpec, Joined, Membership};
-use crate::membership::{Participant, Table, notify_removed};
 use crate::scene::SceneSpec;
 use crate::template::Template;
 
@@ -52,7 +52,7 @@ impl Default for WorldConfig {
         WorldConfig {
             seed: 0,
             decide_timeout: Duration::from_millis(1000),
-            end_episode_timeout: Duration::from_millis(5000),
+            end_episode_timeout: Duration::from_millis(1000),
             max_consecutive_failures: 3,
             max_objects: 16,
             max_episodes_per_call: 100_000,
@@ -95,7 +95,8 @@ impl Published {
 pub struct World {
     scene: SceneSpec,
     cfg: WorldConfig,
-    state: Mutex<Table>,
+    /// Shared with the background health probes of unresponsive objects.
+    state: Arc<Mutex<Table>>,
     runner: Arc<tokio::sync::Mutex<Runner>>,
     watch: broadcast::Sender<Arc<Published>>,
     membership: tokio::sync::Notify,
@@ -113,7 +114,7 @@ impl World {
         Arc::new(World {
             scene,
             cfg,
-            state: Mutex::new(Table::new()),
+            state: Arc::new(Mutex::new(Table::new())),
             runner: Arc::new(tokio::sync::Mutex::new(Runner { pipeline: PhysicsPipeline::new(), cache: None })),
             watch,
             membership: tokio::sync::Notify::new(),
@@ -285,8 +286,10 @@ impl World {
             .iter()
             .map(|p| ObjectOutcome { object_id: p.id, class_name: p.class.as_str().into(), ..Default::default() })
             .collect();
+        let mut faults = CallFaults::default();
         while let Advance::Decide { index, pre_state } = ep.advance(&mut runner.pipeline) {
-            let action = self.decide(&participants[index], episode, &pre_state, &mut outcomes[index]).await;
+            let action =
+                self.decide(&participants[index], episode, &pre_state, &mut outcomes[index], &mut faults).await;
             ep.apply(action.as_deref());
         }
         // advance() returned Done, so the outcome exists.
@@ -296,8 +299,16 @@ impl World {
                 out.post_state = post.to_vec();
             }
         }
-        self.deliver_end_episodes(&participants, &mut outcomes, episode, outcome.reward, outcome.in_basket()).await;
-        let removed = self.settle(&outcomes);
+        self.deliver_end_episodes(
+            &participants,
+            &mut outcomes,
+            &mut faults,
+            episode,
+            outcome.reward,
+            outcome.in_basket(),
+        )
+        .await;
+        let removed = self.settle(&outcomes, &faults, episode);
         let result = EpisodeResult {
             episode,
             seed: paprl_core::seed::derive(self.cfg.seed, paprl_core::seed::stream::EPISODE, episode),
@@ -325,22 +336,31 @@ impl World {
     }
 
     /// Asks one object for its action under the Decide deadline; records the answer (or the
-    /// failure) in `out`. `None` means the object keeps its defaults.
+    /// failure) in `out`, a missed deadline in `faults`. An unresponsive object is not asked.
+    /// `None` means the object keeps its defaults.
     async fn decide(
         &self,
         p: &Participant,
         episode: u64,
         pre_state: &[f64],
         out: &mut ObjectOutcome,
+        faults: &mut CallFaults,
     ) -> Option<Vec<f64>> {
         out.triggered = true;
         out.pre_state = pre_state.to_vec();
+        if let Some(since) = p.unresponsive_since {
+            out.failed = true;
+            out.failure = format!(
+                "not asked: its agent missed a deadline in episode {since} and has not answered its health check since"
+            );
+            faults.skipped.push(p.id);
+            return None;
+        }
         let req = DecideRequest { object_id: p.id, episode, pre_state: pre_state.to_vec() };
+        let missed = || format!("Decide missed its deadline of {:?}", self.cfg.decide_timeout);
         let answer = match tokio::time::timeout(self.cfg.decide_timeout, p.link.decide(req)).await {
-            Err(_) => Err(format!("Decide missed its deadline of {:?}", self.cfg.decide_timeout)),
-            Ok(Err(status)) if is_timeout(&status) => {
-                Err(format!("Decide missed its deadline of {:?}", self.cfg.decide_timeout))
-            }
+            Err(_) => Err(missed()),
+            Ok(Err(status)) if is_timeout(&status) => Err(missed()),
             Ok(Err(status)) => Err(format!("Decide failed: {}: {}", status.code(), status.message())),
             Ok(Ok(resp)) => match p.class.action_box().validate(p.class, &resp.action) {
                 Ok(()) => Ok(resp),
@@ -357,6 +377,9 @@ impl World {
             }
             Err(reason) => {
                 tracing::warn!(object_id = p.id, episode, %reason, "decision failed; the object keeps its defaults");
+                if reason.contains("missed its deadline") {
+                    faults.missed_deadline.push(p.id);
+                }
                 out.failed = true;
                 out.failure = reason;
                 None
@@ -371,6 +394,7 @@ impl World {
         &self,
         participants: &[Participant],
         outcomes: &mut [ObjectOutcome],
+        faults: &mut CallFaults,
         episode: u64,
         reward: f64,
         in_basket: bool,
@@ -400,6 +424,9 @@ impl World {
         for (out, r) in outcomes.iter_mut().filter(|o| o.acted).zip(delivered) {
             if let Err(reason) = r {
                 tracing::warn!(object_id = out.object_id, episode, %reason, "EndEpisode not delivered");
+                if reason.contains("missed its deadline") {
+                    faults.missed_deadline.push(out.object_id);
+                }
                 out.failed = true;
                 out.failure = reason;
             }
@@ -408,10 +435,39 @@ impl World {
 
     /// Updates the table from the episode's outcomes: counters, model in use, failures; removes
     /// objects past `max_consecutive_failures` (telling their agents) and returns their ids.
-    fn settle(&self, outcomes: &[ObjectOutcome]) -> Vec<u64> {
-        let (removed, notices) = self.state().settle(outcomes, self.cfg.max_consecutive_failures);
+    /// An object that missed a deadline is probed in the background (see [`probe`]).
+    fn settle(&self, outcomes: &[ObjectOutcome], faults: &CallFaults, episode: u64) -> Vec<u64> {
+        let max = self.cfg.max_consecutive_failures;
+        let (removed, notices, to_probe) = self.state().settle(outcomes, faults, episode, max);
         let _ = notify_removed(notices);
+        for (id, link) in to_probe {
+            tracing::warn!(
+                object_id = id,
+                episode,
+                "the agent missed a deadline: going on without it while probing its health"
+            );
+            tokio::spawn(probe(self.state.clone(), id, link, self.cfg.decide_timeout, max));
+        }
         removed
+    }
+}
+
+/// Asks an unresponsive object's agent for its health, each check under `deadline`, until it
+/// answers (it is asked again from the next episode) or fails checks up to `max_failures`
+/// consecutive failures in all (the next episode's settlement removes it). The world never waits
+/// on this: a frozen agent costs it the one deadline it missed.
+async fn probe(state: Arc<Mutex<Table>>, id: u64, link: Arc<dyn paprl_core::ObjectLink>, deadline: Duration, max: u32) {
+    loop {
+        // The link's check has the deadline too; this bounds a link that ignores it.
+        let answered = matches!(tokio::time::timeout(deadline, link.probe(deadline)).await, Ok(Ok(())));
+        let mut table = state.lock().unwrap_or_else(|p| p.into_inner());
+        if answered {
+            table.resume(id);
+            return;
+        }
+        if !table.check_failed(id, max) {
+            return;
+        }
     }
 }
 
@@ -562,5 +618,103 @@ mod tests {
         }
         assert_eq!(down.ends.load(Ordering::SeqCst), 0);
         assert_eq!(w.list_objects()[0].consecutive_failures, 3);
+    }
+
+    /// An agent whose Decide never answers (frozen), and whose health check answers or not as
+    /// `healthy` says; counts Decides and checks.
+    struct Frozen {
+        healthy: std::sync::atomic::AtomicBool,
+        decides: AtomicU64,
+        checks: AtomicU64,
+    }
+
+    #[async_trait]
+    impl ObjectLink for Frozen {
+        async fn decide(&self, _req: DecideRequest) -> Result<DecideResponse, Status> {
+            self.decides.fetch_add(1, Ordering::SeqCst);
+            std::future::pending().await
+        }
+        async fn end_episode(&self, _req: EndEpisodeRequest) -> Result<(), Status> {
+            Ok(())
+        }
+        async fn removed(&self, _notice: RemovedRequest) {}
+        fn endpoint(&self) -> String {
+            "frozen".into()
+        }
+        fn probes(&self) -> bool {
+            true
+        }
+        async fn probe(&self, _deadline: Duration) -> Result<(), Status> {
+            self.checks.fetch_add(1, Ordering::SeqCst);
+            if !self.healthy.load(Ordering::SeqCst) {
+                // Frozen: the world's own timeout ends the check.
+                std::future::pending::<()>().await;
+            }
+            Ok(())
+        }
+    }
+
+    fn frozen_world(healthy: bool, max_failures: u32) -> (Arc<World>, Arc<Frozen>) {
+        let cfg = WorldConfig {
+            seed: 3,
+            max_consecutive_failures: max_failures,
+            decide_timeout: Duration::from_millis(50),
+            ..WorldConfig::default()
+        };
+        let w = World::new(crate::scene::builtin("single-rotating").unwrap(), cfg);
+        let f = Arc::new(Frozen {
+            healthy: std::sync::atomic::AtomicBool::new(healthy),
+            decides: AtomicU64::new(0),
+            checks: AtomicU64::new(0),
+        });
+        w.join(JoinSpec::in_process(ClassName::RotatingWall, None, "frozen".into(), f.clone())).unwrap();
+        (w, f)
+    }
+
+    #[tokio::test]
+    async fn a_frozen_agent_costs_one_deadline_then_is_skipped_and_removed_by_its_health_checks() {
+        let (w, f) = frozen_world(false, 3);
+        let mut runner = w.runner().await;
+        let mut results = Vec::new();
+        // Bounded: the probe's checks take 50 ms each; the world runs on meanwhile.
+        for _ in 0..100_000 {
+            let r = w.run_episode(&mut runner).await;
+            let gone = !r.removed.is_empty();
+            results.push(r);
+            if gone {
+                break;
+            }
+            tokio::task::yield_now().await;
+        }
+        assert_eq!(results.last().unwrap().removed, vec![1], "removed by rule");
+        assert_eq!(f.decides.load(Ordering::SeqCst), 1, "asked once, then never again while unresponsive");
+        assert_eq!(f.checks.load(Ordering::SeqCst), 2, "then two failed checks: 3 failures in all");
+        let outs: Vec<&ObjectOutcome> = results.iter().map(|r| &r.objects[0]).collect();
+        assert!(outs[0].failure.contains("missed its deadline"), "{:?}", outs[0]);
+        assert!(outs[1..].iter().all(|o| o.failed && !o.acted && o.failure.starts_with("not asked")), "{outs:?}");
+        assert_eq!(w.object_count(), 0);
+    }
+
+    #[tokio::test]
+    async fn an_agent_that_missed_one_deadline_but_answers_its_health_check_is_asked_again() {
+        let (w, f) = frozen_world(true, 3);
+        let mut runner = w.runner().await;
+        let first = w.run_episode(&mut runner).await;
+        assert!(first.objects[0].failure.contains("missed its deadline"));
+        // Bounded: the probe answers at once; until it has, the object is skipped.
+        let mut asked_again = false;
+        for _ in 0..10_000 {
+            w.run_episode(&mut runner).await;
+            if f.decides.load(Ordering::SeqCst) == 2 {
+                asked_again = true;
+                break;
+            }
+            tokio::task::yield_now().await;
+        }
+        assert!(asked_again, "never asked again after a health check it answered");
+        assert_eq!(f.checks.load(Ordering::SeqCst), 1);
+        // Its second miss counts on top of the first (nothing in between succeeded), but it stays.
+        assert_eq!(w.list_objects()[0].consecutive_failures, 2);
+        assert_eq!(w.object_count(), 1);
     }
 }

@@ -188,19 +188,27 @@ async fn a_frozen_agent_is_removed_fast_and_learns_it_when_thawed() {
     assert!(triggered(frozen, &before) > 0, "no object was ever reached");
     signal(&agents[frozen_at], "-STOP");
 
-    // While it is frozen each episode that reaches it waits out the Decide deadline once; after
-    // --max-failures of those it is gone. Bounded: at most 200 episodes.
-    let t = Instant::now();
+    // The world waits out one Decide deadline for it, once; from then on it is not asked (it
+    // keeps its defaults) while the environment probes its health in the background, and after
+    // --max-failures failures in all (the missed deadline, then failed health checks) it is
+    // removed. Bounded: at most 20,000 episodes, the stream runs episodes back to back.
     let mut during = Vec::new();
+    let t = Instant::now();
     while !during.iter().any(|r: &EpisodeResult| r.removed.contains(&frozen)) {
-        assert!(during.len() < 200, "the frozen object was never removed");
-        during.extend(run_episodes(&mut c, 1).await);
+        assert!(during.len() < 20_000, "the frozen object was never removed");
+        during.extend(run_episodes(&mut c, 50).await);
     }
     let rate_during = during.len() as f64 / t.elapsed().as_secs_f64();
     let failed: Vec<&ObjectOutcome> =
         during.iter().flat_map(|r| &r.objects).filter(|o| o.object_id == frozen && o.failed).collect();
-    assert_eq!(failed.len(), MAX_FAILURES, "removed after exactly --max-failures late decisions");
-    assert!(failed.iter().all(|o| o.failure.contains("deadline")), "{failed:?}");
+    assert!(!failed.is_empty(), "the frozen object never failed");
+    let missed = failed.iter().filter(|o| o.failure.contains("missed its deadline")).count();
+    assert_eq!(missed, 1, "the world waited out exactly one deadline for it: {failed:?}");
+    assert!(failed[0].failure.contains("missed its deadline"), "{failed:?}");
+    assert!(failed[1..].iter().all(|o| o.failure.starts_with("not asked")), "{failed:?}");
+    // No episode after its removal holds it.
+    let removed_at = during.iter().position(|r| r.removed.contains(&frozen)).unwrap();
+    assert!(during[removed_at + 1..].iter().all(|r| r.objects.iter().all(|o| o.object_id != frozen)));
     // The healthy objects never failed and acted whenever the ball reached them.
     for r in before.iter().chain(&during) {
         for o in r.objects.iter().filter(|o| o.object_id != frozen) {
@@ -210,8 +218,8 @@ async fn a_frozen_agent_is_removed_fast_and_learns_it_when_thawed() {
     let (after, rate_after) = timed(&mut c, 60).await;
     assert!(after.iter().all(|r| r.objects.len() == 2 && r.objects.iter().all(|o| !o.failed)));
     println!(
-        "healthy objects' episodes/s: before {rate_before:.1}, while one agent is frozen {rate_during:.1} ({} episodes \
-         until removal), after {rate_after:.1}",
+        "healthy objects' episodes/s: before {rate_before:.1}, from the freeze to its removal {rate_during:.1} ({} \
+         episodes, {missed} deadline waited out), after {rate_after:.1}",
         during.len()
     );
 
