@@ -96,7 +96,9 @@ pub struct Episode {
     physics: Physics,
     ball: RigidBodyHandle,
     ball_collider: ColliderHandle,
-    objects: Vec<PlacedObject>,
+    objects: std::sync::Arc<[PlacedObject]>,
+    /// Which objects each step tests (`near.rs`): exact, so episodes are as without it.
+    near: std::sync::Arc<crate::near::Near>,
     scene_bounds: (f64, f64),
     basket: crate::scene::Basket,
     steps: u32,
@@ -119,6 +121,8 @@ pub struct Episode {
     ball_radius: f64,
     free_steps: u32,
     fast_forward: bool,
+    /// How many interactions are open (most steps have none to end).
+    active: usize,
 }
 
 impl Episode {
@@ -143,6 +147,7 @@ impl Episode {
             ball: template.ball,
             ball_collider: template.ball_collider,
             objects: template.objects.clone(),
+            near: template.near.clone(),
             scene_bounds: (scene.width, scene.height),
             basket: scene.basket.clone(),
             steps: 0,
@@ -163,6 +168,7 @@ impl Episode {
             ball_radius: scene.ball_radius,
             free_steps: 0,
             fast_forward: true,
+            active: 0,
         };
         ep.observe();
         ep
@@ -273,20 +279,26 @@ impl Episode {
             let (p, v, _) = self.ball_raw();
             let (x, y) = (f64::from(p.x), f64::from(p.y));
             let speed = f64::from(v.length());
-            while self.next_check < self.objects.len() {
-                let k = self.next_check;
-                self.next_check += 1;
+            // Only the objects near the ball can trigger (ascending, as the serve order wants).
+            let near = self.near.clone();
+            let candidates = near.around(x, y, speed);
+            let from = candidates.partition_point(|&k| (k as usize) < self.next_check);
+            for &k in &candidates[from..] {
+                let k = k as usize;
                 if !self.interactions[k].triggered && self.objects[k].in_zone(x, y, speed) {
+                    self.next_check = k + 1;
                     let pre_state = self.pre_state(k);
                     let it = &mut self.interactions[k];
                     it.triggered = true;
                     it.active = true;
+                    self.active += 1;
                     it.pre_state = Some(pre_state);
                     self.awaiting = Some(k);
                     return Advance::Decide { index: k, pre_state };
                 }
             }
-            let free = self.fast_forward && self.is_free(x, y, speed);
+            self.next_check = self.objects.len();
+            let free = self.fast_forward && self.is_free(x, y, speed, candidates);
             if free {
                 self.physics.free_step(self.ball, &self.kinematic);
                 self.free_steps += 1;
@@ -314,9 +326,11 @@ impl Episode {
     /// sweeps) and every static segment exceeds one step of travel plus twice rapier's
     /// prediction distance, so a pipeline step would generate no contact and reduce to free
     /// flight.
-    fn is_free(&self, x: f64, y: f64, speed: f64) -> bool {
+    /// Only `near`'s objects are tested: every other one is provably clear (`near.rs`).
+    fn is_free(&self, x: f64, y: f64, speed: f64, near: &[u32]) -> bool {
         let travel = (speed + FREE_FLIGHT_GRAVITY_SLACK_M_S) * DT_S + FREE_FLIGHT_MARGIN_M;
-        let objects_clear = self.objects.iter().zip(&self.spinning).all(|(o, &spinning)| {
+        let objects_clear = near.iter().all(|&k| {
+            let (o, spinning) = (&self.objects[k as usize], self.spinning[k as usize]);
             let d = if spinning {
                 let rho = ((x - o.centre.0).powi(2) + (y - o.centre.1).powi(2)).sqrt();
                 (rho - o.half_size_or_radius).abs()
@@ -359,7 +373,7 @@ impl Episode {
     /// stands still once it has acted, so what follows its post-state is fixed by `s'` and
     /// the action, and its rule stays the plain one.
     fn end_finished_interactions(&mut self, free: bool) {
-        if !self.interactions.iter().any(|i| i.active) {
+        if self.active == 0 {
             return;
         }
         let (p, v, _) = self.ball_raw();
@@ -378,6 +392,7 @@ impl Episode {
                 let it = &mut self.interactions[k];
                 it.active = false;
                 it.post_state = Some(post);
+                self.active -= 1;
             }
         }
     }
@@ -389,6 +404,7 @@ impl Episode {
                 let it = &mut self.interactions[k];
                 it.active = false;
                 it.post_state = Some(post);
+                self.active -= 1;
             }
         }
     }

@@ -16,7 +16,7 @@ pub enum EnvError {
     #[error("{0}")]
     Unauthenticated(String),
     /// The name, and the built-in scenes' names (given by `scene.rs`, which owns them).
-    #[error("unknown scene {0:?}; built-in scenes: {names} (or the path of a TOML file)", names = .1.join(", "))]
+    #[error("unknown scene {0:?}; built-in scenes: {names}, crowd-N for N in 1..=512 (or the path of a TOML file)", names = .1.join(", "))]
     UnknownScene(String, &'static [&'static str]),
     #[error("no such scene file {0} (built-in scenes: {names})", names = .1.join(", "))]
     NoSuchSceneFile(String, &'static [&'static str]),

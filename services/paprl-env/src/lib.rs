@@ -1,6 +1,7 @@
 //! The PaPRL environment server. One concept per file: the scene format and built-in scenes
 //! (`scene`), the rapier wrapper (`physics`), building a world for a set of occupied slots
-//! (`template`), the ball's draw (`ball`), the action-independent trigger (`trigger`), the
+//! (`template`), the ball's draw (`ball`), the action-independent trigger (`trigger`) and which
+//! objects are near enough the ball to test (`near`), the
 //! reward (`reward`), one episode as a state machine (`episode`), the table of joined objects
 //! (`membership`) and the wait-and-see loop over it (`world`), its gRPC face (`service`), what every way of
 //! joining shares (`join`), the gRPC client of each agent (`client`), the stream of an agent
@@ -16,6 +17,7 @@ pub mod episode;
 pub mod error;
 pub mod join;
 pub mod membership;
+pub mod near;
 pub mod oracle;
 pub mod physics;
 pub mod reward;

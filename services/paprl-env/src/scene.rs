@@ -304,9 +304,39 @@ fn scene(name: &str, spawn_x: [f64; 2], basket_x: [f64; 2], slots: Vec<SlotSpec>
     )
 }
 
-/// The built-in scenes (the layout measured solvable in a pymunk prototype, checked in rapier by `paprl oracle`).
+/// Most objects a generated `crowd-N` scene holds.
+pub const MAX_CROWD: usize = 512;
+
+/// `crowd-N`: `single-rotating` (its wall, spawn and basket, so the oracle's bar holds for its
+/// episodes) with the world widened to the right and `N − 1` more rotating walls there, three
+/// rows to a 5 m column beyond x = 25 m: a world of many objects at a constant density, where
+/// the ball meets only the few near it. For measuring what a step costs as objects are added
+/// (`paprl bench objects`); not one of the paper's set-ups.
+pub fn crowd(n: usize) -> Option<SceneSpec> {
+    if !(1..=MAX_CROWD).contains(&n) {
+        return None;
+    }
+    let extra = n - 1;
+    let columns = extra.div_ceil(3);
+    let mut slots = vec![slot(ClassName::RotatingWall, 8.0, 11.0, 5.0)];
+    for k in 0..extra {
+        let (col, row) = (k / 3, k % 3);
+        slots.push(slot(ClassName::RotatingWall, 27.5 + 5.0 * col as f64, 4.0 + 6.0 * row as f64, 4.0));
+    }
+    let mut s = scene(&format!("crowd-{n}"), [6.0, 10.0], [16.0, 17.0], slots);
+    if columns > 0 {
+        s.width = 30.0 + 5.0 * columns as f64;
+    }
+    Some(s)
+}
+
+/// The built-in scenes (the layout measured solvable in a pymunk prototype, checked in rapier by
+/// `paprl oracle`), and the generated `crowd-N` ([`crowd`]).
 pub fn builtin(name: &str) -> Option<SceneSpec> {
     use ClassName::{ArcWall as Arc, RotatingWall as Wall};
+    if let Some(n) = name.strip_prefix("crowd-") {
+        return n.parse().ok().and_then(crowd);
+    }
     Some(match name {
         "single-rotating" => scene(name, [6.0, 10.0], [16.0, 17.0], vec![slot(Wall, 8.0, 11.0, 5.0)]),
         "single-arc" => scene(name, [8.6, 11.4], [5.0, 6.0], vec![slot(Arc, 10.0, 9.0, 2.0)]),
@@ -410,6 +440,22 @@ mod tests {
                 let outcome = crate::oracle::replay(&template, &draw, &vec![None; all.len()]);
                 prop_assert!(outcome.reward.is_finite() && (0.0..=1.0).contains(&outcome.reward));
             }
+        }
+    }
+
+    #[test]
+    fn crowds_are_valid_worlds_of_n_objects_around_single_rotating() {
+        for n in [1, 2, 4, 64, 256, MAX_CROWD] {
+            let s = builtin(&format!("crowd-{n}")).unwrap();
+            s.validate().unwrap();
+            assert_eq!(s.slots.len(), n);
+            // Its first wall, spawn and basket are single-rotating's.
+            let one = builtin("single-rotating").unwrap();
+            assert_eq!((&s.slots[0], &s.spawn, &s.basket), (&one.slots[0], &one.spawn, &one.basket));
+        }
+        assert_eq!(builtin("crowd-1").unwrap().width, WORLD_SIZE_M);
+        for bad in ["crowd-0", "crowd-513", "crowd-x", "crowd-"] {
+            assert!(builtin(bad).is_none(), "{bad}");
         }
     }
 

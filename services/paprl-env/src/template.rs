@@ -87,8 +87,10 @@ pub struct Template {
     pub(crate) physics: Physics,
     pub(crate) ball: RigidBodyHandle,
     pub(crate) ball_collider: ColliderHandle,
-    /// In the order triggers are served (ascending object id).
-    pub objects: Vec<PlacedObject>,
+    /// In the order triggers are served (ascending object id); shared by every episode.
+    pub objects: std::sync::Arc<[PlacedObject]>,
+    /// Which objects a step must test, by where the ball is (shared by every episode).
+    pub(crate) near: std::sync::Arc<crate::near::Near>,
 }
 
 fn coeff_collider(builder: ColliderBuilder, friction: f64, restitution: f64) -> ColliderBuilder {
@@ -187,6 +189,7 @@ impl Template {
             ball,
             &mut physics.bodies,
         );
-        Template { scene: scene.clone(), physics, ball, ball_collider, objects }
+        let near = std::sync::Arc::new(crate::near::Near::new(&objects, scene.width, scene.height));
+        Template { scene: scene.clone(), physics, ball, ball_collider, objects: objects.into(), near }
     }
 }

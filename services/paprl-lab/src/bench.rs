@@ -1,15 +1,18 @@
 //! Benchmarks, not tests (`paprl bench …` parses these flags and calls these): physics episodes
 //! and steps per second (`physics`), a PaP agent's Decide latency and training speed (`agent`),
-//! each dense layer of a decision with every kernel (`layers`), and one experiment run over the
+//! each dense layer of a decision with every kernel (`layers`), physics steps/s as objects are
+//! added (`objects`), and one experiment run over the
 //! two transports (`transport`). Each writes its table to the writer it is given.
 
 mod agent;
 mod layers;
+mod objects;
 mod physics;
 mod transport;
 
 pub use agent::{AgentBench, agent};
 pub use layers::{LayersBench, layers};
+pub use objects::{ObjectsBench, objects};
 pub use physics::{PhysicsBench, physics};
 pub use transport::{ExperimentBench, transports};
 

@@ -4,7 +4,7 @@
 //! two transports. Parses the flags, calls `paprl_lab::bench` and prints what it writes.
 
 use clap::Subcommand;
-use paprl_lab::bench::{AgentBench, ExperimentBench, LayersBench, PhysicsBench};
+use paprl_lab::bench::{AgentBench, ExperimentBench, LayersBench, ObjectsBench, PhysicsBench};
 
 #[derive(Subcommand, Debug)]
 pub enum BenchCmd {
@@ -15,6 +15,8 @@ pub enum BenchCmd {
     /// Each dense layer of a PaP decision alone, with every kernel this CPU runs: where Decide's
     /// arithmetic time goes.
     Layers(LayersBench),
+    /// Physics steps/s of worlds of N objects (`crowd-N`), and each N's ratio to the first.
+    Objects(ObjectsBench),
     /// Episodes/s of one experiment run in one process and over processes (the two transports),
     /// the agent processes placed by the scheduler and pinned to CPUs.
     Experiment(ExperimentBench),
@@ -30,6 +32,9 @@ pub async fn run(cmd: BenchCmd) -> anyhow::Result<()> {
         BenchCmd::Agent(b) => paprl_lab::bench::agent(&b, &mut std::io::stdout()).await?,
         BenchCmd::Layers(b) => {
             tokio::task::spawn_blocking(move || paprl_lab::bench::layers(&b, &mut stdout())).await??
+        }
+        BenchCmd::Objects(b) => {
+            tokio::task::spawn_blocking(move || paprl_lab::bench::objects(&b, &mut stdout())).await??
         }
         BenchCmd::Experiment(b) => paprl_lab::bench::transports(&b, &mut std::io::stdout()).await?,
     }
