@@ -357,14 +357,15 @@ impl World {
             return None;
         }
         let req = DecideRequest { object_id: p.id, episode, pre_state: pre_state.to_vec() };
-        let missed = || format!("Decide missed its deadline of {:?}", self.cfg.decide_timeout);
+        // A failure's reason, and whether it was a missed deadline (what makes it unresponsive).
+        let missed = || (format!("Decide missed its deadline of {:?}", self.cfg.decide_timeout), true);
         let answer = match tokio::time::timeout(self.cfg.decide_timeout, p.link.decide(req)).await {
             Err(_) => Err(missed()),
             Ok(Err(status)) if is_timeout(&status) => Err(missed()),
-            Ok(Err(status)) => Err(format!("Decide failed: {}: {}", status.code(), status.message())),
+            Ok(Err(status)) => Err((format!("Decide failed: {}: {}", status.code(), status.message()), false)),
             Ok(Ok(resp)) => match p.class.action_box().validate(p.class, &resp.action) {
                 Ok(()) => Ok(resp),
-                Err(e) => Err(format!("Decide returned an invalid action: {e}")),
+                Err(e) => Err((format!("Decide returned an invalid action: {e}"), false)),
             },
         };
         match answer {
@@ -375,9 +376,9 @@ impl World {
                 out.trust_factor = resp.trust_factor;
                 Some(resp.action)
             }
-            Err(reason) => {
+            Err((reason, missed_deadline)) => {
                 tracing::warn!(object_id = p.id, episode, %reason, "decision failed; the object keeps its defaults");
-                if reason.contains("missed its deadline") {
+                if missed_deadline {
                     faults.missed_deadline.push(p.id);
                 }
                 out.failed = true;
@@ -412,19 +413,20 @@ impl World {
             };
             let link = p.link.clone();
             async move {
+                let missed = || (format!("EndEpisode missed its deadline of {deadline:?}"), true);
                 match tokio::time::timeout(deadline, link.end_episode(req)).await {
-                    Err(_) => Err(format!("EndEpisode missed its deadline of {deadline:?}")),
-                    Ok(Err(s)) if is_timeout(&s) => Err(format!("EndEpisode missed its deadline of {deadline:?}")),
-                    Ok(Err(s)) => Err(format!("EndEpisode failed: {}: {}", s.code(), s.message())),
+                    Err(_) => Err(missed()),
+                    Ok(Err(s)) if is_timeout(&s) => Err(missed()),
+                    Ok(Err(s)) => Err((format!("EndEpisode failed: {}: {}", s.code(), s.message()), false)),
                     Ok(Ok(())) => Ok(()),
                 }
             }
         });
-        let delivered: Vec<Result<(), String>> = futures::future::join_all(deliveries).await;
+        let delivered: Vec<Result<(), (String, bool)>> = futures::future::join_all(deliveries).await;
         for (out, r) in outcomes.iter_mut().filter(|o| o.acted).zip(delivered) {
-            if let Err(reason) = r {
+            if let Err((reason, missed_deadline)) = r {
                 tracing::warn!(object_id = out.object_id, episode, %reason, "EndEpisode not delivered");
-                if reason.contains("missed its deadline") {
+                if missed_deadline {
                     faults.missed_deadline.push(out.object_id);
                 }
                 out.failed = true;
