@@ -124,6 +124,42 @@ step "scale rotating-wall back to 2: the stopped container's object leaves"
 compose up -d --no-recreate --scale rotating-wall=2 rotating-wall
 wait_for 120 "the object table to drop to 3" count_is 3
 
+step "a Python learner on the host (docs/python.md's agent) joins the running demo and leaves on SIGTERM"
+# PAPRL_PYTHON is an interpreter with the python/ package installed (.ci/run sets it up).
+if [ -n "${PAPRL_PYTHON:-}" ] && "$PAPRL_PYTHON" -c 'import paprl' 2> /dev/null; then
+    pydir="$(mktemp -d)"
+    # The agent exactly as docs/python.md writes it, without its last line (run_agent), which
+    # `python -m paprl.agent` stands for here.
+    cat > "$pydir/my_module.py" << 'PY'
+import numpy as np
+import paprl
+
+class Random(paprl.ObjectAgent):
+    def __init__(self):
+        self.rng = np.random.default_rng(0)
+
+    def decide(self, observation):          # the ball is about to reach the object
+        return self.action_box.sample(self.rng)
+
+    def end_episode(self, end):             # optional: end.reward, end.post_state, ...
+        pass
+PY
+    PYTHONPATH="$pydir" "$PAPRL_PYTHON" -m paprl.agent my_module:Random --env "$env_addr" --class rotating-wall \
+        > "$pydir/log" 2>&1 &
+    py_pid=$!
+    wait_for 60 "the Python agent's object to join (3 rotating walls)" class_count_is rotating-wall 3
+    kill -0 "$py_pid" 2> /dev/null || fail "the Python agent exited: $(tail -5 "$pydir/log")"
+    kill -TERM "$py_pid"
+    py_rc=0
+    wait "$py_pid" || py_rc=$?
+    [ "$py_rc" = 0 ] || fail "the Python agent exited with $py_rc on SIGTERM: $(tail -5 "$pydir/log")"
+    wait_for 60 "the Python agent's object to leave" class_count_is rotating-wall 2
+    echo "   $(grep -c . "$pydir/log") log lines; last: $(tail -1 "$pydir/log")"
+    rm -rf "$pydir"
+else
+    echo "   SKIP: PAPRL_PYTHON does not name an interpreter with the python/ package (.ci/run sets it)"
+fi
+
 step "docker kill the arc wall's container: the world drops the object and carries on"
 docker kill "$(container_of arc-wall)" > /dev/null
 wait_for 120 "the killed object to be removed" class_count_is arc-wall 0

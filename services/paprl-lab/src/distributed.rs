@@ -105,6 +105,12 @@ pub async fn run_distributed(
 ) -> Result<Vec<EpisodeResult>, LabError> {
     let RunInputs { preset, scene, method, seed, pretrained } = *inputs;
     preset.check_against(scene.slots.len())?;
+    if preset.inherit_from.is_some() {
+        return Err(LabError::Preset(format!(
+            "{}: [inherit_from] (a source world played before episode 0) runs in process only; drop --distributed",
+            preset.name
+        )));
+    }
     let cpus = match placement {
         Placement::Scheduler => Vec::new(),
         Placement::PinAgents => launch::allowed_cpus()?,

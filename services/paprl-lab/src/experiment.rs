@@ -8,7 +8,7 @@
 //!
 //! One concept a file under `experiment/`: one in-process run
 //! (`in_process`), the CSV files (`csv`), the reference lines (`reference`), phases
-//! (`phase`), method summaries and orderings (`summary`), run options (`options`), the printed
+//! (`phase`), what each membership change does (`change`), method summaries and orderings (`summary`), run options (`options`), the printed
 //! and Markdown tables (`tables`); this file
 //! runs a whole preset and writes its report.
 
@@ -27,6 +27,7 @@ use crate::error::LabError;
 use crate::preset::{ExpMethod, Preset};
 use crate::stats;
 
+mod change;
 mod csv;
 pub(crate) mod in_process;
 mod options;
@@ -35,6 +36,7 @@ mod reference;
 mod summary;
 mod tables;
 
+pub use change::*;
 pub use csv::*;
 pub use in_process::*;
 pub use options::*;
@@ -70,6 +72,9 @@ pub struct PresetReport {
     /// With a schedule: statistics per phase of fixed membership (the final window's alone
     /// describes only the world after the last change).
     pub phases: Vec<PhaseSummary>,
+    /// With a schedule: the episodes after each change against those before, and the methods
+    /// compared there on the same seeds.
+    pub changes: Vec<ChangeSummary>,
     pub methods: Vec<MethodSummary>,
     pub orderings: Vec<Ordering>,
 }
@@ -265,18 +270,26 @@ pub fn run_preset(
         });
         all_curves.push((m, curves));
     }
-    let phases = if preset.schedule.is_empty() {
+    let phases = if preset.schedule.is_empty() && preset.inherit_from.is_none() {
         Vec::new()
     } else {
         progress(&format!("{STAGE}references of every phase (cached after the first time)"), 0);
         phase_summaries(preset, &scene, &all_curves, &opts.cache, opts.jobs)?
     };
     let reference_seconds = t1.elapsed().as_secs_f64();
+    let changes = change_summaries(preset, &all_curves, &phases);
+    for c in changes.iter().filter(|c| c.after > 0 && !c.joined.is_empty()) {
+        crate::plot::write(
+            &after_change_figure(preset, &scene, c, &all_curves, &phases),
+            &opts.out.join(format!("{}-after-{}", preset.name, c.after)),
+        )?;
+    }
     let orderings = orderings(&methods);
     let mean_ref = |f: fn(&Reference) -> f64| reference_mean(&references, f);
     let mut fig = crate::plot::Figure {
         smoothing: SMOOTHING,
         title: format!("{} — {}", preset.name, scene.name),
+        x_label: "episode".into(),
         series: figure_series,
         references: Vec::new(),
         markers: preset
@@ -326,12 +339,49 @@ pub fn run_preset(
         references,
         constant,
         phases,
+        changes,
         methods,
         orderings,
     };
     let json = serde_json::to_string_pretty(&report).map_err(|e| LabError::Preset(e.to_string()))?;
     write_atomic(&opts.out.join("summary.json"), &json)?;
     Ok(report)
+}
+
+/// The plot of the episodes after a change that brought objects in, aligned at the change
+/// (x = episodes since it), with the references of the phase it starts.
+fn after_change_figure(
+    preset: &Preset,
+    scene: &SceneSpec,
+    change: &ChangeSummary,
+    curves: &[(ExpMethod, SeedCurves)],
+    phases: &[PhaseSummary],
+) -> crate::plot::Figure {
+    let (from, to) = (change.after as usize, change.until as usize);
+    let series = curves
+        .iter()
+        .map(|(m, per_seed)| crate::plot::Series {
+            label: m.to_string(),
+            per_seed: per_seed
+                .iter()
+                .map(|(_, c)| stats::moving_average(&c[from.min(c.len())..to.min(c.len())], SMOOTHING))
+                .collect(),
+        })
+        .collect();
+    let mut references = Vec::new();
+    if let Some(p) = phases.iter().find(|p| p.phase.start == change.after) {
+        references.extend(p.oracle_mean.map(|v| ("oracle (this phase)".to_string(), v)));
+        references.extend(p.random_mean.map(|v| ("random (this phase)".to_string(), v)));
+    }
+    let joined: Vec<String> = change.joined.iter().map(|&s| format!("slot {s} ({})", scene.slots[s].class)).collect();
+    crate::plot::Figure {
+        title: format!("{}: the world after {} joined at episode {}", preset.name, joined.join(", "), change.after),
+        x_label: format!("episodes since episode {}", change.after),
+        series,
+        references,
+        markers: Vec::new(),
+        smoothing: SMOOTHING,
+    }
 }
 
 #[cfg(test)]

@@ -22,6 +22,8 @@ pub struct Series {
 /// Everything one plot shows.
 pub struct Figure {
     pub title: String,
+    /// What the x axis counts ("episode", or episodes since a change).
+    pub x_label: String,
     pub series: Vec<Series>,
     /// Horizontal references: (label, value).
     pub references: Vec<(String, f64)>,
@@ -92,7 +94,7 @@ where
         .map_err(plot_err)?;
     chart
         .configure_mesh()
-        .x_desc("episode")
+        .x_desc(&fig.x_label)
         .x_label_formatter(&|x| format!("{x:.0}"))
         .y_desc(format!("reward ({}-episode moving average)", fig.smoothing))
         .label_style(("sans-serif", 14))
@@ -180,6 +182,7 @@ mod tests {
         let fig = Figure {
             smoothing: 100,
             title: "test".into(),
+            x_label: "episode".into(),
             series: vec![
                 Series { label: "a".into(), per_seed: vec![curve(0.9), curve(0.8), curve(0.7)] },
                 Series { label: "b".into(), per_seed: vec![curve(0.3), curve(0.4)] },

@@ -89,6 +89,18 @@ pub struct Change {
     pub leave: Vec<usize>,
 }
 
+/// Transfer into a new environment: before episode 0, a world of another scene runs the
+/// preset's method for `episodes` episodes (every slot filled, the same world seed) and its
+/// objects publish to the class store; the preset's objects then start from what their classes
+/// learned there (`pap-fresh`'s start from nothing).
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct Source {
+    /// A built-in scene or a TOML file.
+    pub scene: String,
+    pub episodes: u64,
+}
+
 fn default_seeds() -> u64 {
     5
 }
@@ -129,6 +141,9 @@ pub struct Preset {
     pub initial: Option<Vec<usize>>,
     #[serde(default)]
     pub schedule: Vec<Change>,
+    /// Where the class models the objects start from were learned, when not in this world.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub inherit_from: Option<Source>,
     /// Objects publish their models every this many episodes once they learned from as many.
     #[serde(default = "default_publish")]
     pub publish_every: u64,
@@ -143,7 +158,7 @@ pub struct Preset {
 }
 
 /// The presets that ship with PaPRL (`presets/*.toml`).
-pub const BUILTIN: [(&str, &str); 8] = [
+pub const BUILTIN: [(&str, &str); 10] = [
     ("fig3-single-rotating", include_str!("../../../presets/fig3-single-rotating.toml")),
     ("fig3-single-arc", include_str!("../../../presets/fig3-single-arc.toml")),
     ("fig3-two-rotating", include_str!("../../../presets/fig3-two-rotating.toml")),
@@ -151,6 +166,8 @@ pub const BUILTIN: [(&str, &str); 8] = [
     ("mixed", include_str!("../../../presets/mixed.toml")),
     ("fig4-add-remove", include_str!("../../../presets/fig4-add-remove.toml")),
     ("transfer", include_str!("../../../presets/transfer.toml")),
+    ("transfer-arc", include_str!("../../../presets/transfer-arc.toml")),
+    ("transfer-new-scene", include_str!("../../../presets/transfer-new-scene.toml")),
     ("fig3-wide-arc", include_str!("../../../presets/fig3-wide-arc.toml")),
 ];
 
@@ -189,6 +206,12 @@ impl Preset {
         }
         if self.methods.is_empty() {
             return Err(bad("methods must name at least one method".into()));
+        }
+        if let Some(src) = &self.inherit_from {
+            if src.episodes == 0 {
+                return Err(bad("[inherit_from] episodes must be at least 1".into()));
+            }
+            paprl_env::scene::SceneSpec::load(&src.scene).map_err(|e| bad(format!("[inherit_from] scene: {e}")))?;
         }
         self.learn.validate().map_err(|e| bad(format!("[learn]: {e}")))?;
         for (&class, &size) in &self.pretrain_size {

@@ -1,8 +1,9 @@
 //! Statistics of learning curves across seeds, following Agarwal et al. (2021, "Deep RL at the
 //! edge of the statistical precipice", the `rliable` recommendations): point estimates with 95 %
-//! bootstrap intervals over seeds (runs), the interquartile mean, the probability of improvement
-//! of one method over another, and scores normalised between a random and an oracle reference.
-//! The bootstrap draws from a seeded RNG, so the same inputs give the same intervals.
+//! percentile-bootstrap intervals over seeds (runs), the interquartile mean as rliable computes
+//! it, the probability of improvement of one method over another, the paired difference of two
+//! methods on the same world seeds, and scores normalised between a random and an oracle
+//! reference. The bootstrap draws from a seeded RNG, so the same inputs give the same intervals.
 
 use paprl_core::seed;
 use rand::Rng;
@@ -29,24 +30,17 @@ pub fn mean(x: &[f64]) -> f64 {
     x.iter().sum::<f64>() / x.len().max(1) as f64
 }
 
-/// The interquartile mean: the mean of the middle 50 % of the values, with the values at the
-/// quartile boundaries weighted by the fraction of them inside (so it is defined for any n ≥ 1
-/// and equals the median for n = 1 or 2 values alike).
+/// The interquartile mean as rliable computes it (`scipy.stats.trim_mean(x, 0.25)`): sorted,
+/// `⌊n/4⌋` values cut from each end, the rest averaged. With fewer than four values nothing is
+/// cut (the mean); with five or ten values the middle three or six.
 pub fn iqm(x: &[f64]) -> f64 {
     if x.is_empty() {
         return f64::NAN;
     }
     let mut v = x.to_vec();
     v.sort_by(f64::total_cmp);
-    let n = v.len() as f64;
-    let (lo, hi) = (0.25 * n, 0.75 * n);
-    let mut sum = 0.0;
-    for (i, &x) in v.iter().enumerate() {
-        // The overlap of [i, i + 1) with [lo, hi).
-        let w = ((i as f64 + 1.0).min(hi) - (i as f64).max(lo)).max(0.0);
-        sum += w * x;
-    }
-    sum / (hi - lo)
+    let cut = v.len() / 4;
+    mean(&v[cut..v.len() - cut])
 }
 
 /// The `q`-quantile (0 ≤ q ≤ 1) of sorted values, linearly interpolated.
@@ -96,6 +90,15 @@ pub fn probability_of_improvement(x: &[f64], y: &[f64]) -> f64 {
         }
     }
     wins / (x.len() * y.len()) as f64
+}
+
+/// The paired comparison of two methods run on the same world seeds: `x[i] − y[i]` per seed,
+/// its mean with a percentile-bootstrap interval (the seeds resampled, each keeping its pair).
+/// Sharing a seed shares the world's episodes, so the pair's difference removes what the
+/// seed's episodes alone decide; resampling the two samples apart would count that twice.
+pub fn paired_difference(x: &[f64], y: &[f64], rng_seed: u64) -> Estimate {
+    let d: Vec<f64> = x.iter().zip(y).map(|(a, b)| a - b).collect();
+    bootstrap(&d, mean, rng_seed)
 }
 
 /// [`probability_of_improvement`] with an interval: both samples resampled independently (the
@@ -152,12 +155,18 @@ mod tests {
 
     #[test]
     fn iqm_is_the_mean_of_the_middle_half() {
+        // The values `scipy.stats.trim_mean(x, 0.25)` gives (rliable's IQM).
         assert_eq!(iqm(&[1.0, 2.0, 3.0, 4.0]), 2.5);
         // Eight values: the middle four.
         assert_eq!(iqm(&[100.0, 1.0, 2.0, 3.0, 4.0, 5.0, 6.0, -100.0]), 3.5);
-        // Five values: 2.5 of them in the middle — 0.75·x₁ + x₂ + 0.75·x₃ over 2.5.
-        assert!((iqm(&[0.0, 1.0, 2.0, 3.0, 1000.0]) - 2.0).abs() < 1e-12);
+        // Five values: one cut from each end, the middle three.
+        assert_eq!(iqm(&[0.0, 1.0, 2.0, 6.0, 1000.0]), 3.0);
+        // Ten values: two cut from each end, the middle six.
+        let ten: Vec<f64> = (0..10).map(|i| if i == 9 { 1e6 } else { (i * i) as f64 }).collect();
+        assert_eq!(iqm(&ten), (4.0 + 9.0 + 16.0 + 25.0 + 36.0 + 49.0) / 6.0);
+        // Three values or fewer: nothing cut.
         assert_eq!(iqm(&[7.0]), 7.0);
+        assert_eq!(iqm(&[1.0, 2.0, 9.0]), 4.0);
     }
 
     #[test]
@@ -183,6 +192,21 @@ mod tests {
         assert_eq!(probability_of_improvement(&[2.0], &[2.0]), 0.5);
         let e = probability_of_improvement_ci(&[0.9, 0.8, 0.85], &[0.1, 0.2, 0.15], 3);
         assert_eq!((e.value, e.lo, e.hi), (1.0, 1.0, 1.0));
+    }
+
+    #[test]
+    fn the_paired_difference_sees_what_the_unpaired_comparison_cannot() {
+        // Seeds that differ a lot from each other, one method a constant 0.01 ahead on each:
+        // P(X > Y) between the samples is near a coin toss, the paired difference exact.
+        let y: Vec<f64> = (0..10).map(|i| 0.1 * i as f64).collect();
+        let x: Vec<f64> = y.iter().map(|v| v + 0.01).collect();
+        assert!(probability_of_improvement(&x, &y) < 0.6);
+        let d = paired_difference(&x, &y, 5);
+        assert!((d.value - 0.01).abs() < 1e-12 && (d.lo - 0.01).abs() < 1e-12 && (d.hi - 0.01).abs() < 1e-12, "{d:?}");
+        // Differences of both signs: an interval around their mean that holds zero.
+        let d = paired_difference(&[1.0, 0.0, 1.0, 0.0], &[0.0, 1.0, 0.0, 1.0], 5);
+        assert_eq!(d.value, 0.0);
+        assert!(d.lo < 0.0 && d.hi > 0.0, "{d:?}");
     }
 
     #[test]

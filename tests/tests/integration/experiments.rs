@@ -111,6 +111,10 @@ async fn every_preset_runs_end_to_end_on_a_tiny_budget() {
         p.publish_every = 10;
         p.learn.candidates = 200;
         p.schedule = p.schedule.iter().map(|c| Change { after: c.after / 125, ..c.clone() }).collect();
+        if let Some(src) = p.inherit_from.as_mut() {
+            src.episodes = 40;
+        }
+        let staged = !p.schedule.is_empty() || p.inherit_from.is_some();
         let out = root.path().join(name);
         let slots = paprl_env::scene::SceneSpec::load(&p.scene).unwrap().slots.len();
         let options = || Options {
@@ -137,7 +141,7 @@ async fn every_preset_runs_end_to_end_on_a_tiny_budget() {
         let report = tokio::task::spawn_blocking(move || run_preset(&p2, &opts, &on)).await.unwrap().unwrap();
         let stages = stages.lock().unwrap().clone();
         // The count first, so that a missing stage fails with the list rather than an index.
-        assert_eq!(stages.len(), 3 + usize::from(!p.schedule.is_empty()), "{name}: {stages:?}");
+        assert_eq!(stages.len(), 3 + usize::from(staged), "{name}: {stages:?}");
         assert!(stages[0].starts_with("references on world seed 0 (1 of 2;"), "{name}: {stages:?}");
         assert!(stages[1].starts_with("references on world seed 1 (2 of 2;"), "{name}: {stages:?}");
         assert!(stages[2].starts_with("the best constant action"), "{name}: {stages:?}");
@@ -176,7 +180,33 @@ async fn every_preset_runs_end_to_end_on_a_tiny_budget() {
         let c = report.constant.as_ref().expect("a constant reference next to the oracle");
         assert_eq!(c.per_seed.len(), 2, "{name}");
         assert_eq!(c.constant.actions.len(), final_slots(&report.preset, slots).len(), "{name}");
-        assert_eq!(report.phases.len(), report.preset.schedule.len() + usize::from(!report.preset.schedule.is_empty()));
+        assert_eq!(report.phases.len(), report.preset.schedule.len() + usize::from(staged), "{name}");
+        // Every change is measured from where it comes, and each that brought objects in
+        // after episode 0 has its plot aligned at the change.
+        let starts = usize::from(report.preset.inherit_from.is_some());
+        assert_eq!(report.changes.len(), report.preset.schedule.len() + starts, "{name}");
+        for c in &report.changes {
+            assert_eq!(c.methods.len(), report.preset.methods.len(), "{name}");
+            assert!(c.methods.iter().all(|m| m.after.iter().all(|x| x.per_seed.len() == 2)), "{name}");
+            if c.after > 0 && !c.joined.is_empty() {
+                let svg = std::fs::read_to_string(out.join(format!("{name}-after-{}.svg", c.after))).unwrap();
+                assert!(svg.contains(&format!("episodes since episode {}", c.after)), "{name}");
+            }
+        }
+        if report.preset.inherit_from.is_some() {
+            // The objects of pap-online start from what the source world published and those of
+            // pap-fresh from nothing: on the same world seed their rows (all but the method's
+            // name: rewards, which model is in use, trust factors) differ.
+            let rows = |m| {
+                let csv = std::fs::read_to_string(run_path(&out, name, m, 0)).unwrap();
+                csv.lines().skip(1).map(|l| l.split(',').skip(2).collect::<Vec<_>>().join(",")).collect::<Vec<_>>()
+            };
+            assert_ne!(
+                rows(ExpMethod::PapOnline),
+                rows(ExpMethod::PapFresh),
+                "{name}: the source world changed nothing"
+            );
+        }
         assert_eq!(again.methods[0].final_mean_per_seed, report.methods[0].final_mean_per_seed);
     }
 }

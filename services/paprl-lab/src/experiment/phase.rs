@@ -60,6 +60,9 @@ pub struct PhaseSummary {
     /// The episodes averaged: the last `min(preset.last, phase length / 2)` of the phase.
     pub window: (u64, u64),
     pub oracle_mean: Option<f64>,
+    /// The oracle's mean over the window per world seed, in seed order (empty without an
+    /// oracle reference).
+    pub oracle_per_seed: Vec<f64>,
     pub random_mean: Option<f64>,
     pub methods: Vec<PhaseMethod>,
     pub orderings: Vec<Ordering>,
@@ -118,7 +121,7 @@ pub fn phase_summaries(
             .iter()
             .map(|p| MethodSummary {
                 method: p.method,
-                seeds: Vec::new(),
+                seeds: preset.seed_list(),
                 final_mean_per_seed: p.mean_per_seed.clone(),
                 final_mean: p.mean,
                 final_iqm: p.mean,
@@ -130,6 +133,7 @@ pub fn phase_summaries(
             .collect();
         out.push(PhaseSummary {
             oracle_mean: mean_ref(|r| r.oracle_mean),
+            oracle_per_seed: refs.values().map(|r| r.oracle_mean).collect(),
             random_mean: mean_ref(|r| r.random_mean),
             orderings: orderings(&as_summaries),
             phase,

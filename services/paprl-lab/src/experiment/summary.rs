@@ -74,17 +74,20 @@ pub(crate) fn stats_seed(method: ExpMethod) -> u64 {
     method as u64 + 1
 }
 
-/// `P(a > b)` over the final-window means of two methods, with its interval.
+/// Two methods compared over their final-window means: `P(a > b)` with its interval, and,
+/// when both ran the same world seeds, the paired difference `a − b` per seed.
 #[derive(Clone, Debug, Serialize)]
 pub struct Ordering {
     pub better: ExpMethod,
     pub worse: ExpMethod,
     pub probability_of_improvement: Estimate,
+    /// Mean of `a − b` over the shared seeds, with its paired-bootstrap interval.
+    pub paired_difference: Option<Estimate>,
 }
 
 /// The paper's claimed orderings among the methods present.
 pub fn orderings(summaries: &[MethodSummary]) -> Vec<Ordering> {
-    let order = [ExpMethod::PapOffline, ExpMethod::PapOnline, ExpMethod::Dqn, ExpMethod::Random];
+    let order = [ExpMethod::PapOffline, ExpMethod::PapOnline, ExpMethod::PapFresh, ExpMethod::Dqn, ExpMethod::Random];
     let mut out = Vec::new();
     for (i, &a) in order.iter().enumerate() {
         for &b in &order[i + 1..] {
@@ -101,6 +104,8 @@ pub fn orderings(summaries: &[MethodSummary]) -> Vec<Ordering> {
                     &y.final_mean_per_seed,
                     7,
                 ),
+                paired_difference: (!x.seeds.is_empty() && x.seeds == y.seeds)
+                    .then(|| stats::paired_difference(&x.final_mean_per_seed, &y.final_mean_per_seed, 7)),
             });
         }
     }

@@ -4,10 +4,23 @@
 use std::fmt::Write as _;
 use std::path::{Path, PathBuf};
 
-use super::PresetReport;
+use super::{Ordering, PresetReport};
 
 fn ci(e: &crate::stats::Estimate) -> String {
     format!("{:.3} [{:.3}, {:.3}]", e.value, e.lo, e.hi)
+}
+
+/// `P(a > b)` with its interval, and the paired difference where the seeds are shared.
+fn comparison(o: &Ordering) -> String {
+    let paired = o
+        .paired_difference
+        .as_ref()
+        .map_or(String::new(), |d| format!(", paired {} − {} = {}", o.better, o.worse, signed(d)));
+    format!("P({} > {}) = {}{paired}", o.better, o.worse, ci(&o.probability_of_improvement))
+}
+
+fn signed(e: &crate::stats::Estimate) -> String {
+    format!("{:+.3} [{:+.3}, {:+.3}]", e.value, e.lo, e.hi)
 }
 
 /// The table printed after a preset.
@@ -39,9 +52,10 @@ pub fn table(r: &PresetReport) -> String {
             writeln!(s, "{:<12} {:>24} {:>24} {:>24} {:>26}", m.method, ci(&m.final_mean), ci(&m.final_iqm), norm, t);
     }
     for o in &r.orderings {
-        let _ = writeln!(s, "P({} > {}) = {}", o.better, o.worse, ci(&o.probability_of_improvement));
+        let _ = writeln!(s, "{}", comparison(o));
     }
     s.push_str(&phase_table(r));
+    s.push_str(&change_table(r));
     let _ = writeln!(
         s,
         "time: runs {:.0} s ({} episodes, {:.0} episodes/s on {} jobs); references {:.0} s; pre-training {:.0} s",
@@ -92,21 +106,75 @@ pub fn phase_table(r: &PresetReport) -> String {
     let pis: Vec<String> = r
         .phases
         .iter()
-        .flat_map(|p| {
-            p.orderings.iter().map(move |o| {
+        .flat_map(|p| p.orderings.iter().map(move |o| format!("{}–{}: {}", p.phase.start, p.phase.end, comparison(o))))
+        .collect();
+    if !pis.is_empty() {
+        let _ = writeln!(s, "\nPer phase, probability of improvement: {}.", pis.join("; "));
+    }
+    s
+}
+
+/// What each membership change did, as a Markdown table (empty without a schedule): per
+/// change and method, the mean reward over the first episodes after it, the rate of
+/// improvement (the 300 episodes after against the 300 before) and episodes to 80 % of the
+/// phase's oracle counted from the change; then the paired comparisons of the methods there.
+pub fn change_table(r: &PresetReport) -> String {
+    let mut s = String::new();
+    if r.changes.is_empty() {
+        return s;
+    }
+    let _ = writeln!(
+        s,
+        "\n| change | method | first 250 after | first 500 after | first 1000 after | 300 after − 300 before | episodes from the change to 80 % of the oracle (seeds reaching it) |"
+    );
+    let _ = writeln!(s, "| --- | --- | --- | --- | --- | --- | --- |");
+    for c in &r.changes {
+        let what = match (c.joined.is_empty(), c.left.is_empty()) {
+            (false, true) => format!("{:?} join after {}", c.joined, c.after),
+            (true, false) => format!("{:?} leave after {}", c.left, c.after),
+            _ => format!("{:?} join, {:?} leave after {}", c.joined, c.left, c.after),
+        };
+        for m in &c.methods {
+            let after: Vec<String> = m
+                .after
+                .iter()
+                .map(|x| {
+                    let n = x.episodes.1 - x.episodes.0;
+                    let clipped =
+                        if crate::experiment::AFTER.contains(&n) { String::new() } else { format!(" ({n} episodes)") };
+                    format!("{}{clipped}", ci(&x.mean))
+                })
+                .collect();
+            let imp = m.improvement.as_ref().map_or("—".into(), |x| signed(&x.mean));
+            let t = m.episodes_to_80pct_oracle.as_ref().map_or("—".into(), |e| {
+                format!("{:.0} [{:.0}, {:.0}] ({}/{})", e.value, e.lo, e.hi, m.seeds_reaching_80pct, r.preset.seeds)
+            });
+            let _ = writeln!(s, "| {what} | {} | {} | {imp} | {t} |", m.method, after.join(" | "));
+        }
+    }
+    let lines: Vec<String> = r
+        .changes
+        .iter()
+        .flat_map(|c| {
+            c.comparisons.iter().map(move |x| {
                 format!(
-                    "{}–{}: P({} > {}) = {}",
-                    p.phase.start,
-                    p.phase.end,
-                    o.better,
-                    o.worse,
-                    ci(&o.probability_of_improvement)
+                    "after {}, {}: {} − {} = {} (ahead on {:.0} % of seeds)",
+                    c.after,
+                    x.what,
+                    x.better,
+                    x.worse,
+                    signed(&x.paired_difference),
+                    100.0 * x.seeds_ahead
                 )
             })
         })
         .collect();
-    if !pis.is_empty() {
-        let _ = writeln!(s, "\nPer phase, probability of improvement: {}.", pis.join("; "));
+    if !lines.is_empty() {
+        let _ = writeln!(
+            s,
+            "\nPaired on the same world seeds (mean difference [95 % paired-bootstrap interval]): {}.",
+            lines.join("; ")
+        );
     }
     s
 }
@@ -187,14 +255,11 @@ pub fn markdown(reports: &[(PresetReport, PathBuf)], root: &Path) -> String {
             );
         }
         if !r.orderings.is_empty() {
-            let list: Vec<String> = r
-                .orderings
-                .iter()
-                .map(|o| format!("P({} > {}) = {}", o.better, o.worse, ci(&o.probability_of_improvement)))
-                .collect();
+            let list: Vec<String> = r.orderings.iter().map(comparison).collect();
             let _ = writeln!(s, "\nProbability of improvement: {}.", list.join("; "));
         }
         s.push_str(&phase_table(r));
+        s.push_str(&change_table(r));
         let _ = writeln!(
             s,
             "\nTime: runs {:.0} s ({:.0} episodes/s on {} jobs), references {:.0} s, pre-training {:.0} s.\n",
