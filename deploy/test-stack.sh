@@ -124,7 +124,7 @@ step "scale rotating-wall back to 2: the stopped container's object leaves"
 compose up -d --no-recreate --scale rotating-wall=2 rotating-wall
 wait_for 120 "the object table to drop to 3" count_is 3
 
-step "a Python learner on the host (docs/python.md's agent) joins the running demo and leaves on SIGTERM"
+step "a Python learner on the host (docs/python.md's agent) joins the running demo, acts, and leaves"
 # PAPRL_PYTHON is an interpreter with the python/ package installed (.ci/run sets it up).
 if [ -n "${PAPRL_PYTHON:-}" ] && "$PAPRL_PYTHON" -c 'import paprl' 2> /dev/null; then
     pydir="$(mktemp -d)"
@@ -144,15 +144,18 @@ class Random(paprl.ObjectAgent):
     def end_episode(self, end):             # optional: end.reward, end.post_state, ...
         pass
 PY
+    # It takes the slot the scaled-down container left (9.5, 3.5), which the ball reaches now
+    # and then: three episodes there, and it leaves by itself.
     PYTHONPATH="$pydir" "$PAPRL_PYTHON" -m paprl.agent my_module:Random --env "$env_addr" --class rotating-wall \
-        > "$pydir/log" 2>&1 &
+        --episodes 3 > "$pydir/log" 2>&1 &
     py_pid=$!
     wait_for 60 "the Python agent's object to join (3 rotating walls)" class_count_is rotating-wall 3
-    kill -0 "$py_pid" 2> /dev/null || fail "the Python agent exited: $(tail -5 "$pydir/log")"
-    kill -TERM "$py_pid"
+    py_done() { ! kill -0 "$py_pid" 2> /dev/null; }
+    wait_for 180 "the Python agent to act in 3 episodes and leave" py_done
     py_rc=0
     wait "$py_pid" || py_rc=$?
-    [ "$py_rc" = 0 ] || fail "the Python agent exited with $py_rc on SIGTERM: $(tail -5 "$pydir/log")"
+    [ "$py_rc" = 0 ] || fail "the Python agent exited with $py_rc: $(tail -5 "$pydir/log")"
+    grep -q ' 3 episodes ended' "$pydir/log" || fail "the Python agent did not end 3 episodes: $(tail -5 "$pydir/log")"
     wait_for 60 "the Python agent's object to leave" class_count_is rotating-wall 2
     echo "   $(grep -c . "$pydir/log") log lines; last: $(tail -1 "$pydir/log")"
     rm -rf "$pydir"

@@ -22,7 +22,7 @@ pub struct ExperimentArgs {
     /// Episodes per run (default: the preset's).
     #[arg(long, value_parser = clap::value_parser!(u64).range(1..))]
     pub episodes: Option<u64>,
-    /// World seeds 0..N per method (default: the preset's, 5).
+    /// World seeds 0..N per method (default: the preset's; 10 for the built-in presets).
     #[arg(long, value_parser = clap::value_parser!(u64).range(1..))]
     pub seeds: Option<u64>,
     /// The first world seed (default 0, the reported seeds; tuning runs use 100 and up).

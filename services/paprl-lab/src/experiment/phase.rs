@@ -128,6 +128,7 @@ pub fn phase_summaries(
                 normalised: None,
                 normalised_robust: None,
                 episodes_to_80pct_oracle: None,
+                episodes_to_80pct_per_seed: Vec::new(),
                 seeds_reaching_80pct: 0,
             })
             .collect();

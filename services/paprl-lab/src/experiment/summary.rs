@@ -25,6 +25,8 @@ pub struct MethodSummary {
     /// Episodes until the 100-episode moving average reaches 80 % of the oracle's mean reward;
     /// seeds that never reach it count as the whole run.
     pub episodes_to_80pct_oracle: Option<Estimate>,
+    /// The same per seed (in `seeds`' order), for paired comparisons; empty without references.
+    pub episodes_to_80pct_per_seed: Vec<f64>,
     pub seeds_reaching_80pct: usize,
 }
 
@@ -65,6 +67,7 @@ pub fn summarise(
         normalised_robust: complete.then(|| stats::bootstrap(&robust, stats::mean, rng)),
         episodes_to_80pct_oracle: complete.then(|| stats::bootstrap(&times, stats::mean, rng)),
         seeds_reaching_80pct: reached,
+        episodes_to_80pct_per_seed: if complete { times } else { Vec::new() },
         final_mean_per_seed: finals,
     }
 }
@@ -83,6 +86,10 @@ pub struct Ordering {
     pub probability_of_improvement: Estimate,
     /// Mean of `a − b` over the shared seeds, with its paired-bootstrap interval.
     pub paired_difference: Option<Estimate>,
+    /// Mean of `a − b` of the episodes to 80 % of the oracle over the shared seeds (negative:
+    /// `a` gets there sooner), with its paired-bootstrap interval; seeds that never get there
+    /// count the whole run, as in [`MethodSummary::episodes_to_80pct_oracle`].
+    pub paired_episodes_to_80pct: Option<Estimate>,
 }
 
 /// The paper's claimed orderings among the methods present.
@@ -96,6 +103,7 @@ pub fn orderings(summaries: &[MethodSummary]) -> Vec<Ordering> {
             else {
                 continue;
             };
+            let paired = !x.seeds.is_empty() && x.seeds == y.seeds;
             out.push(Ordering {
                 better: a,
                 worse: b,
@@ -104,8 +112,12 @@ pub fn orderings(summaries: &[MethodSummary]) -> Vec<Ordering> {
                     &y.final_mean_per_seed,
                     7,
                 ),
-                paired_difference: (!x.seeds.is_empty() && x.seeds == y.seeds)
+                paired_difference: paired
                     .then(|| stats::paired_difference(&x.final_mean_per_seed, &y.final_mean_per_seed, 7)),
+                paired_episodes_to_80pct: (paired
+                    && !x.episodes_to_80pct_per_seed.is_empty()
+                    && x.episodes_to_80pct_per_seed.len() == y.episodes_to_80pct_per_seed.len())
+                .then(|| stats::paired_difference(&x.episodes_to_80pct_per_seed, &y.episodes_to_80pct_per_seed, 7)),
             });
         }
     }

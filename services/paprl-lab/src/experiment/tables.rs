@@ -16,7 +16,13 @@ fn comparison(o: &Ordering) -> String {
         .paired_difference
         .as_ref()
         .map_or(String::new(), |d| format!(", paired {} − {} = {}", o.better, o.worse, signed(d)));
-    format!("P({} > {}) = {}{paired}", o.better, o.worse, ci(&o.probability_of_improvement))
+    let sooner = o.paired_episodes_to_80pct.as_ref().map_or(String::new(), |d| {
+        format!(
+            "; episodes to 80 % of the oracle, paired {} − {} = {:+.0} [{:+.0}, {:+.0}]",
+            o.better, o.worse, d.value, d.lo, d.hi
+        )
+    });
+    format!("P({} > {}) = {}{paired}{sooner}", o.better, o.worse, ci(&o.probability_of_improvement))
 }
 
 fn signed(e: &crate::stats::Estimate) -> String {
