@@ -172,6 +172,43 @@ pub async fn run(a: ExperimentArgs) -> anyhow::Result<()> {
         std::fs::write(&path, paprl_lab::experiment::markdown(&reports, &root))
             .map_err(|e| anyhow::anyhow!("writing {}: {e}", path.display()))?;
         println!("wrote {} (a table and the plot of every preset)", path.display());
+        let claims = paprl_lab::claims::of_summaries(&paprl_lab::claims::load_dir(&root)?);
+        let md = root.join("claims.md");
+        std::fs::write(&md, paprl_lab::claims::markdown(&claims))
+            .map_err(|e| anyhow::anyhow!("writing {}: {e}", md.display()))?;
+        let json = root.join("claims.json");
+        std::fs::write(&json, serde_json::to_string_pretty(&claims)?)
+            .map_err(|e| anyhow::anyhow!("writing {}: {e}", json.display()))?;
+        println!("wrote {} and {} (the paper's claims and their verdicts)", md.display(), json.display());
+    }
+    Ok(())
+}
+
+#[derive(Args, Debug)]
+pub struct ClaimsArgs {
+    /// A folder of summaries: `<preset>.summary.json` files (as in docs/results) or
+    /// `<preset>/summary.json` (as `paprl experiment all --out DIR` writes them).
+    #[arg(default_value = "docs/results")]
+    pub dir: PathBuf,
+    /// Print JSON instead of the Markdown table.
+    #[arg(long)]
+    pub json: bool,
+}
+
+/// `paprl claims`: the paper's claims and their verdicts, read from summaries already written.
+pub fn claims(a: ClaimsArgs) -> anyhow::Result<()> {
+    let summaries = paprl_lab::claims::load_dir(&a.dir)?;
+    if summaries.is_empty() {
+        anyhow::bail!(
+            "no summaries of built-in presets in {} (expected <preset>.summary.json or <preset>/summary.json)",
+            a.dir.display()
+        );
+    }
+    let claims = paprl_lab::claims::of_summaries(&summaries);
+    if a.json {
+        println!("{}", serde_json::to_string_pretty(&claims)?);
+    } else {
+        print!("{}", paprl_lab::claims::markdown(&claims));
     }
     Ok(())
 }

@@ -37,6 +37,8 @@ pub enum Cmd {
     Oracle(commands::OracleArgs),
     /// The paper's experiments (Figures 3 and 4) as presets: runs, statistics, CSV and plots.
     Experiment(experiment::ExperimentArgs),
+    /// The paper's claims, each with its statistic, interval and verdict, from written summaries.
+    Claims(experiment::ClaimsArgs),
     /// Learning curves in one process: agents of a method on a scene, several seeds, next to
     /// random actions and the oracle.
     Learn(learn::LearnArgs),
@@ -103,6 +105,7 @@ pub fn main_entry() -> ExitCode {
             Cmd::Oracle(a) => commands::oracle(a).await,
             Cmd::Learn(a) => learn::run(a).await,
             Cmd::Experiment(a) => experiment::run(a).await,
+            Cmd::Claims(a) => experiment::claims(a),
             Cmd::Pretrain(a) => pretrain::run(a).await,
             Cmd::Probe(a) => probe::run(a).await,
             Cmd::Record(a) => record::run(a).await,

@@ -1,0 +1,329 @@
+//! The paper's claims, each read from the experiments' summaries as one statistic with its
+//! 95 % interval and given a verdict by one rule ([`Verdict::of`]); the claims the experiments
+//! do not test are listed as such. Built from the summaries' JSON, as written to disk, so that
+//! `paprl claims docs/results` and a test can check the committed report against the committed
+//! summaries without running anything.
+
+use std::fmt::Write as _;
+use std::path::Path;
+
+use serde::Serialize;
+use serde_json::Value;
+
+use crate::preset::BUILTIN;
+use crate::stats::Estimate;
+
+/// On which side of zero the claim puts its statistic.
+#[derive(Clone, Copy, Debug, PartialEq, Eq, Serialize)]
+#[serde(rename_all = "kebab-case")]
+pub enum Side {
+    Above,
+    Below,
+}
+
+/// What the data say of a claim.
+#[derive(Clone, Copy, Debug, PartialEq, Eq, Serialize)]
+#[serde(rename_all = "kebab-case")]
+pub enum Verdict {
+    Held,
+    NotHeld,
+    Inconclusive,
+}
+
+/// The rule, stated once: a claim is **held** when the 95 % interval of its statistic lies
+/// wholly on the claimed side of zero, **not held** when it lies wholly on the other side, and
+/// **inconclusive** when it contains zero.
+pub const RULE: &str = "held: the 95 % interval of the statistic lies wholly on the claimed side of 0; \
+not held: wholly on the other side; inconclusive: the interval contains 0";
+
+impl Verdict {
+    pub fn of(e: &Estimate, side: Side) -> Verdict {
+        let (for_, against) = match side {
+            Side::Above => (e.lo > 0.0, e.hi < 0.0),
+            Side::Below => (e.hi < 0.0, e.lo > 0.0),
+        };
+        if for_ {
+            Verdict::Held
+        } else if against {
+            Verdict::NotHeld
+        } else {
+            Verdict::Inconclusive
+        }
+    }
+
+    fn word(self) -> &'static str {
+        match self {
+            Verdict::Held => "held",
+            Verdict::NotHeld => "**not held**",
+            Verdict::Inconclusive => "inconclusive",
+        }
+    }
+}
+
+/// One claim tested on one preset.
+#[derive(Clone, Debug, Serialize)]
+pub struct Claim {
+    /// Where the paper makes it: `"Fig. 3"`, `"Fig. 4"`, `"transfer"`.
+    pub figure: &'static str,
+    pub claim: String,
+    pub preset: String,
+    /// The statistic in words.
+    pub statistic: String,
+    /// Where it is in the preset's summary (a JSON pointer).
+    pub pointer: String,
+    pub side: Side,
+    pub estimate: Estimate,
+    pub verdict: Verdict,
+}
+
+/// Claims the paper makes that no preset here tests.
+pub const UNTESTED: [&str; 3] = [
+    "Fig. 3 (second row) and the conclusion: PaP's lead over MO-DQN grows with the number of \
+     objects, and the number of objects can be arbitrarily large (no preset varies the number of \
+     learning objects beyond three)",
+    "Fig. 4: a third addition after 3,000 episodes raises the rate of improvement again (the \
+     scene of `fig4-add-remove` has three slots, so there are two additions)",
+    "Fig. 4: after the removal of two objects the remaining objects recover (nothing measures \
+     the time to recover the level before the removal)",
+];
+
+fn estimate_at(v: &Value, pointer: &str) -> Option<Estimate> {
+    let e = v.pointer(pointer)?;
+    Some(Estimate { value: e.get("value")?.as_f64()?, lo: e.get("lo")?.as_f64()?, hi: e.get("hi")?.as_f64()? })
+}
+
+fn index_where(list: Option<&Value>, pred: impl Fn(&Value) -> bool) -> Option<usize> {
+    list?.as_array()?.iter().position(pred)
+}
+
+fn is(v: &Value, key: &str, want: &str) -> bool {
+    v.get(key).and_then(Value::as_str) == Some(want)
+}
+
+/// The claims of one summary (`summary` as `experiment` writes it; its preset's name decides
+/// which of the paper's claims apply).
+pub fn of_summary(summary: &Value) -> Vec<Claim> {
+    let name = summary.pointer("/preset/name").and_then(Value::as_str).unwrap_or_default().to_string();
+    let mut out = Vec::new();
+    let mut push = |figure, claim: String, statistic: String, pointer: Option<String>, side| {
+        if let Some(pointer) = pointer
+            && let Some(estimate) = estimate_at(summary, &pointer)
+        {
+            let verdict = Verdict::of(&estimate, side);
+            out.push(Claim { figure, claim, preset: name.clone(), statistic, pointer, side, estimate, verdict });
+        }
+    };
+    let ordering = |a: &str, b: &str, field: &str| {
+        index_where(summary.get("orderings"), |o| is(o, "better", a) && is(o, "worse", b))
+            .map(|i| format!("/orderings/{i}/{field}"))
+    };
+    let dqn = if name.starts_with("fig3-single") || name == "fig3-wide-arc" { "DQN" } else { "MO-DQN" };
+    match name.as_str() {
+        "fig3-single-rotating"
+        | "fig3-single-arc"
+        | "fig3-two-rotating"
+        | "fig3-two-arc"
+        | "mixed"
+        | "fig3-wide-arc" => {
+            for (m, label) in [("pap-offline", "PaP-offline"), ("pap-online", "PaP-online")] {
+                push(
+                    "Fig. 3",
+                    format!("{label} ends above {dqn}"),
+                    format!("final 500 episodes' mean, {m} − dqn, paired"),
+                    ordering(m, "dqn", "paired_difference"),
+                    Side::Above,
+                );
+            }
+            push(
+                "Fig. 3",
+                "PaP-offline is more sample-efficient than PaP-online".into(),
+                "episodes to 80 % of the oracle, pap-offline − pap-online, paired".into(),
+                ordering("pap-offline", "pap-online", "paired_episodes_to_80pct"),
+                Side::Below,
+            );
+            push(
+                "Fig. 3",
+                format!("{dqn} improves more slowly than PaP"),
+                "episodes to 80 % of the oracle, pap-online − dqn, paired".into(),
+                ordering("pap-online", "dqn", "paired_episodes_to_80pct"),
+                Side::Below,
+            );
+            if dqn == "MO-DQN" {
+                push(
+                    "Fig. 3",
+                    "PaP-offline ends above PaP-online".into(),
+                    "final 500 episodes' mean, pap-offline − pap-online, paired".into(),
+                    ordering("pap-offline", "pap-online", "paired_difference"),
+                    Side::Above,
+                );
+            }
+        }
+        "fig4-add-remove" => {
+            let changes = summary.get("changes").and_then(Value::as_array).cloned().unwrap_or_default();
+            for (i, c) in changes.iter().enumerate() {
+                let joined = c.get("joined").and_then(Value::as_array).is_some_and(|j| !j.is_empty());
+                let after = c.get("after").and_then(Value::as_u64).unwrap_or(0);
+                if !joined || after == 0 {
+                    continue;
+                }
+                for (m, label) in [("pap-offline", "PaP-offline"), ("pap-online", "PaP-online"), ("dqn", "MO-DQN")] {
+                    let j = index_where(c.get("methods"), |x| is(x, "method", m));
+                    push(
+                        "Fig. 4",
+                        format!("{label} improves faster after the addition at {after}"),
+                        format!("{m}: mean of the 300 episodes after − the 300 before"),
+                        j.map(|j| format!("/changes/{i}/methods/{j}/improvement/mean")),
+                        Side::Above,
+                    );
+                }
+            }
+            for b in ["pap-online", "dqn"] {
+                push(
+                    "Fig. 4",
+                    format!("PaP-offline ends above {}", if b == "dqn" { "MO-DQN" } else { "PaP-online" }),
+                    format!("final 500 episodes' mean, pap-offline − {b}, paired"),
+                    ordering("pap-offline", b, "paired_difference"),
+                    Side::Above,
+                );
+            }
+        }
+        "transfer" | "transfer-arc" | "transfer-new-scene" => {
+            let changes = summary.get("changes").and_then(Value::as_array).cloned().unwrap_or_default();
+            for (i, c) in changes.iter().enumerate() {
+                let after = c.get("after").and_then(Value::as_u64).unwrap_or(0);
+                let k = index_where(c.get("comparisons"), |x| {
+                    is(x, "better", "pap-online") && is(x, "worse", "pap-fresh") && is(x, "what", "first 500")
+                });
+                let claim = if name == "transfer-new-scene" {
+                    "objects that inherit what their class learned in another scene start better".to_string()
+                } else {
+                    format!("a newcomer that inherits its class's models starts better (join at {after})")
+                };
+                push(
+                    "transfer",
+                    claim,
+                    "first 500 episodes after the join, inheriting − fresh (pap-online − pap-fresh), paired".into(),
+                    k.map(|k| format!("/changes/{i}/comparisons/{k}/paired_difference")),
+                    Side::Above,
+                );
+            }
+        }
+        _ => {}
+    }
+    out
+}
+
+/// The summaries of the built-in presets found in `dir`, in the presets' order: each as
+/// `dir/<preset>.summary.json` (how `docs/results/` holds them) or `dir/<preset>/summary.json`
+/// (how `paprl experiment all --out dir` writes them). Presets with neither are left out.
+pub fn load_dir(dir: &Path) -> Result<Vec<Value>, crate::LabError> {
+    let mut out = Vec::new();
+    for (name, _) in BUILTIN {
+        let flat = dir.join(format!("{name}.summary.json"));
+        let nested = dir.join(name).join("summary.json");
+        let Some(path) = [flat, nested].into_iter().find(|p| p.exists()) else { continue };
+        let context = format!("reading {}", path.display());
+        let text = std::fs::read_to_string(&path).map_err(crate::LabError::io(context.clone()))?;
+        let v = serde_json::from_str(&text).map_err(|e| crate::LabError::Io {
+            context,
+            source: std::io::Error::new(std::io::ErrorKind::InvalidData, e),
+        })?;
+        out.push(v);
+    }
+    Ok(out)
+}
+
+/// Every claim of every summary, in the summaries' order.
+pub fn of_summaries(summaries: &[Value]) -> Vec<Claim> {
+    summaries.iter().flat_map(of_summary).collect()
+}
+
+/// The claims as a Markdown table, the rule and the untested claims after it.
+pub fn markdown(claims: &[Claim]) -> String {
+    let mut s = String::new();
+    let _ = writeln!(s, "| paper | claim | preset | statistic | value [95 % CI] | verdict |");
+    let _ = writeln!(s, "| --- | --- | --- | --- | --- | --- |");
+    for c in claims {
+        let e = &c.estimate;
+        let value = if c.statistic.starts_with("episodes") {
+            format!("{:+.0} [{:+.0}, {:+.0}]", e.value, e.lo, e.hi)
+        } else {
+            format!("{:+.3} [{:+.3}, {:+.3}]", e.value, e.lo, e.hi)
+        };
+        let _ = writeln!(
+            s,
+            "| {} | {} | `{}` | {} | {value} | {} |",
+            c.figure,
+            c.claim,
+            c.preset,
+            c.statistic,
+            c.verdict.word()
+        );
+    }
+    let count = |v| claims.iter().filter(|c| c.verdict == v).count();
+    let _ = writeln!(
+        s,
+        "\n{} held, {} not held, {} inconclusive. The rule — {RULE}. Intervals are percentile \
+         bootstraps over the world seeds; a difference between two methods is taken per seed \
+         (both methods play the same world seeds), and its interval resamples the seeds.",
+        count(Verdict::Held),
+        count(Verdict::NotHeld),
+        count(Verdict::Inconclusive)
+    );
+    let _ = writeln!(s, "\nNot tested here:\n");
+    for u in UNTESTED {
+        let _ = writeln!(s, "- {u}");
+    }
+    s
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    /// The rule at its edges: an interval wholly above, wholly below, or across zero.
+    #[test]
+    fn the_verdict_follows_the_interval_not_the_point() {
+        let e = |value, lo, hi| Estimate { value, lo, hi };
+        assert_eq!(Verdict::of(&e(0.1, 0.01, 0.2), Side::Above), Verdict::Held);
+        assert_eq!(Verdict::of(&e(0.1, -0.01, 0.2), Side::Above), Verdict::Inconclusive);
+        assert_eq!(Verdict::of(&e(-0.1, -0.2, -0.01), Side::Above), Verdict::NotHeld);
+        assert_eq!(Verdict::of(&e(-50.0, -80.0, -10.0), Side::Below), Verdict::Held);
+        assert_eq!(Verdict::of(&e(50.0, 10.0, 80.0), Side::Below), Verdict::NotHeld);
+    }
+
+    /// A summary's claims point at the statistics they quote.
+    #[test]
+    fn claims_quote_the_summary_they_point_into() {
+        let summary = serde_json::json!({
+            "preset": { "name": "fig3-single-rotating" },
+            "orderings": [
+                { "better": "pap-offline", "worse": "pap-online",
+                  "paired_difference": { "value": 0.0, "lo": -0.01, "hi": 0.01 },
+                  "paired_episodes_to_80pct": { "value": -200.0, "lo": -300.0, "hi": -100.0 } },
+                { "better": "pap-offline", "worse": "dqn",
+                  "paired_difference": { "value": 0.02, "lo": 0.01, "hi": 0.03 } },
+                { "better": "pap-online", "worse": "dqn",
+                  "paired_difference": { "value": -0.02, "lo": -0.03, "hi": -0.01 },
+                  "paired_episodes_to_80pct": { "value": -500.0, "lo": -700.0, "hi": 100.0 } },
+            ],
+        });
+        let claims = of_summary(&summary);
+        let verdicts: Vec<(String, Verdict)> = claims.iter().map(|c| (c.claim.clone(), c.verdict)).collect();
+        assert_eq!(
+            verdicts,
+            vec![
+                ("PaP-offline ends above DQN".to_string(), Verdict::Held),
+                ("PaP-online ends above DQN".to_string(), Verdict::NotHeld),
+                ("PaP-offline is more sample-efficient than PaP-online".to_string(), Verdict::Held),
+                ("DQN improves more slowly than PaP".to_string(), Verdict::Inconclusive),
+            ]
+        );
+        for c in &claims {
+            assert_eq!(estimate_at(&summary, &c.pointer), Some(c.estimate));
+        }
+        let md = markdown(&claims);
+        assert!(md.contains("| Fig. 3 | PaP-online ends above DQN | `fig3-single-rotating` |"), "{md}");
+        assert!(md.contains("2 held, 1 not held, 1 inconclusive"), "{md}");
+    }
+}
