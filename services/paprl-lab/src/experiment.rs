@@ -8,7 +8,7 @@
 //!
 //! One concept a file under `experiment/`: one in-process run
 //! (`in_process`), the CSV files (`csv`), the reference lines (`reference`), phases
-//! (`phase`), what each membership change does (`change`), method summaries and orderings (`summary`), run options (`options`), the printed
+//! (`phase`), what each membership change does (`change`), the plots (`figures`), method summaries and orderings (`summary`), run options (`options`), the printed
 //! and Markdown tables (`tables`); this file
 //! runs a whole preset and writes its report.
 
@@ -29,6 +29,7 @@ use crate::stats;
 
 mod change;
 mod csv;
+mod figures;
 pub(crate) mod in_process;
 mod options;
 mod phase;
@@ -38,6 +39,7 @@ mod tables;
 
 pub use change::*;
 pub use csv::*;
+pub use figures::*;
 pub use in_process::*;
 pub use options::*;
 pub use phase::*;
@@ -285,39 +287,7 @@ pub fn run_preset(
         )?;
     }
     let orderings = orderings(&methods);
-    let mean_ref = |f: fn(&Reference) -> f64| reference_mean(&references, f);
-    let mut fig = crate::plot::Figure {
-        smoothing: SMOOTHING,
-        title: format!("{} — {}", preset.name, scene.name),
-        x_label: "episode".into(),
-        series: figure_series,
-        references: Vec::new(),
-        markers: preset
-            .schedule
-            .iter()
-            .map(|c| {
-                let what = match (c.join.len(), c.leave.len()) {
-                    (j, 0) => format!("+{j}"),
-                    (0, l) => format!("−{l}"),
-                    (j, l) => format!("+{j} −{l}"),
-                };
-                (c.after, what)
-            })
-            .collect(),
-    };
-    if !references.is_empty() {
-        fig.references.push(("oracle".into(), mean_ref(|r| r.oracle_mean)));
-        fig.references.push(("random".into(), mean_ref(|r| r.random_mean)));
-        fig.references.push(("robust oracle (±2 % action noise)".into(), mean_ref(|r| r.robust_oracle_mean)));
-        // The oracle's own actions with the ball's start moved by a millimetre: where it falls far
-        // below the oracle, the oracle's solutions rest on knowing the state to the millimetre,
-        // and the plot shows how much of the oracle line that is. No bound: on `mixed` PaP ends
-        // far above it, by actions that work across states.
-        fig.references.push(("oracle, start ±1 mm, ±1 mm/s".into(), mean_ref(|r| r.start_shifted_mean)));
-    }
-    if let Some(c) = &constant {
-        fig.references.push(("best constant".into(), c.mean()));
-    }
+    let fig = run_figure(preset, &scene, figure_series, &references, constant.as_ref(), &phases);
     crate::plot::write(&fig, &opts.out.join(&preset.name))?;
     let mut episodes_run = todo.len() as u64 * preset.episodes;
     let mut run_seconds = if todo.is_empty() { 0.0 } else { run_seconds };
@@ -346,42 +316,6 @@ pub fn run_preset(
     let json = serde_json::to_string_pretty(&report).map_err(|e| LabError::Preset(e.to_string()))?;
     write_atomic(&opts.out.join("summary.json"), &json)?;
     Ok(report)
-}
-
-/// The plot of the episodes after a change that brought objects in, aligned at the change
-/// (x = episodes since it), with the references of the phase it starts.
-fn after_change_figure(
-    preset: &Preset,
-    scene: &SceneSpec,
-    change: &ChangeSummary,
-    curves: &[(ExpMethod, SeedCurves)],
-    phases: &[PhaseSummary],
-) -> crate::plot::Figure {
-    let (from, to) = (change.after as usize, change.until as usize);
-    let series = curves
-        .iter()
-        .map(|(m, per_seed)| crate::plot::Series {
-            label: m.to_string(),
-            per_seed: per_seed
-                .iter()
-                .map(|(_, c)| stats::moving_average(&c[from.min(c.len())..to.min(c.len())], SMOOTHING))
-                .collect(),
-        })
-        .collect();
-    let mut references = Vec::new();
-    if let Some(p) = phases.iter().find(|p| p.phase.start == change.after) {
-        references.extend(p.oracle_mean.map(|v| ("oracle (this phase)".to_string(), v)));
-        references.extend(p.random_mean.map(|v| ("random (this phase)".to_string(), v)));
-    }
-    let joined: Vec<String> = change.joined.iter().map(|&s| format!("slot {s} ({})", scene.slots[s].class)).collect();
-    crate::plot::Figure {
-        title: format!("{}: the world after {} joined at episode {}", preset.name, joined.join(", "), change.after),
-        x_label: format!("episodes since episode {}", change.after),
-        series,
-        references,
-        markers: Vec::new(),
-        smoothing: SMOOTHING,
-    }
 }
 
 #[cfg(test)]

@@ -1,8 +1,9 @@
 //! Learning-curve plots, PNG and SVG from the same drawing code (`plotters`): the moving-average
 //! reward against episodes, one line per method (the mean over seeds) with a band (the 95 %
-//! bootstrap interval over seeds), the oracle, random, robust-oracle, start-shifted-oracle and
-//! best-constant references as dashed lines, and vertical markers where objects join or leave.
-//! Text uses DejaVu Sans compiled into the binary (no system fonts needed).
+//! bootstrap interval over seeds), references as dashed lines (over the whole run, or over the
+//! phase they were measured on), vertical markers where objects join or leave, the legend in a
+//! panel of its own beside the chart (never over a curve) and a caption saying what the lines
+//! and bands are. Text uses DejaVu Sans compiled into the binary (no system fonts needed).
 
 use std::path::Path;
 use std::sync::Once;
@@ -24,14 +25,36 @@ pub struct Figure {
     pub title: String,
     /// What the x axis counts ("episode", or episodes since a change).
     pub x_label: String,
+    /// Under the chart: what the lines and bands are.
+    pub caption: String,
     pub series: Vec<Series>,
-    /// Horizontal references: (label, value).
-    pub references: Vec<(String, f64)>,
+    pub references: Vec<Reference>,
     /// Vertical markers: (episode, label).
     pub markers: Vec<(u64, String)>,
     /// Episodes in the series' moving average, for the axis label.
     pub smoothing: usize,
 }
+
+/// A horizontal reference line.
+pub struct Reference {
+    pub label: String,
+    pub value: f64,
+    /// Which of the reference colours (the same for one reference across phases).
+    pub colour: usize,
+    /// The episodes `[from, to)` it holds for (a phase); `None`: the whole run.
+    pub span: Option<(u64, u64)>,
+}
+
+impl Reference {
+    pub fn whole(label: impl Into<String>, value: f64, colour: usize) -> Reference {
+        Reference { label: label.into(), value, colour, span: None }
+    }
+}
+
+/// Image size in pixels, and the legend panel's width within it.
+const SIZE: (u32, u32) = (1100, 620);
+const LEGEND_W: u32 = 230;
+const CAPTION_H: u32 = 26;
 
 /// Points drawn per line: enough for the eye, few enough that the band's per-point bootstrap
 /// stays cheap.
@@ -49,7 +72,8 @@ const PALETTE: [RGBColor; 6] = [
     RGBColor(140, 86, 75),
 ];
 
-const REFERENCE_COLOURS: [RGBColor; 5] =
+/// Oracle black, random grey, robust oracle blue, start-shifted oracle purple, best constant rust.
+pub const REFERENCE_COLOURS: [RGBColor; 5] =
     [BLACK, RGBColor(120, 120, 120), RGBColor(40, 60, 170), RGBColor(130, 40, 140), RGBColor(170, 70, 10)];
 
 fn register_font() {
@@ -83,10 +107,12 @@ where
     DB::ErrorType: 'static,
 {
     root.fill(&WHITE).map_err(plot_err)?;
+    let (body, caption) = root.split_vertically(SIZE.1 - CAPTION_H);
+    let (plot_area, legend) = body.split_horizontally(SIZE.0 - LEGEND_W);
     let bands: Vec<Vec<(f64, f64, f64, f64)>> = fig.series.iter().map(|s| band(&s.per_seed)).collect();
     let x_max = bands.iter().flat_map(|b| b.last().map(|p| p.0)).fold(1.0, f64::max);
-    let mut chart = ChartBuilder::on(root)
-        .caption(&fig.title, ("sans-serif", 22))
+    let mut chart = ChartBuilder::on(&plot_area)
+        .caption(&fig.title, ("sans-serif", 20))
         .margin(12)
         .x_label_area_size(40)
         .y_label_area_size(50)
@@ -98,41 +124,44 @@ where
         .x_label_formatter(&|x| format!("{x:.0}"))
         .y_desc(format!("reward ({}-episode moving average)", fig.smoothing))
         .label_style(("sans-serif", 14))
+        // A light grid: it guides the eye without competing with the curves.
+        .bold_line_style(BLACK.mix(0.10))
+        .light_line_style(BLACK.mix(0.03))
         .draw()
         .map_err(plot_err)?;
-    for (i, (s, b)) in fig.series.iter().zip(&bands).enumerate() {
+    for (i, b) in bands.iter().enumerate() {
         let c = PALETTE[i % PALETTE.len()];
         let upper: Vec<(f64, f64)> = b.iter().map(|p| (p.0, p.3)).collect();
         let lower: Vec<(f64, f64)> = b.iter().rev().map(|p| (p.0, p.2)).collect();
         chart
             .draw_series(std::iter::once(Polygon::new([upper, lower].concat(), c.mix(0.18).filled())))
             .map_err(plot_err)?;
-        chart
-            .draw_series(LineSeries::new(b.iter().map(|p| (p.0, p.1)), c.stroke_width(2)))
-            .map_err(plot_err)?
-            .label(&s.label)
-            .legend(move |(x, y)| PathElement::new(vec![(x, y), (x + 18, y)], c.stroke_width(2)));
+        chart.draw_series(LineSeries::new(b.iter().map(|p| (p.0, p.1)), c.stroke_width(2))).map_err(plot_err)?;
     }
-    // Labels staggered across the width so that close lines stay readable.
-    let stagger = 0.96 / fig.references.len().max(1) as f64;
-    for (i, (label, v)) in fig.references.iter().enumerate() {
-        // In the order the experiment adds them: oracle black, random grey, robust oracle blue,
-        // start-shifted oracle purple, best constant rust.
-        let c = REFERENCE_COLOURS[i.min(REFERENCE_COLOURS.len() - 1)];
-        let dashes: Vec<(f64, f64)> = (0..40)
-            .filter(|k| k % 2 == 0)
-            .flat_map(|k| [(x_max * k as f64 / 40.0, *v), (x_max * (k + 1) as f64 / 40.0, *v)])
-            .collect();
-        for seg in dashes.chunks(2) {
-            chart.draw_series(LineSeries::new(seg.iter().copied(), c.stroke_width(1))).map_err(plot_err)?;
+    for (i, r) in fig.references.iter().enumerate() {
+        let c = REFERENCE_COLOURS[r.colour.min(REFERENCE_COLOURS.len() - 1)];
+        let (from, to) = r.span.map_or((0.0, x_max), |(a, b)| (a as f64, (b as f64).min(x_max)));
+        // The k-th reference of a span writes its value a step further along it, so that close
+        // lines keep their numbers apart.
+        let k = fig.references[..i].iter().filter(|q| q.span == r.span).count() as f64;
+        // Dashes of a fixed length on the page, whatever the span.
+        let dash = x_max / 80.0;
+        let mut x = from;
+        while x < to {
+            let e = (x + dash).min(to);
+            chart.draw_series(LineSeries::new([(x, r.value), (e, r.value)], c.stroke_width(1))).map_err(plot_err)?;
+            x += 2.0 * dash;
         }
-        chart
-            .draw_series(std::iter::once(Text::new(
-                format!("{label} {v:.3}"),
-                (x_max * (0.01 + stagger * i as f64), v + 0.02),
-                ("sans-serif", 13),
-            )))
-            .map_err(plot_err)?;
+        // A phase's value is written at its start (the legend names the line once).
+        if r.span.is_some() {
+            chart
+                .draw_series(std::iter::once(Text::new(
+                    format!("{:.3}", r.value),
+                    (from + (to - from) * (0.02 + 0.17 * k), r.value + 0.012),
+                    ("sans-serif", 11).into_font().color(&c),
+                )))
+                .map_err(plot_err)?;
+        }
     }
     for (episode, label) in &fig.markers {
         let x = *episode as f64;
@@ -143,13 +172,50 @@ where
             .draw_series(std::iter::once(Text::new(label.clone(), (x + x_max * 0.005, 0.97), ("sans-serif", 12))))
             .map_err(plot_err)?;
     }
-    chart
-        .configure_series_labels()
-        .background_style(WHITE.mix(0.85))
-        .border_style(BLACK)
-        .label_font(("sans-serif", 14))
-        .position(SeriesLabelPosition::LowerRight)
-        .draw()
+    // The legend, in its own panel: the methods, then each reference once.
+    let mut y = 50;
+    let font = ("sans-serif", 13).into_font();
+    for (i, s) in fig.series.iter().enumerate() {
+        let c = PALETTE[i % PALETTE.len()];
+        legend.draw(&PathElement::new(vec![(6, y), (30, y)], c.stroke_width(3))).map_err(plot_err)?;
+        legend.draw(&Text::new(s.label.clone(), (36, y - 7), font.clone())).map_err(plot_err)?;
+        y += 22;
+    }
+    y += 8;
+    let mut named: Vec<&str> = Vec::new();
+    for r in &fig.references {
+        if named.contains(&r.label.as_str()) {
+            continue;
+        }
+        named.push(&r.label);
+        let c = REFERENCE_COLOURS[r.colour.min(REFERENCE_COLOURS.len() - 1)];
+        for k in 0..3 {
+            let x0 = 6 + 9 * k;
+            legend.draw(&PathElement::new(vec![(x0, y), (x0 + 5, y)], c.stroke_width(1))).map_err(plot_err)?;
+        }
+        let text = if r.span.is_some() { r.label.clone() } else { format!("{} {:.3}", r.label, r.value) };
+        // Long labels wrap at a word so that the panel stays narrow.
+        let mut lines = vec![String::new()];
+        for w in text.split(' ') {
+            let last = lines.last_mut().expect("one line at least");
+            if !last.is_empty() && last.len() + 1 + w.len() > 26 {
+                lines.push(w.to_string());
+            } else {
+                if !last.is_empty() {
+                    last.push(' ');
+                }
+                last.push_str(w);
+            }
+        }
+        for (k, l) in lines.iter().enumerate() {
+            legend
+                .draw(&Text::new(l.clone(), (36, y - 7 + 15 * k as i32), font.clone().color(&c)))
+                .map_err(plot_err)?;
+        }
+        y += 8 + 15 * lines.len() as i32;
+    }
+    caption
+        .draw(&Text::new(fig.caption.clone(), (14, 4), ("sans-serif", 13).into_font().color(&RGBColor(70, 70, 70))))
         .map_err(plot_err)?;
     root.present().map_err(plot_err)?;
     Ok(())
@@ -161,11 +227,11 @@ pub fn write(fig: &Figure, stem: &Path) -> Result<(), LabError> {
     let png = paprl_core::server::with_suffix(stem, ".png");
     let svg = paprl_core::server::with_suffix(stem, ".svg");
     {
-        let root = BitMapBackend::new(&png, (960, 600)).into_drawing_area();
+        let root = BitMapBackend::new(&png, SIZE).into_drawing_area();
         draw(&root, fig)?;
     }
     {
-        let root = SVGBackend::new(&svg, (960, 600)).into_drawing_area();
+        let root = SVGBackend::new(&svg, SIZE).into_drawing_area();
         draw(&root, fig)?;
     }
     Ok(())
@@ -183,17 +249,20 @@ mod tests {
             smoothing: 100,
             title: "test".into(),
             x_label: "episode".into(),
+            caption: "lines: the mean over seeds".into(),
             series: vec![
                 Series { label: "a".into(), per_seed: vec![curve(0.9), curve(0.8), curve(0.7)] },
                 Series { label: "b".into(), per_seed: vec![curve(0.3), curve(0.4)] },
             ],
             // As many references as an experiment draws: each line is drawn and labelled.
             references: vec![
-                ("oracle".into(), 0.95),
-                ("random".into(), 0.2),
-                ("robust".into(), 0.7),
-                ("shifted".into(), 0.75),
-                ("constant".into(), 0.5),
+                Reference::whole("oracle", 0.95, 0),
+                Reference::whole("random", 0.2, 1),
+                Reference::whole("robust", 0.7, 2),
+                Reference::whole("shifted", 0.75, 3),
+                Reference::whole("constant", 0.5, 4),
+                // A reference of one phase: its value is written at the phase's start.
+                Reference { label: "phase oracle".into(), value: 0.6, colour: 0, span: Some((500, 1000)) },
             ],
             markers: vec![(500, "join".into())],
         };
@@ -205,7 +274,16 @@ mod tests {
         let svg = std::fs::read_to_string(dir.path().join("fig-wd0.3.svg")).unwrap();
         let shapes = svg.matches("<polyline").count() + svg.matches("<polygon").count() + svg.matches("<path").count();
         assert!(shapes >= 4, "{shapes} paths in the SVG");
-        for label in ["oracle 0.950", "random 0.200", "robust 0.700", "shifted 0.750", "constant 0.500"] {
+        for label in [
+            "oracle 0.950",
+            "random 0.200",
+            "robust 0.700",
+            "shifted 0.750",
+            "constant 0.500",
+            "0.600",
+            "phase oracle",
+            "lines: the mean over seeds",
+        ] {
             assert!(svg.contains(label), "reference label {label:?} missing");
         }
     }
