@@ -169,8 +169,10 @@ async fn every_preset_runs_end_to_end_on_a_tiny_budget() {
             "oracle, start ±1 mm, ±1 mm/s ",
             "best constant ",
         ] {
-            // plotters writes each text on a line of its own: a label is a line's start.
-            assert!(svg.lines().any(|l| l.starts_with(label)), "{name}: no {label:?} line in the SVG");
+            // plotters writes each text on a line of its own, and the legend wraps long labels
+            // over several: the text lines, joined, hold every label.
+            let text = svg.lines().filter(|l| !l.trim_start().starts_with('<')).collect::<Vec<_>>().join(" ");
+            assert!(text.contains(label.trim_end()), "{name}: no {label:?} in the SVG's text");
         }
         // A second invocation skips the finished runs and summarises them again.
         let opts = options();

@@ -41,6 +41,23 @@ pub struct ChangeMethod {
     /// seeds that never reach it before the next change count the whole phase.
     pub episodes_to_80pct_oracle: Option<Estimate>,
     pub seeds_reaching_80pct: usize,
+    /// After a change that leaves an earlier membership behind again (objects left): whether
+    /// and when the world gets back to the level it had then.
+    pub recovery: Option<Recovery>,
+}
+
+/// A world returned to a membership it had before: the level it had then (the mean over the
+/// final window of that earlier phase, per seed) and the episodes from the change until the
+/// moving average gets back to it (seeds that never do count the whole phase).
+#[derive(Clone, Debug, Serialize)]
+pub struct Recovery {
+    /// The earlier phase with the same objects: `[start, end)`.
+    pub earlier_phase: (u64, u64),
+    pub level_per_seed: Vec<f64>,
+    pub episodes: Estimate,
+    pub seeds_recovering: usize,
+    /// Per seed, the final window of this phase minus the earlier level.
+    pub final_minus_level: Stretch,
 }
 
 /// Two methods compared around one change, on the same world seeds.
@@ -97,6 +114,41 @@ fn mean_of(c: &[f64], from: u64, to: u64) -> f64 {
     stats::mean(&c[a..b])
 }
 
+/// After a change with objects leaving: the latest earlier phase with the membership the world
+/// has now, its final-window level per seed, and when the world gets back to it.
+fn recovery(c: &Change, until: u64, phases: &[PhaseSummary], per_seed: &SeedCurves, rng: u64) -> Option<Recovery> {
+    if c.leave.is_empty() {
+        return None;
+    }
+    let now = phases.iter().find(|p| p.phase.start == c.after)?;
+    let earlier = phases.iter().rev().find(|p| p.phase.end <= c.after && p.phase.slots == now.phase.slots)?;
+    let level: Vec<f64> = per_seed.iter().map(|(_, x)| mean_of(x, earlier.window.0, earlier.window.1)).collect();
+    let (mut times, mut back) = (Vec::new(), 0);
+    for ((_, x), l) in per_seed.iter().zip(&level) {
+        let since = &x[(c.after as usize).min(x.len())..(until as usize).min(x.len())];
+        match stats::episodes_to_reach(since, SMOOTHING, *l) {
+            Some(t) => {
+                back += 1;
+                times.push(t as f64);
+            }
+            None => times.push(since.len() as f64),
+        }
+    }
+    let finals: Vec<f64> =
+        per_seed.iter().zip(&level).map(|((_, x), l)| mean_of(x, now.window.0, now.window.1) - l).collect();
+    Some(Recovery {
+        earlier_phase: (earlier.phase.start, earlier.phase.end),
+        episodes: stats::bootstrap(&times, stats::mean, rng),
+        seeds_recovering: back,
+        final_minus_level: Stretch {
+            episodes: now.window,
+            mean: stats::bootstrap(&finals, stats::mean, rng),
+            per_seed: finals,
+        },
+        level_per_seed: level,
+    })
+}
+
 /// The summaries of every change of `preset` (none without a schedule), from each method's
 /// per-seed curves (seeds in the preset's order) and the per-phase summaries, whose per-seed
 /// oracles set each change's threshold.
@@ -147,12 +199,14 @@ pub fn change_summaries(
                     }
                 }
             }
+            let recovery = recovery(c, until, phases, per_seed, rng);
             methods.push(ChangeMethod {
                 method: *m,
                 after,
                 improvement,
                 episodes_to_80pct_oracle: (!times.is_empty()).then(|| stats::bootstrap(&times, stats::mean, rng)),
                 seeds_reaching_80pct: reached,
+                recovery,
             });
         }
         let mut comparisons = Vec::new();
@@ -245,5 +299,45 @@ mod tests {
         let slow = c.methods[1].episodes_to_80pct_oracle.unwrap();
         assert_eq!(c.methods[0].seeds_reaching_80pct, seeds.len());
         assert!(fast.value <= 100.0 && slow.value > 450.0, "{fast:?} {slow:?}");
+    }
+
+    /// After objects leave, the world is measured against the level it had with the same
+    /// objects before: when it gets back there, and where its final window ends against it.
+    #[test]
+    fn after_a_removal_the_world_is_measured_against_its_level_with_the_same_objects() {
+        let mut preset = Preset::builtin("transfer").unwrap();
+        preset.episodes = 3000;
+        preset.schedule.push(Change { after: 2000, join: Vec::new(), leave: vec![1] });
+        let seeds = preset.seed_list();
+        // 0.5 alone, 0.3 with the second object, then from 0.2 back up to 0.6 over 400 episodes.
+        let curve: Vec<f64> = (0..3000u64)
+            .map(|e| match e {
+                0..1000 => 0.5,
+                1000..2000 => 0.3,
+                _ => 0.2 + 0.4 * ((e - 2000) as f64 / 400.0).min(1.0),
+            })
+            .collect();
+        let curves = vec![(ExpMethod::PapOnline, seeds.iter().map(|&s| (s, curve.clone())).collect::<SeedCurves>())];
+        let phase = |start, end, slots: Vec<usize>| PhaseSummary {
+            phase: Phase { start, end, slots },
+            window: (end - 500, end),
+            oracle_mean: Some(1.0),
+            oracle_per_seed: vec![1.0; seeds.len()],
+            random_mean: Some(0.1),
+            methods: Vec::new(),
+            orderings: Vec::new(),
+        };
+        let phases = vec![phase(0, 1000, vec![0]), phase(1000, 2000, vec![0, 1]), phase(2000, 3000, vec![0])];
+        let ch = change_summaries(&preset, &curves, &phases);
+        let leave = ch.iter().find(|c| c.after == 2000).unwrap();
+        let r = leave.methods[0].recovery.as_ref().expect("a recovery after the removal");
+        assert_eq!(r.earlier_phase, (0, 1000));
+        assert!(r.level_per_seed.iter().all(|&l| (l - 0.5).abs() < 1e-12), "{r:?}");
+        // The ramp passes 0.5 at 300 episodes; its 100-episode moving average somewhat later.
+        assert_eq!(r.seeds_recovering, seeds.len());
+        assert!(r.episodes.value > 300.0 && r.episodes.value < 400.0, "{r:?}");
+        assert!((r.final_minus_level.mean.value - 0.1).abs() < 1e-9, "{r:?}");
+        // A join is no removal: nothing to recover.
+        assert!(ch.iter().find(|c| c.after == 1000).unwrap().methods[0].recovery.is_none());
     }
 }

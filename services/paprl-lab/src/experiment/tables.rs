@@ -182,6 +182,32 @@ pub fn change_table(r: &PresetReport) -> String {
             lines.join("; ")
         );
     }
+    let recoveries: Vec<String> = r
+        .changes
+        .iter()
+        .flat_map(|c| {
+            c.methods.iter().filter_map(move |m| {
+                let x = m.recovery.as_ref()?;
+                Some(format!(
+                    "{}: back to its level of episodes {}–{} ({:.3}) after {:.0} [{:.0}, {:.0}] episodes ({}/{} seeds get there), final window − that level {}",
+                    m.method,
+                    x.earlier_phase.0,
+                    x.earlier_phase.1,
+                    crate::stats::mean(&x.level_per_seed),
+                    x.episodes.value,
+                    x.episodes.lo,
+                    x.episodes.hi,
+                    x.seeds_recovering,
+                    r.preset.seeds,
+                    signed(&x.final_minus_level.mean)
+                ))
+            })
+        })
+        .collect();
+    if !recoveries.is_empty() {
+        let after = r.changes.iter().filter(|c| !c.left.is_empty()).map(|c| c.after.to_string()).collect::<Vec<_>>();
+        let _ = writeln!(s, "\nAfter the objects left (after {}): {}.", after.join(", "), recoveries.join("; "));
+    }
     s
 }
 
