@@ -77,14 +77,12 @@ pub struct Claim {
 }
 
 /// Claims the paper makes that no preset here tests.
-pub const UNTESTED: [&str; 3] = [
+pub const UNTESTED: [&str; 2] = [
     "Fig. 3 (second row) and the conclusion: PaP's lead over MO-DQN grows with the number of \
      objects, and the number of objects can be arbitrarily large (no preset varies the number of \
      learning objects beyond three)",
     "Fig. 4: a third addition after 3,000 episodes raises the rate of improvement again (the \
      scene of `fig4-add-remove` has three slots, so there are two additions)",
-    "Fig. 4: after the removal of two objects the remaining objects recover (nothing measures \
-     the time to recover the level before the removal)",
 ];
 
 fn estimate_at(v: &Value, pointer: &str) -> Option<Estimate> {
@@ -94,6 +92,10 @@ fn estimate_at(v: &Value, pointer: &str) -> Option<Estimate> {
 
 fn index_where(list: Option<&Value>, pred: impl Fn(&Value) -> bool) -> Option<usize> {
     list?.as_array()?.iter().position(pred)
+}
+
+fn v_methods(summary: &Value) -> Vec<Value> {
+    summary.get("methods").and_then(Value::as_array).cloned().unwrap_or_default()
 }
 
 fn is(v: &Value, key: &str, want: &str) -> bool {
@@ -134,17 +136,30 @@ pub fn of_summary(summary: &Value) -> Vec<Claim> {
                     Side::Above,
                 );
             }
+            // Seeds that never reach 80 % of the oracle count the whole run; when no seed of
+            // either method reaches it the difference is zero by construction, and says so.
+            let reaching = |m: &str| {
+                v_methods(summary)
+                    .iter()
+                    .find(|x| is(x, "method", m))
+                    .and_then(|x| x.get("seeds_reaching_80pct")?.as_u64())
+                    .unwrap_or(0)
+            };
+            let to_80 = |a: &str, b: &str| {
+                let none = if reaching(a) == 0 && reaching(b) == 0 { " (no seed of either reaches 80 %)" } else { "" };
+                format!("episodes to 80 % of the oracle, {a} − {b}, paired{none}")
+            };
             push(
                 "Fig. 3",
                 "PaP-offline is more sample-efficient than PaP-online".into(),
-                "episodes to 80 % of the oracle, pap-offline − pap-online, paired".into(),
+                to_80("pap-offline", "pap-online"),
                 ordering("pap-offline", "pap-online", "paired_episodes_to_80pct"),
                 Side::Below,
             );
             push(
                 "Fig. 3",
                 format!("{dqn} improves more slowly than PaP"),
-                "episodes to 80 % of the oracle, pap-online − dqn, paired".into(),
+                to_80("pap-online", "dqn"),
                 ordering("pap-online", "dqn", "paired_episodes_to_80pct"),
                 Side::Below,
             );
@@ -207,6 +222,14 @@ pub fn of_summary(summary: &Value) -> Vec<Claim> {
                     Side::Above,
                 );
             }
+            // Beyond the paper, which claims only the head start: whether it lasts.
+            push(
+                "transfer",
+                "beyond the paper: the inheriting world still ends above the fresh one".into(),
+                "final 500 episodes' mean, pap-online − pap-fresh, paired".into(),
+                ordering("pap-online", "pap-fresh", "paired_difference"),
+                Side::Above,
+            );
         }
         _ => {}
     }
@@ -277,6 +300,57 @@ pub fn markdown(claims: &[Claim]) -> String {
     s
 }
 
+/// The mean of `f` over the values of the object at `pointer` (a map of seed → reference).
+fn mean_over(summary: &Value, pointer: &str, f: impl Fn(&Value) -> Option<f64>) -> Option<f64> {
+    let values: Vec<f64> = summary.pointer(pointer)?.as_object()?.values().filter_map(f).collect();
+    (!values.is_empty()).then(|| values.iter().sum::<f64>() / values.len() as f64)
+}
+
+/// Each preset's final level: the references and every method's mean reward over the final
+/// window, normalised `(x − random) / (oracle − random)` in brackets.
+pub fn levels(summaries: &[Value]) -> String {
+    let mut s = String::new();
+    let _ = writeln!(
+        s,
+        "| preset | seeds × episodes | oracle | random | best constant | pap-offline | pap-online | pap-fresh | (MO-)DQN |"
+    );
+    let _ = writeln!(s, "| --- | --- | --- | --- | --- | --- | --- | --- | --- |");
+    for v in summaries {
+        let name = v.pointer("/preset/name").and_then(Value::as_str).unwrap_or_default();
+        let n = |p: &str| v.pointer(p).and_then(Value::as_u64).unwrap_or(0);
+        let oracle = mean_over(v, "/references", |r| r.get("oracle_mean")?.as_f64());
+        let random = mean_over(v, "/references", |r| r.get("random_mean")?.as_f64());
+        let norm = |x: f64| match (oracle, random) {
+            (Some(o), Some(r)) if o > r => format!(" ({:.2})", (x - r) / (o - r)),
+            _ => String::new(),
+        };
+        let cell = |x: Option<f64>| x.map_or("—".to_string(), |x| format!("{x:.3}"));
+        let constant = mean_over(v, "/constant/per_seed", |r| r.get(0)?.as_f64());
+        let method = |m: &str| {
+            v.get("methods")
+                .and_then(Value::as_array)
+                .and_then(|ms| ms.iter().find(|x| is(x, "method", m)))
+                .and_then(|x| x.pointer("/final_mean/value")?.as_f64())
+                .map_or("—".to_string(), |x| format!("{x:.3}{}", norm(x)))
+        };
+        let _ = writeln!(
+            s,
+            "| `{name}` | {} × {} | {} | {} | {}{} | {} | {} | {} | {} |",
+            n("/preset/seeds"),
+            n("/preset/episodes"),
+            cell(oracle),
+            cell(random),
+            cell(constant),
+            constant.map_or(String::new(), norm),
+            method("pap-offline"),
+            method("pap-online"),
+            method("pap-fresh"),
+            method("dqn"),
+        );
+    }
+    s
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;
@@ -325,5 +399,29 @@ mod tests {
         let md = markdown(&claims);
         assert!(md.contains("| Fig. 3 | PaP-online ends above DQN | `fig3-single-rotating` |"), "{md}");
         assert!(md.contains("2 held, 1 not held, 1 inconclusive"), "{md}");
+    }
+
+    /// The report's claims table is the one the committed summaries give: regenerate it with
+    /// `paprl claims docs/results` when a summary changes, and this test says where it differs.
+    #[test]
+    fn the_committed_report_leads_with_the_claims_of_the_committed_summaries() {
+        let docs = Path::new(env!("CARGO_MANIFEST_DIR")).join("../../docs");
+        let summaries = load_dir(&docs.join("results")).unwrap();
+        assert_eq!(summaries.len(), BUILTIN.len(), "docs/results holds a summary of every built-in preset");
+        let table = markdown(&of_summaries(&summaries));
+        let report = std::fs::read_to_string(docs.join("results.md")).unwrap();
+        for line in levels(&summaries).lines() {
+            assert!(
+                report.contains(line),
+                "docs/results.md lacks this line of the levels table of `paprl claims`:\n{line}"
+            );
+        }
+        let Some(at) = report.find(&table) else {
+            let missing: Vec<&str> = table.lines().filter(|l| !report.contains(l)).collect();
+            panic!("docs/results.md lacks these lines of `paprl claims docs/results`:\n{}", missing.join("\n"));
+        };
+        let first_section = report.find("\n## ").unwrap_or(report.len());
+        let second_section = report[first_section + 1..].find("\n## ").map_or(report.len(), |i| i + first_section + 1);
+        assert!(at < second_section, "the claims table is not in docs/results.md's first section");
     }
 }

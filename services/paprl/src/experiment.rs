@@ -209,6 +209,10 @@ pub fn claims(a: ClaimsArgs) -> anyhow::Result<()> {
         println!("{}", serde_json::to_string_pretty(&claims)?);
     } else {
         print!("{}", paprl_lab::claims::markdown(&claims));
+        print!(
+            "\nEach preset's final level (mean reward over the final window; normalised in brackets):\n\n{}",
+            paprl_lab::claims::levels(&summaries)
+        );
     }
     Ok(())
 }
