@@ -144,19 +144,23 @@ class Random(paprl.ObjectAgent):
     def end_episode(self, end):             # optional: end.reward, end.post_state, ...
         pass
 PY
-    # It takes the slot the scaled-down container left (9.5, 3.5), which the ball reaches now
-    # and then: three episodes there, and it leaves by itself.
+    # It takes the slot the scaled-down container left, which the ball reaches now and then:
+    # three episodes there, and it leaves by itself (sometimes within a second, too soon to be
+    # seen in the object table: the evidence is its log and the env's episode lines).
     PYTHONPATH="$pydir" "$PAPRL_PYTHON" -m paprl.agent my_module:Random --env "$env_addr" --class rotating-wall \
         --episodes 3 > "$pydir/log" 2>&1 &
     py_pid=$!
-    wait_for 60 "the Python agent's object to join (3 rotating walls)" class_count_is rotating-wall 3
     py_done() { ! kill -0 "$py_pid" 2> /dev/null; }
     wait_for 180 "the Python agent to act in 3 episodes and leave" py_done
     py_rc=0
     wait "$py_pid" || py_rc=$?
     [ "$py_rc" = 0 ] || fail "the Python agent exited with $py_rc: $(tail -5 "$pydir/log")"
+    py_id="$(sed -n 's/.* object \([0-9]*\) (rotating-wall) joined .*/\1/p' "$pydir/log" | head -1)"
+    [ -n "$py_id" ] || fail "the Python agent's log does not say it joined: $(tail -5 "$pydir/log")"
     grep -q ' 3 episodes ended' "$pydir/log" || fail "the Python agent did not end 3 episodes: $(tail -5 "$pydir/log")"
-    wait_for 60 "the Python agent's object to leave" class_count_is rotating-wall 2
+    played_with() { compose logs --no-color env 2> /dev/null | grep -E "[= ]$1:rotating-wall:" > /dev/null; }
+    played_with "$py_id" || fail "the env's log shows no episode with object $py_id"
+    wait_for 60 "the Python agent's object to be gone" class_count_is rotating-wall 2
     echo "   $(grep -c . "$pydir/log") log lines; last: $(tail -1 "$pydir/log")"
     rm -rf "$pydir"
 else
