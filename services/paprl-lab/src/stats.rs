@@ -149,6 +149,12 @@ pub fn episodes_to_reach(x: &[f64], w: usize, target: f64) -> Option<usize> {
     (w.max(1) - 1..x.len()).find(|&i| ma[i] >= target).map(|i| i + 1)
 }
 
+/// [`episodes_to_reach`] censored at the curve's length, and whether the target was reached:
+/// a curve that never gets there counts all of its episodes.
+pub fn episodes_to_reach_censored(x: &[f64], w: usize, target: f64) -> (f64, bool) {
+    episodes_to_reach(x, w, target).map_or((x.len() as f64, false), |t| (t as f64, true))
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;

@@ -126,13 +126,9 @@ fn recovery(c: &Change, until: u64, phases: &[PhaseSummary], per_seed: &SeedCurv
     let (mut times, mut back) = (Vec::new(), 0);
     for ((_, x), l) in per_seed.iter().zip(&level) {
         let since = &x[(c.after as usize).min(x.len())..(until as usize).min(x.len())];
-        match stats::episodes_to_reach(since, SMOOTHING, *l) {
-            Some(t) => {
-                back += 1;
-                times.push(t as f64);
-            }
-            None => times.push(since.len() as f64),
-        }
+        let (t, got_there) = stats::episodes_to_reach_censored(since, SMOOTHING, *l);
+        times.push(t);
+        back += usize::from(got_there);
     }
     let finals: Vec<f64> =
         per_seed.iter().zip(&level).map(|((_, x), l)| mean_of(x, now.window.0, now.window.1) - l).collect();
@@ -190,13 +186,9 @@ pub fn change_summaries(
             if let Some(p) = phase.filter(|p| p.oracle_per_seed.len() == per_seed.len()) {
                 for ((_, x), oracle) in per_seed.iter().zip(&p.oracle_per_seed) {
                     let since = &x[(c.after as usize).min(x.len())..(until as usize).min(x.len())];
-                    match stats::episodes_to_reach(since, SMOOTHING, 0.8 * oracle) {
-                        Some(t) => {
-                            reached += 1;
-                            times.push(t as f64);
-                        }
-                        None => times.push(since.len() as f64),
-                    }
+                    let (t, got_there) = stats::episodes_to_reach_censored(since, SMOOTHING, 0.8 * oracle);
+                    times.push(t);
+                    reached += usize::from(got_there);
                 }
             }
             let recovery = recovery(c, until, phases, per_seed, rng);

@@ -48,13 +48,9 @@ pub fn summarise(
         if let Some(r) = refs.get(s) {
             norm.push(stats::normalised(*f, r.random_mean, r.oracle_mean));
             robust.push(stats::normalised(*f, r.random_mean, r.robust_oracle_mean));
-            match stats::episodes_to_reach(c, SMOOTHING, 0.8 * r.oracle_mean) {
-                Some(t) => {
-                    reached += 1;
-                    times.push(t as f64);
-                }
-                None => times.push(c.len() as f64),
-            }
+            let (t, got_there) = stats::episodes_to_reach_censored(c, SMOOTHING, 0.8 * r.oracle_mean);
+            times.push(t);
+            reached += usize::from(got_there);
         }
     }
     let complete = !curves.is_empty() && norm.len() == curves.len();
