@@ -7,7 +7,7 @@ use std::time::Instant;
 use clap::Args;
 use paprl_core::seed;
 use paprl_env::ball::BallDraw;
-use paprl_env::episode::run_episode;
+use paprl_env::episode::{Termination, run_episode};
 use paprl_env::scene::{BUILTIN_NAMES, SceneSpec};
 use paprl_env::template::Template;
 use rapier2d::prelude::PhysicsPipeline;
@@ -36,8 +36,8 @@ pub fn physics(b: &PhysicsBench, out: &mut impl Write) -> Result<(), LabError> {
     };
     writeln!(
         out,
-        "{:<16} {:>9} {:>12} {:>13} {:>12} {:>11} {:>8}",
-        "scene", "episodes", "episodes/s", "steps/episode", "steps/s", "free steps", "basket"
+        "{:<16} {:>9} {:>12} {:>13} {:>12} {:>11} {:>8} {:>14}",
+        "scene", "episodes", "episodes/s", "steps/episode", "steps/s", "free steps", "basket", "out of bounds"
     )?;
     for scene in scenes {
         let template = Template::new(&scene, &(0..scene.slots.len()).collect::<Vec<_>>());
@@ -48,9 +48,9 @@ pub fn physics(b: &PhysicsBench, out: &mut impl Write) -> Result<(), LabError> {
             run_episode(&template, &draw, &mut pipeline, |_, _| None);
         }
         let mut rates = Vec::with_capacity(b.repeats.max(1));
-        let (mut steps, mut free, mut baskets) = (0u64, 0u64, 0u64);
+        let (mut steps, mut free, mut baskets, mut exits) = (0u64, 0u64, 0u64, 0u64);
         for _ in 0..b.repeats.max(1) {
-            (steps, free, baskets) = (0, 0, 0);
+            (steps, free, baskets, exits) = (0, 0, 0, 0);
             let t0 = Instant::now();
             for e in 0..b.episodes {
                 let draw = BallDraw::for_episode(&scene, b.seed, e);
@@ -61,6 +61,7 @@ pub fn physics(b: &PhysicsBench, out: &mut impl Write) -> Result<(), LabError> {
                 steps += u64::from(o.steps);
                 free += u64::from(o.free_steps);
                 baskets += u64::from(o.in_basket());
+                exits += u64::from(o.termination == Termination::OutOfBounds);
             }
             rates.push(b.episodes as f64 / t0.elapsed().as_secs_f64());
         }
@@ -69,14 +70,15 @@ pub fn physics(b: &PhysicsBench, out: &mut impl Write) -> Result<(), LabError> {
         let steps_per_episode = steps as f64 / b.episodes as f64;
         writeln!(
             out,
-            "{:<16} {:>9} {:>12.0} {:>13.1} {:>12.0} {:>10.1}% {:>7.1}%",
+            "{:<16} {:>9} {:>12.0} {:>13.1} {:>12.0} {:>10.1}% {:>7.1}% {:>13.1}%",
             scene.name,
             b.episodes,
             eps,
             steps_per_episode,
             eps * steps_per_episode,
             100.0 * free as f64 / steps.max(1) as f64,
-            100.0 * baskets as f64 / b.episodes as f64
+            100.0 * baskets as f64 / b.episodes as f64,
+            100.0 * exits as f64 / b.episodes as f64
         )?;
     }
     Ok(())
