@@ -14,7 +14,8 @@ world is built once per round and reset per episode).
 Each round runs, per scene, PaPRL then each twin, with the round's seed; the ratio of a round is
 PaPRL's episodes/s over the twin's. The twins check that they simulate the same world: their
 basket and out-of-bounds rates, pooled over the rounds, must be within ``--tolerance`` points of
-PaPRL's, or the command says which and exits with 1.
+PaPRL's and their steps per episode within ``--steps-tolerance`` per cent, or the command says
+which and exits with 1.
 
 Run (from ``python/``, with the ``bench`` extra and the ``paprl`` binary built):
 ``python benches/bench_peers.py [--episodes 2000] [--rounds 5] [--cpu 0] [--csv FILE]``.
@@ -433,6 +434,7 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument("--rounds", type=int, default=5, help="alternating rounds (default 5); round r uses seed r")
     p.add_argument("--cpu", type=int, default=0, help="the CPU every engine runs on (default 0); -1: not pinned")
     p.add_argument("--tolerance", type=float, default=5.0, help="allowed gap in basket and out-of-bounds rates, points")
+    p.add_argument("--steps-tolerance", type=float, default=5.0, help="allowed gap in steps per episode, per cent")
     p.add_argument("--csv", type=Path, help="also write one row per scene, engine and round here")
     args = p.parse_args(argv)
 
@@ -495,9 +497,13 @@ def main(argv: list[str] | None = None) -> int:
             ratios = [a.episodes_per_s / b.episodes_per_s for a, b in zip(ours, theirs, strict=True)]
             worst[e] = min(worst.get(e, math.inf), statistics.median(ratios))
             ok = max(abs(pooled(s, "paprl", w) - pooled(s, e, w)) for w in ("basket", "out")) <= args.tolerance
+            per_episode = [statistics.fmean(x.steps_per_episode for x in xs) for xs in (ours, theirs)]
+            ok = ok and abs(per_episode[1] / per_episode[0] - 1.0) * 100.0 <= args.steps_tolerance
             if not ok:
-                disagree.append(f"{s} in {e}: basket % {pair(s, e, 'basket')}; out of bounds % {pair(s, e, 'out')}")
-            per_episode = (statistics.fmean(x.steps_per_episode for x in xs) for xs in (ours, theirs))
+                disagree.append(
+                    f"{s} in {e}: basket % {pair(s, e, 'basket')}; out of bounds % {pair(s, e, 'out')}; "
+                    f"steps/episode {per_episode[0]:.1f}, {per_episode[1]:.1f}"
+                )
             print(
                 f"| {s} | {steps_s:,.0f} | {e} | **{spread(ratios)}** | {', '.join(f'{v:.1f}' for v in per_episode)} "
                 f"| {pair(s, e, 'basket')} | {pair(s, e, 'out')} | {'yes' if ok else 'no'} |"
@@ -512,7 +518,8 @@ def main(argv: list[str] | None = None) -> int:
             wr.writerows(rows)
         print(f"wrote {args.csv}")
     if disagree:
-        print(f"twins that disagree with PaPRL by more than {args.tolerance:g} points:", file=sys.stderr)
+        limits = f"{args.tolerance:g} points in a rate or {args.steps_tolerance:g} % in steps per episode"
+        print(f"twins that disagree with PaPRL by more than {limits} (PaPRL's figure first):", file=sys.stderr)
         for d in disagree:
             print(f"  {d}", file=sys.stderr)
         return 1
