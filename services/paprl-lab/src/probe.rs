@@ -3,6 +3,9 @@
 //! - **sensitivity**: the oracle's best actions replayed under small uniform action noise (the
 //!   "robust oracle") and with the ball's start moved by a millimetre and a millimetre per
 //!   second — a scene whose successes vanish under either has no learnable policy;
+//! - **the δ-robust oracle**: per episode, the actions with the best mean reward over a box of
+//!   starts ±δ around the ball's (δ swept), beside the clairvoyant oracle — what a policy that
+//!   cannot resolve the start finer than δ could earn;
 //! - **the best constant action**: one action per object, the same every episode, found by a
 //!   grid over the action box (coordinate ascent over objects) on tuning seeds and scored on the
 //!   reported episodes — the bar a policy must clear to have learned anything of the state;
@@ -34,11 +37,13 @@ mod fits;
 mod markdown;
 mod neighbours;
 mod parallel;
+mod robust;
 mod sensitivity;
 pub use constant::*;
 pub use fits::*;
 pub use markdown::*;
 pub use neighbours::*;
+pub use robust::*;
 pub use sensitivity::*;
 
 /// Everything [`probe_preset`] measured.
@@ -59,6 +64,9 @@ pub struct ProbeReport {
     /// One-object presets, when asked for.
     #[serde(default, skip_serializing_if = "Option::is_none")]
     pub neighbours: Option<NeighbourPolicy>,
+    /// Per reported seed, one figure per δ, when asked for.
+    #[serde(default, skip_serializing_if = "Vec::is_empty")]
+    pub robust: Vec<(u64, Vec<DeltaRobust>)>,
     pub seconds: f64,
     pub commit: String,
 }
@@ -76,6 +84,7 @@ pub struct ProbeOptions {
     pub sensitivity: bool,
     pub fits: bool,
     pub neighbours: Option<NeighbourOptions>,
+    pub robust: Option<RobustOptions>,
 }
 
 impl Default for ProbeOptions {
@@ -90,6 +99,7 @@ impl Default for ProbeOptions {
             sensitivity: true,
             fits: true,
             neighbours: None,
+            robust: None,
         }
     }
 }
@@ -134,6 +144,14 @@ pub fn probe_preset(
         }
         _ => None,
     };
+    let robust = match &opts.robust {
+        Some(o) => {
+            let end = o.episodes.map_or(window.1, |n| (window.0 + n).min(window.1));
+            let budget = preset.oracle_budget.max(1);
+            seeds.iter().map(|&s| (s, delta_robust(&template, s, window.0..end, budget, o, opts.threads))).collect()
+        }
+        None => Vec::new(),
+    };
     Ok(ProbeReport {
         preset: preset.name.clone(),
         scene: scene.name.clone(),
@@ -145,6 +163,7 @@ pub fn probe_preset(
         fits,
         fit_episodes: opts.fit_episodes,
         neighbours,
+        robust,
         seconds: t0.elapsed().as_secs_f64(),
         commit: crate::experiment::commit(),
     })

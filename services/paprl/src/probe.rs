@@ -33,7 +33,8 @@ pub struct ProbeArgs {
     pub fit_episodes: u64,
     /// What to measure (comma-separated): `sensitivity` (the oracle under action noise and a
     /// shifted start), `fits` (held-out model fits), `neighbours` (the nearest-neighbour policy
-    /// of the state; one-object presets only).
+    /// of the state; one-object presets only), `robust` (the δ-robust oracle beside the
+    /// clairvoyant one).
     #[arg(long, value_enum, value_delimiter = ',', default_value = "sensitivity,fits")]
     pub parts: Vec<Part>,
     /// Training episodes (of the first tuning seed) behind the neighbour policy; every grid
@@ -55,6 +56,15 @@ pub struct ProbeArgs {
     /// scored by the nearest (state, action) pairs).
     #[arg(long, value_enum, default_value_t = NeighbourData::EveryAction)]
     pub neighbour_data: NeighbourData,
+    /// Half-widths δ of the δ-robust oracle's box of starts, millimetres (and mm/s), comma-separated.
+    #[arg(long, value_delimiter = ',', default_value = "0.25,1,4")]
+    pub deltas_mm: Vec<f64>,
+    /// Starts the δ-robust oracle scores each candidate on (and as many fresh ones it reports).
+    #[arg(long, default_value_t = 8, value_parser = clap::value_parser!(u64).range(1..=256))]
+    pub robust_starts: u64,
+    /// Episodes of the final window the δ-robust oracle searches (its first ones; 0: all).
+    #[arg(long, default_value_t = 100)]
+    pub robust_episodes: u64,
     /// Output folder.
     #[arg(long, default_value = "runs/probe")]
     pub out: PathBuf,
@@ -74,6 +84,7 @@ pub enum Part {
     Sensitivity,
     Fits,
     Neighbours,
+    Robust,
 }
 
 pub async fn run(a: ProbeArgs) -> anyhow::Result<()> {
@@ -82,6 +93,9 @@ pub async fn run(a: ProbeArgs) -> anyhow::Result<()> {
     }
     if !(a.start_shift.is_finite() && a.start_shift >= 0.0) {
         anyhow::bail!("--start-shift {} must be finite and ≥ 0", a.start_shift);
+    }
+    if let Some(d) = a.deltas_mm.iter().find(|d| !(d.is_finite() && (0.0..=100.0).contains(*d))) {
+        anyhow::bail!("--deltas-mm: {d} must be in [0, 100] (millimetres)");
     }
     let list: Vec<Preset> = if a.name == "all" {
         BUILTIN.iter().map(|(n, _)| Preset::builtin(n)).collect::<Result<_, _>>()?
@@ -114,6 +128,11 @@ pub async fn run(a: ProbeArgs) -> anyhow::Result<()> {
                     n.features = a.neighbour_features.clone();
                 }
                 n
+            }),
+            robust: a.parts.contains(&Part::Robust).then(|| paprl_lab::probe::RobustOptions {
+                deltas: a.deltas_mm.iter().map(|d| d * 1e-3).collect(),
+                starts: a.robust_starts as usize,
+                episodes: (a.robust_episodes > 0).then_some(a.robust_episodes),
             }),
             ..ProbeOptions::default()
         };

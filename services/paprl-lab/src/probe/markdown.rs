@@ -65,6 +65,40 @@ pub fn markdown(r: &ProbeReport) -> String {
             per.join(", ")
         );
     }
+    if let Some((_, first)) = r.robust.first() {
+        let d0 = first.first().cloned().unwrap_or_default();
+        let _ = writeln!(
+            s,
+            "\nThe δ-robust oracle: per episode, the best of {} candidate actions by mean reward over {} starts with x, y, vx, vy each moved uniformly within ±δ (m, m/s), scored on {} fresh such starts; the first {} episodes of the window, means over the {} seeds:\n",
+            d0.candidates,
+            d0.starts,
+            d0.starts,
+            d0.episodes,
+            r.robust.len()
+        );
+        let _ = writeln!(
+            s,
+            "| δ | δ-robust oracle mean | basket | clairvoyant's actions on the box | basket | clairvoyant oracle (exact start) | random |"
+        );
+        let _ = writeln!(s, "| --- | --- | --- | --- | --- | --- | --- |");
+        let seeds = r.robust.len().max(1) as f64;
+        for (i, d) in first.iter().enumerate() {
+            let mean = |f: &dyn Fn(&super::DeltaRobust) -> f64| {
+                r.robust.iter().filter_map(|(_, v)| v.get(i)).map(f).sum::<f64>() / seeds
+            };
+            let _ = writeln!(
+                s,
+                "| {} mm | {:.3} | {:.3} | {:.3} | {:.3} | {:.3} | {:.3} |",
+                d.delta * 1e3,
+                mean(&|x| x.robust_mean),
+                mean(&|x| x.robust_basket),
+                mean(&|x| x.clairvoyant_on_box_mean),
+                mean(&|x| x.clairvoyant_on_box_basket),
+                mean(&|x| x.oracle_mean),
+                mean(&|x| x.random_mean)
+            );
+        }
+    }
     if let Some(n) = &r.neighbours {
         let _ = match n.data {
             NeighbourData::EveryAction => writeln!(
