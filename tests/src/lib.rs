@@ -154,6 +154,74 @@ pub fn with_metadata<T>(msg: T, entries: &[(&'static str, &str)]) -> tonic::Requ
     r
 }
 
+/// A probe agent: one started with `--object-secret` and an env address that refuses
+/// connections, so that it never joins; its `Decide` round trips, sent by the test every 5 ms
+/// while a world runs, measure the latency an agent sees under that world's load.
+pub struct Probe {
+    stop: tokio_util::sync::CancellationToken,
+    task: JoinHandle<Vec<f64>>,
+}
+
+impl Probe {
+    fn request(secret: &str, episode: u64) -> tonic::Request<paprl_proto::v1::DecideRequest> {
+        let pre_state = paprl_core::features::EXAMPLE_PRE_STATE.to_vec();
+        with_metadata(
+            paprl_proto::v1::DecideRequest { object_id: 0, episode, pre_state },
+            &[("x-paprl-object-secret", secret)],
+        )
+    }
+
+    /// Waits (bounded) until the agent at `client` answers with `secret` — its membership task
+    /// puts the secret in place just after the server answers health checks, so on a loaded
+    /// machine the first Decide can be told it is no member yet — then starts the round trips.
+    pub async fn start(client: ObjectAgentClient<Channel>, secret: &str) -> Probe {
+        let secret = secret.to_string();
+        eventually("the probe agent to take its secret", Duration::from_secs(60), || {
+            let (mut c, secret) = (client.clone(), secret.clone());
+            async move {
+                match c.decide(Probe::request(&secret, u64::MAX)).await {
+                    Ok(_) => Some(()),
+                    Err(s) if s.code() == tonic::Code::FailedPrecondition && s.message().contains("not a member") => {
+                        None
+                    }
+                    Err(s) => panic!("probe Decide: {s}"),
+                }
+            }
+        })
+        .await;
+        let stop = tokio_util::sync::CancellationToken::new();
+        let task = {
+            let (mut c, stop) = (client, stop.clone());
+            tokio::spawn(async move {
+                let mut times = Vec::new();
+                let mut episode = 0;
+                while !stop.is_cancelled() && times.len() < 100_000 {
+                    let t = Instant::now();
+                    c.decide(Probe::request(&secret, episode)).await.expect("probe Decide");
+                    times.push(t.elapsed().as_secs_f64() * 1e3);
+                    episode += 1;
+                    tokio::time::sleep(Duration::from_millis(5)).await;
+                }
+                times
+            })
+        };
+        Probe { stop, task }
+    }
+
+    /// Stops the round trips; returns their times, milliseconds, sorted.
+    pub async fn finish(self) -> Vec<f64> {
+        self.stop.cancel();
+        let mut times = self.task.await.expect("probe task");
+        times.sort_by(f64::total_cmp);
+        times
+    }
+}
+
+/// The `q`-quantile (0 ..= 1) of sorted, non-empty `v`.
+pub fn quantile(v: &[f64], q: f64) -> f64 {
+    v[((v.len() - 1) as f64 * q) as usize]
+}
+
 /// An agent server running in this process (it joins the env like the process would).
 pub struct InProcessAgent {
     pub addr: String,

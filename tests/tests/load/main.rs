@@ -122,45 +122,7 @@ async fn a_hundred_agents_a_thousand_episodes_with_churn_and_idle_watchers() {
         PROBE_SECRET,
     ])
     .await;
-    let probe_request = |episode| {
-        with_metadata(
-            DecideRequest { object_id: 0, episode, pre_state: paprl_core::features::EXAMPLE_PRE_STATE.to_vec() },
-            &[("x-paprl-object-secret", PROBE_SECRET)],
-        )
-    };
-    // The probe's membership task puts its secret in place just after the server answers
-    // health checks; on a loaded machine the first Decide can arrive before that and is told
-    // the agent is no member yet. Wait for the secret, bounded in time.
-    let client = probe.client().await;
-    eventually("the probe agent to take its secret", std::time::Duration::from_secs(60), || {
-        let mut c = client.clone();
-        async move {
-            match c.decide(probe_request(u64::MAX)).await {
-                Ok(_) => Some(()),
-                Err(s) if s.code() == tonic::Code::FailedPrecondition && s.message().contains("not a member") => None,
-                Err(s) => panic!("probe Decide: {s}"),
-            }
-        }
-    })
-    .await;
-    let stop_probe = tokio_util::sync::CancellationToken::new();
-    let probing = {
-        let mut client = probe.client().await;
-        let stop = stop_probe.clone();
-        tokio::spawn(async move {
-            let mut times = Vec::new();
-            let mut episode = 0;
-            while !stop.is_cancelled() && times.len() < 100_000 {
-                let req = probe_request(episode);
-                let t = std::time::Instant::now();
-                client.decide(req).await.expect("probe Decide");
-                times.push(t.elapsed().as_secs_f64() * 1e3);
-                episode += 1;
-                tokio::time::sleep(std::time::Duration::from_millis(5)).await;
-            }
-            times
-        })
-    };
+    let probing = Probe::start(probe.client().await, PROBE_SECRET).await;
     let mut ran = 0;
     let mut churned = 0;
     while ran < EPISODES {
@@ -192,16 +154,13 @@ async fn a_hundred_agents_a_thousand_episodes_with_churn_and_idle_watchers() {
         let d = a.client().await.describe(DescribeRequest {}).await.unwrap().into_inner();
         assert_eq!(d.episodes_ended, acted.get(&d.object_id).copied().unwrap_or(0), "object {}", d.object_id);
     }
-    stop_probe.cancel();
-    let mut times = probing.await.unwrap();
-    times.sort_by(f64::total_cmp);
-    let pct = |q: f64| times[((times.len() - 1) as f64 * q) as usize];
+    let times = probing.finish().await;
     println!(
         "load: Decide round trip under it (a random agent, {} calls): p50 {:.2} ms, p99 {:.2} ms, max {:.2} ms",
         times.len(),
-        pct(0.5),
-        pct(0.99),
-        pct(1.0)
+        quantile(&times, 0.5),
+        quantile(&times, 0.99),
+        quantile(&times, 1.0)
     );
     probe.stop().await;
     drop(held);

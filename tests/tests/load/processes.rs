@@ -143,49 +143,15 @@ async fn run() {
     launch::wait_healthy(&probe_addr.addr, "paprl.v1.ObjectAgent", Duration::from_secs(60))
         .await
         .expect("probe serves");
-    let probe_request = |episode| {
-        with_metadata(
-            DecideRequest { object_id: 0, episode, pre_state: paprl_core::features::EXAMPLE_PRE_STATE.to_vec() },
-            &[("x-paprl-object-secret", PROBE_SECRET)],
-        )
-    };
     let probe_client = object_agent_client::ObjectAgentClient::connect(format!("http://{}", probe_addr.addr))
         .await
         .expect("probe connects");
-    eventually("the probe agent to take its secret", Duration::from_secs(60), || {
-        let mut pc = probe_client.clone();
-        async move {
-            match pc.decide(probe_request(u64::MAX)).await {
-                Ok(_) => Some(()),
-                Err(s) if s.code() == tonic::Code::FailedPrecondition && s.message().contains("not a member") => None,
-                Err(s) => panic!("probe Decide: {s}"),
-            }
-        }
-    })
-    .await;
-    let stop_probe = tokio_util::sync::CancellationToken::new();
-    let probing = {
-        let mut pc = probe_client.clone();
-        let stop = stop_probe.clone();
-        tokio::spawn(async move {
-            let mut times = Vec::new();
-            let mut episode = 0;
-            while !stop.is_cancelled() && times.len() < 100_000 {
-                let t = Instant::now();
-                pc.decide(probe_request(episode)).await.expect("probe Decide");
-                times.push(t.elapsed().as_secs_f64() * 1e3);
-                episode += 1;
-                tokio::time::sleep(Duration::from_millis(5)).await;
-            }
-            times
-        })
-    };
+    let probing = Probe::start(probe_client, PROBE_SECRET).await;
 
     let t = Instant::now();
     let results = run_episodes(&mut c, EPISODES).await;
     let episodes_per_s = results.len() as f64 / t.elapsed().as_secs_f64();
-    stop_probe.cancel();
-    let mut times = probing.await.expect("probe task");
+    let times = probing.finish().await;
     assert_eq!(results.len(), EPISODES as usize);
     let mut acted = std::collections::BTreeMap::<u64, u64>::new();
     let mut decisions = 0u64;
@@ -213,8 +179,6 @@ async fn run() {
     assert_eq!(after.len(), AGENTS, "every agent process is alive after the episodes");
     let env_mem = w.service("env").and_then(|s| s.child.id()).and_then(memory);
 
-    times.sort_by(f64::total_cmp);
-    let pct = |q: f64| times[((times.len() - 1) as f64 * q) as usize];
     let describe = |m: &[Memory]| {
         let (rss, _) = median_max(m.iter().map(|m| m.rss).collect());
         let (pss, _) = median_max(m.iter().map(|m| m.pss).collect());
@@ -231,9 +195,9 @@ async fn run() {
         "load-processes: Decide round trip of a probe agent process under it ({} calls): p50 {:.2} ms, p99 {:.2} ms, \
          max {:.2} ms",
         times.len(),
-        pct(0.5),
-        pct(0.99),
-        pct(1.0)
+        quantile(&times, 0.5),
+        quantile(&times, 0.99),
+        quantile(&times, 1.0)
     );
     println!(
         "load-processes: memory per agent process, MiB, medians: idle after joining {}; after the episodes {}; \
