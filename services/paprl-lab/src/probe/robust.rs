@@ -64,7 +64,13 @@ pub struct DeltaRobust {
 fn box_starts(draw: &BallDraw, delta: f64, starts: usize, rng: &mut impl Rng) -> Vec<BallDraw> {
     let mut shift = || if delta > 0.0 { rng.random_range(-delta..=delta) } else { 0.0 };
     (0..starts)
-        .map(|_| BallDraw { x: draw.x + shift(), y: draw.y + shift(), vx: draw.vx + shift(), vy: draw.vy + shift(), ..*draw })
+        .map(|_| BallDraw {
+            x: draw.x + shift(),
+            y: draw.y + shift(),
+            vx: draw.vx + shift(),
+            vy: draw.vy + shift(),
+            ..*draw
+        })
         .collect()
 }
 
@@ -125,7 +131,9 @@ pub fn delta_robust(
                 );
                 while pool.len() < candidates {
                     pool.push(
-                        (0..template.objects.len()).map(|k| Some(oracle::random_action(template, k, &mut probe))).collect(),
+                        (0..template.objects.len())
+                            .map(|k| Some(oracle::random_action(template, k, &mut probe)))
+                            .collect(),
                     );
                 }
                 let select = box_starts(&draw, delta, starts, &mut probe);
