@@ -223,6 +223,21 @@ mod tests {
         }
     }
 
+    /// The generated staircases are worlds where every wall matters and learning has something
+    /// to find: the oracle lands at least 60 % of balls, random actions at most 15 %.
+    #[test]
+    fn every_cascade_is_solvable_but_not_trivial() {
+        for n in [1, 2, 4, 8] {
+            let s = builtin(&format!("cascade-{n}")).unwrap();
+            let t = Template::new(&s, &(0..s.slots.len()).collect::<Vec<_>>());
+            let r = evaluate(&t, 1, 100, 300, 2, &|| {});
+            assert_eq!(r.replay_mismatches, 0, "cascade-{n}: the oracle's best branch did not replay");
+            eprintln!("cascade-{n}: oracle {:.2}, random {:.2}", r.oracle_rate(), r.random_rate());
+            assert!(r.oracle_rate() >= 0.60, "cascade-{n}: oracle {:.2}", r.oracle_rate());
+            assert!(r.random_rate() <= 0.15, "cascade-{n}: random {:.2}", r.random_rate());
+        }
+    }
+
     #[test]
     fn branching_spends_the_budget_over_the_objects() {
         assert_eq!(branching(300, 1), 300);

@@ -330,12 +330,42 @@ pub fn crowd(n: usize) -> Option<SceneSpec> {
     Some(s)
 }
 
+/// Largest N of a `cascade-N` scene: eight walls fill the standard world's height.
+pub const MAX_CASCADE: usize = 8;
+
+/// `cascade-N`, N from 1 to [`MAX_CASCADE`]: N rotating walls of length 2.6 m in a staircase
+/// down and to the right (the first at (4, 16), each 1.7 m right of and 1.9 m below the one
+/// before), the ball spawned above the first and the basket, 1 m wide, just beyond the last
+/// wall's right end. A ball that rolls down the staircase meets every wall, each of which can
+/// send it on or off it, so that every object takes part — unlike `crowd-N`, whose added walls
+/// no ball reaches. Checked solvable but not trivial by `paprl oracle` for every N (the test
+/// `every_cascade_is_solvable_but_not_trivial`); with random actions a ball meets about 2.5 of 8.
+pub fn cascade(n: usize) -> Option<SceneSpec> {
+    // Wall length; each wall's offset from the one before; the first wall's centre.
+    const LENGTH: f64 = 2.6;
+    const DX: f64 = 1.7;
+    const DY: f64 = 1.9;
+    const X0: f64 = 4.0;
+    const TOP: f64 = 16.0;
+    if !(1..=MAX_CASCADE).contains(&n) {
+        return None;
+    }
+    let slots: Vec<SlotSpec> = (0..n)
+        .map(|k| slot(ClassName::RotatingWall, X0 + DX * k as f64, TOP - DY * k as f64, LENGTH))
+        .collect();
+    let last_end = X0 + DX * (n - 1) as f64 + LENGTH / 2.0;
+    Some(scene(&format!("cascade-{n}"), [X0 - 0.6, X0 + 0.6], [last_end + 0.8, last_end + 1.8], slots))
+}
+
 /// The built-in scenes (the layout measured solvable in a pymunk prototype, checked in rapier by
-/// `paprl oracle`), and the generated `crowd-N` ([`crowd`]).
+/// `paprl oracle`), and the generated `crowd-N` ([`crowd`]) and `cascade-N` ([`cascade`]).
 pub fn builtin(name: &str) -> Option<SceneSpec> {
     use ClassName::{ArcWall as Arc, RotatingWall as Wall};
     if let Some(n) = name.strip_prefix("crowd-") {
         return n.parse().ok().and_then(crowd);
+    }
+    if let Some(n) = name.strip_prefix("cascade-") {
+        return n.parse().ok().and_then(cascade);
     }
     Some(match name {
         "single-rotating" => scene(name, [6.0, 10.0], [16.0, 17.0], vec![slot(Wall, 8.0, 11.0, 5.0)]),
@@ -455,6 +485,24 @@ mod tests {
         }
         assert_eq!(builtin("crowd-1").unwrap().width, WORLD_SIZE_M);
         for bad in ["crowd-0", "crowd-513", "crowd-x", "crowd-"] {
+            assert!(builtin(bad).is_none(), "{bad}");
+        }
+    }
+
+    #[test]
+    fn cascades_are_valid_staircases_of_n_walls() {
+        for n in 1..=MAX_CASCADE {
+            let s = builtin(&format!("cascade-{n}")).unwrap();
+            s.validate().unwrap();
+            assert_eq!(s.slots.len(), n);
+            // Each wall is right of and below the one before; the basket lies beyond the last.
+            for w in s.slots.windows(2) {
+                assert!(w[1].x > w[0].x && w[1].y < w[0].y);
+            }
+            let last = &s.slots[n - 1];
+            assert!(s.basket.x0 > last.x + last.size / 2.0 && last.y > s.basket.y1);
+        }
+        for bad in ["cascade-0", "cascade-9", "cascade-x", "cascade-"] {
             assert!(builtin(bad).is_none(), "{bad}");
         }
     }

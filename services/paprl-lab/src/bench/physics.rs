@@ -36,8 +36,8 @@ pub fn physics(b: &PhysicsBench, out: &mut impl Write) -> Result<(), LabError> {
     };
     writeln!(
         out,
-        "{:<16} {:>9} {:>12} {:>13} {:>12} {:>11} {:>8} {:>14}",
-        "scene", "episodes", "episodes/s", "steps/episode", "steps/s", "free steps", "basket", "out of bounds"
+        "{:<16} {:>9} {:>12} {:>13} {:>12} {:>11} {:>8} {:>14} {:>17}",
+        "scene", "episodes", "episodes/s", "steps/episode", "steps/s", "free steps", "basket", "out of bounds", "decisions/episode"
     )?;
     for scene in scenes {
         let template = Template::new(&scene, &(0..scene.slots.len()).collect::<Vec<_>>());
@@ -48,14 +48,15 @@ pub fn physics(b: &PhysicsBench, out: &mut impl Write) -> Result<(), LabError> {
             run_episode(&template, &draw, &mut pipeline, |_, _| None);
         }
         let mut rates = Vec::with_capacity(b.repeats.max(1));
-        let (mut steps, mut free, mut baskets, mut exits) = (0u64, 0u64, 0u64, 0u64);
+        let (mut steps, mut free, mut baskets, mut exits, mut decisions) = (0u64, 0u64, 0u64, 0u64, 0u64);
         for _ in 0..b.repeats.max(1) {
-            (steps, free, baskets, exits) = (0, 0, 0, 0);
+            (steps, free, baskets, exits, decisions) = (0, 0, 0, 0, 0);
             let t0 = Instant::now();
             for e in 0..b.episodes {
                 let draw = BallDraw::for_episode(&scene, b.seed, e);
                 let mut rng = seed::rng(b.seed, seed::stream::BENCH, e);
                 let o = run_episode(&template, &draw, &mut pipeline, |k, _| {
+                    decisions += 1;
                     Some(template.objects[k].class.action_box().sample(&mut rng))
                 });
                 steps += u64::from(o.steps);
@@ -70,7 +71,7 @@ pub fn physics(b: &PhysicsBench, out: &mut impl Write) -> Result<(), LabError> {
         let steps_per_episode = steps as f64 / b.episodes as f64;
         writeln!(
             out,
-            "{:<16} {:>9} {:>12.0} {:>13.1} {:>12.0} {:>10.1}% {:>7.1}% {:>13.1}%",
+            "{:<16} {:>9} {:>12.0} {:>13.1} {:>12.0} {:>10.1}% {:>7.1}% {:>13.1}% {:>17.2}",
             scene.name,
             b.episodes,
             eps,
@@ -78,7 +79,8 @@ pub fn physics(b: &PhysicsBench, out: &mut impl Write) -> Result<(), LabError> {
             eps * steps_per_episode,
             100.0 * free as f64 / steps.max(1) as f64,
             100.0 * baskets as f64 / b.episodes as f64,
-            100.0 * exits as f64 / b.episodes as f64
+            100.0 * exits as f64 / b.episodes as f64,
+            decisions as f64 / b.episodes as f64
         )?;
     }
     Ok(())
