@@ -350,9 +350,8 @@ pub fn cascade(n: usize) -> Option<SceneSpec> {
     if !(1..=MAX_CASCADE).contains(&n) {
         return None;
     }
-    let slots: Vec<SlotSpec> = (0..n)
-        .map(|k| slot(ClassName::RotatingWall, X0 + DX * k as f64, TOP - DY * k as f64, LENGTH))
-        .collect();
+    let slots: Vec<SlotSpec> =
+        (0..n).map(|k| slot(ClassName::RotatingWall, X0 + DX * k as f64, TOP - DY * k as f64, LENGTH)).collect();
     let last_end = X0 + DX * (n - 1) as f64 + LENGTH / 2.0;
     Some(scene(&format!("cascade-{n}"), [X0 - 0.6, X0 + 0.6], [last_end + 0.8, last_end + 1.8], slots))
 }

@@ -37,7 +37,15 @@ pub fn physics(b: &PhysicsBench, out: &mut impl Write) -> Result<(), LabError> {
     writeln!(
         out,
         "{:<16} {:>9} {:>12} {:>13} {:>12} {:>11} {:>8} {:>14} {:>17}",
-        "scene", "episodes", "episodes/s", "steps/episode", "steps/s", "free steps", "basket", "out of bounds", "decisions/episode"
+        "scene",
+        "episodes",
+        "episodes/s",
+        "steps/episode",
+        "steps/s",
+        "free steps",
+        "basket",
+        "out of bounds",
+        "decisions/episode"
     )?;
     for scene in scenes {
         let template = Template::new(&scene, &(0..scene.slots.len()).collect::<Vec<_>>());
