@@ -25,7 +25,7 @@ mod tests {
     }
 
     #[test]
-    fn the_physics_bench_writes_one_row_per_scene_with_its_basket_rate() {
+    fn the_physics_bench_writes_one_row_per_scene_with_its_rates_and_decisions() {
         let b = PhysicsBench { scene: "all".into(), episodes: 20, seed: 0, repeats: 1 };
         let mut out = Vec::new();
         physics(&b, &mut out).unwrap();
@@ -33,7 +33,16 @@ mod tests {
         let rows: Vec<&str> = t.lines().skip(1).collect();
         assert_eq!(rows.len(), paprl_env::scene::BUILTIN_NAMES.len(), "{t}");
         for (row, name) in rows.iter().zip(paprl_env::scene::BUILTIN_NAMES) {
-            assert!(row.starts_with(name) && row.ends_with('%'), "{row}");
+            // scene, episodes, episodes/s, steps/episode, steps/s, free steps %, basket %,
+            // out of bounds %, decisions/episode
+            let cols: Vec<&str> = row.split_whitespace().collect();
+            assert_eq!((cols.len(), cols[0]), (9, name), "{row}");
+            let share = |c: &str| c.strip_suffix('%').and_then(|v| v.parse::<f64>().ok()).expect(row);
+            let (basket, out) = (share(cols[6]), share(cols[7]));
+            assert!((0.0..=100.0).contains(&basket) && (0.0..=100.0 - basket + 1e-9).contains(&out), "{row}");
+            let slots = paprl_env::scene::builtin(name).unwrap().slots.len() as f64;
+            let decisions: f64 = cols[8].parse().expect(row);
+            assert!(decisions > 0.0 && decisions <= slots, "{row}");
         }
         // A scene that does not exist is refused, in the scene loader's words.
         let b = PhysicsBench { scene: "no-such-scene".into(), ..b };
