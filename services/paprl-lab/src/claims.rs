@@ -63,7 +63,7 @@ impl Verdict {
 /// One claim tested on one preset.
 #[derive(Clone, Debug, Serialize)]
 pub struct Claim {
-    /// Where the paper makes it: `"Fig. 3"`, `"Fig. 4"`, `"transfer"`.
+    /// Where the paper makes it: `"Fig. 3"`, `"Fig. 4"`, `"transfer"`, `"many objects"`.
     pub figure: &'static str,
     pub claim: String,
     pub preset: String,
@@ -78,11 +78,11 @@ pub struct Claim {
 
 /// Claims the paper makes that no preset here tests.
 pub const UNTESTED: [&str; 2] = [
-    "Fig. 3 (second row) and the conclusion: PaP's lead over MO-DQN grows with the number of \
-     objects, and the number of objects can be arbitrarily large (no preset varies the number of \
-     learning objects beyond three)",
-    "Fig. 4: a third addition after 3,000 episodes raises the rate of improvement again (the \
-     scene of `fig4-add-remove` has three slots, so there are two additions)",
+    "the conclusion: the number of objects can be arbitrarily large (the presets here learn with \
+     up to eight; `paprl bench objects` and the 256-process load test measure worlds of hundreds, \
+     without learning claims)",
+    "Fig. 4: the paper's added objects are arc walls (`fig4-add-remove` adds rotating walls: no \
+     four-slot scene of arcs has been measured solvable)",
 ];
 
 fn estimate_at(v: &Value, pointer: &str) -> Option<Estimate> {
@@ -202,6 +202,24 @@ pub fn of_summary(summary: &Value) -> Vec<Claim> {
                 );
             }
         }
+        many if many.starts_with(MANY) => {
+            let n = many[MANY.len()..].to_string();
+            let dqn = if n == "1" { "DQN" } else { "MO-DQN" };
+            let walls = if n == "1" { "1 wall".to_string() } else { format!("{n} walls") };
+            for (a, b, label) in [
+                ("pap-offline", "dqn", format!("PaP-offline ends above {dqn}")),
+                ("pap-online", "dqn", format!("PaP-online ends above {dqn}")),
+                ("pap-offline", "pap-online", "PaP-offline ends above PaP-online".to_string()),
+            ] {
+                push(
+                    "many objects",
+                    format!("{label} ({walls})"),
+                    format!("final 500 episodes' mean, {a} − {b}, paired"),
+                    ordering(a, b, "paired_difference"),
+                    Side::Above,
+                );
+            }
+        }
         "transfer" | "transfer-arc" | "transfer-new-scene" => {
             let changes = summary.get("changes").and_then(Value::as_array).cloned().unwrap_or_default();
             for (i, c) in changes.iter().enumerate() {
@@ -256,9 +274,57 @@ pub fn load_dir(dir: &Path) -> Result<Vec<Value>, crate::LabError> {
     Ok(out)
 }
 
-/// Every claim of every summary, in the summaries' order.
+/// The prefix of the many-objects presets' names; the number of walls follows it.
+const MANY: &str = "many-objects-";
+
+/// The fewest and the most objects of the many-objects presets, whose leads are compared.
+const MANY_FEWEST: u64 = 1;
+const MANY_MOST: u64 = 8;
+
+/// One method's final-window mean per seed, in the seeds' order.
+fn final_per_seed(summary: &Value, method: &str) -> Option<Vec<f64>> {
+    let m = v_methods(summary).into_iter().find(|x| is(x, "method", method))?;
+    m.get("final_mean_per_seed")?.as_array()?.iter().map(Value::as_f64).collect()
+}
+
+/// The claim that PaP's lead over MO-DQN grows with the number of objects: per seed, the lead
+/// (PaP − MO-DQN, final window) in the world of the most objects against the lead in the world
+/// of the fewest. The two worlds are other scenes, so their seeds share nothing: the interval
+/// resamples the two presets' seeds apart.
+fn many_objects(summaries: &[Value]) -> Vec<Claim> {
+    let find = |n: u64| {
+        summaries.iter().find(|v| v.pointer("/preset/name").and_then(Value::as_str) == Some(&format!("{MANY}{n}")))
+    };
+    let (Some(few), Some(most)) = (find(MANY_FEWEST), find(MANY_MOST)) else { return Vec::new() };
+    let lead = |v: &Value, m: &str| -> Option<Vec<f64>> {
+        let (x, y) = (final_per_seed(v, m)?, final_per_seed(v, "dqn")?);
+        (x.len() == y.len()).then(|| x.iter().zip(&y).map(|(a, b)| a - b).collect())
+    };
+    let mut out = Vec::new();
+    for (m, label) in [("pap-offline", "PaP-offline"), ("pap-online", "PaP-online")] {
+        let (Some(a), Some(b)) = (lead(most, m), lead(few, m)) else { continue };
+        let estimate = crate::stats::difference_of_means(&a, &b, 11);
+        out.push(Claim {
+            figure: "many objects",
+            claim: format!("{label}'s lead over MO-DQN grows with the number of objects"),
+            preset: format!("{MANY}{MANY_FEWEST}, {MANY}{MANY_MOST}"),
+            statistic: format!(
+                "lead ({m} − dqn, final 500 episodes' mean, per seed) with {MANY_MOST} walls − with {MANY_FEWEST}, seeds resampled per preset"
+            ),
+            pointer: format!("/methods/*/final_mean_per_seed of {MANY}{MANY_FEWEST} and {MANY}{MANY_MOST}"),
+            side: Side::Above,
+            verdict: Verdict::of(&estimate, Side::Above),
+            estimate,
+        });
+    }
+    out
+}
+
+/// Every claim of every summary, in the summaries' order, then the claims read across presets.
 pub fn of_summaries(summaries: &[Value]) -> Vec<Claim> {
-    summaries.iter().flat_map(of_summary).collect()
+    let mut out: Vec<Claim> = summaries.iter().flat_map(of_summary).collect();
+    out.extend(many_objects(summaries));
+    out
 }
 
 /// The claims as a Markdown table, the rule and the untested claims after it.
@@ -288,7 +354,9 @@ pub fn markdown(claims: &[Claim]) -> String {
         s,
         "\n{} held, {} not held, {} inconclusive. The rule — {RULE}. Intervals are percentile \
          bootstraps over the world seeds; a difference between two methods is taken per seed \
-         (both methods play the same world seeds), and its interval resamples the seeds.",
+         (both methods play the same world seeds), and its interval resamples the seeds; a lead \
+         compared across two many-objects presets (other worlds, whose seeds share nothing) \
+         resamples each preset's seeds apart.",
         count(Verdict::Held),
         count(Verdict::NotHeld),
         count(Verdict::Inconclusive)
@@ -399,6 +467,44 @@ mod tests {
         let md = markdown(&claims);
         assert!(md.contains("| Fig. 3 | PaP-online ends above DQN | `fig3-single-rotating` |"), "{md}");
         assert!(md.contains("2 held, 1 not held, 1 inconclusive"), "{md}");
+    }
+
+    /// The many-objects presets give per-N claims from their orderings and, read together, the
+    /// claim that the lead grows: the lead with 8 walls minus the lead with 1, which holds when
+    /// it grew on every seed and does not when it shrank.
+    #[test]
+    fn the_many_objects_lead_is_compared_across_presets() {
+        let many = |n: u64, lead: f64| {
+            let dqn: Vec<f64> = (0..10).map(|s| 0.2 + 0.01 * s as f64).collect();
+            let pap: Vec<f64> = dqn.iter().enumerate().map(|(s, d)| d + lead + 0.002 * s as f64).collect();
+            serde_json::json!({
+                "preset": { "name": format!("many-objects-{n}") },
+                "methods": [
+                    { "method": "pap-offline", "final_mean_per_seed": pap },
+                    { "method": "pap-online", "final_mean_per_seed": pap },
+                    { "method": "dqn", "final_mean_per_seed": dqn },
+                ],
+                "orderings": [
+                    { "better": "pap-offline", "worse": "dqn",
+                      "paired_difference": { "value": lead, "lo": lead - 0.01, "hi": lead + 0.01 } },
+                ],
+            })
+        };
+        let grows = of_summaries(&[many(1, 0.0), many(8, 0.05)]);
+        let row = |c: &[Claim], claim: &str| c.iter().find(|x| x.claim == claim).map(|x| (x.verdict, x.estimate.value));
+        assert_eq!(row(&grows, "PaP-offline ends above DQN (1 wall)").map(|r| r.0), Some(Verdict::Inconclusive));
+        assert_eq!(row(&grows, "PaP-offline ends above MO-DQN (8 walls)").map(|r| r.0), Some(Verdict::Held));
+        let (v, value) = row(&grows, "PaP-offline's lead over MO-DQN grows with the number of objects").unwrap();
+        assert_eq!(v, Verdict::Held);
+        assert!((value - 0.05).abs() < 1e-9, "{value}");
+        let shrinks = of_summaries(&[many(1, 0.05), many(8, 0.0)]);
+        let (v, _) = row(&shrinks, "PaP-online's lead over MO-DQN grows with the number of objects").unwrap();
+        assert_eq!(v, Verdict::NotHeld);
+        // Without both ends of the sweep there is nothing to compare.
+        assert!(
+            row(&of_summaries(&[many(8, 0.05)]), "PaP-offline's lead over MO-DQN grows with the number of objects")
+                .is_none()
+        );
     }
 
     /// The report's claims table is the one the committed summaries give: regenerate it with

@@ -158,7 +158,7 @@ pub struct Preset {
 }
 
 /// The presets that ship with PaPRL (`presets/*.toml`).
-pub const BUILTIN: [(&str, &str); 10] = [
+pub const BUILTIN: [(&str, &str); 14] = [
     ("fig3-single-rotating", include_str!("../../../presets/fig3-single-rotating.toml")),
     ("fig3-single-arc", include_str!("../../../presets/fig3-single-arc.toml")),
     ("fig3-two-rotating", include_str!("../../../presets/fig3-two-rotating.toml")),
@@ -169,6 +169,10 @@ pub const BUILTIN: [(&str, &str); 10] = [
     ("transfer-arc", include_str!("../../../presets/transfer-arc.toml")),
     ("transfer-new-scene", include_str!("../../../presets/transfer-new-scene.toml")),
     ("fig3-wide-arc", include_str!("../../../presets/fig3-wide-arc.toml")),
+    ("many-objects-1", include_str!("../../../presets/many-objects-1.toml")),
+    ("many-objects-2", include_str!("../../../presets/many-objects-2.toml")),
+    ("many-objects-4", include_str!("../../../presets/many-objects-4.toml")),
+    ("many-objects-8", include_str!("../../../presets/many-objects-8.toml")),
 ];
 
 impl Preset {

@@ -104,7 +104,18 @@ pub fn paired_difference(x: &[f64], y: &[f64], rng_seed: u64) -> Estimate {
 /// [`probability_of_improvement`] with an interval: both samples resampled independently (the
 /// bootstrap stratified by method).
 pub fn probability_of_improvement_ci(x: &[f64], y: &[f64], rng_seed: u64) -> Estimate {
-    let value = probability_of_improvement(x, y);
+    two_sample_bootstrap(x, y, probability_of_improvement, rng_seed)
+}
+
+/// `mean(x) − mean(y)` for two samples that share nothing (other worlds, other seeds), with an
+/// interval that resamples each sample on its own.
+pub fn difference_of_means(x: &[f64], y: &[f64], rng_seed: u64) -> Estimate {
+    two_sample_bootstrap(x, y, |a, b| mean(a) - mean(b), rng_seed)
+}
+
+/// `stat(x, y)` with a percentile-bootstrap interval, `x` and `y` resampled independently.
+fn two_sample_bootstrap(x: &[f64], y: &[f64], stat: impl Fn(&[f64], &[f64]) -> f64, rng_seed: u64) -> Estimate {
+    let value = stat(x, y);
     if x.len() < 2 || y.len() < 2 {
         return Estimate { value, lo: value, hi: value };
     }
@@ -114,7 +125,7 @@ pub fn probability_of_improvement_ci(x: &[f64], y: &[f64], rng_seed: u64) -> Est
         .map(|_| {
             sx.iter_mut().for_each(|s| *s = x[rng.random_range(0..x.len())]);
             sy.iter_mut().for_each(|s| *s = y[rng.random_range(0..y.len())]);
-            probability_of_improvement(&sx, &sy)
+            stat(&sx, &sy)
         })
         .collect();
     stats.sort_by(f64::total_cmp);
@@ -173,6 +184,22 @@ mod tests {
         // Three values or fewer: nothing cut.
         assert_eq!(iqm(&[7.0]), 7.0);
         assert_eq!(iqm(&[1.0, 2.0, 9.0]), 4.0);
+    }
+
+    /// Two independent samples: the difference of their means with an interval about as wide
+    /// as the textbook's `1.96 √(σx²/n + σy²/m)`, and one that excludes zero only when the
+    /// samples differ.
+    #[test]
+    fn the_difference_of_two_means_resamples_each_sample() {
+        let x: Vec<f64> = (0..100).map(|i| (i % 10) as f64).collect();
+        let y: Vec<f64> = (0..100).map(|i| (i % 10) as f64 + 2.0).collect();
+        let e = difference_of_means(&y, &x, 3);
+        assert_eq!(e.value, 2.0);
+        let half = 1.96 * (2.0 * 8.25f64 / 100.0).sqrt();
+        assert!((e.hi - e.lo - 2.0 * half).abs() < 0.25, "{e:?} vs ±{half}");
+        assert!(e.lo > 0.0);
+        let same = difference_of_means(&x, &x, 3);
+        assert!(same.lo < 0.0 && same.hi > 0.0, "{same:?}");
     }
 
     #[test]

@@ -12,8 +12,8 @@ use paprl_lab::preset::{BUILTIN, ExpMethod, Preset};
 #[derive(Args, Debug)]
 pub struct ExperimentArgs {
     /// A preset (fig3-single-rotating, fig3-single-arc, fig3-two-rotating, fig3-two-arc,
-    /// mixed, fig4-add-remove, transfer, transfer-arc, transfer-new-scene, fig3-wide-arc) or
-    /// `all`; ignored with --preset-file.
+    /// mixed, fig4-add-remove, transfer, transfer-arc, transfer-new-scene, fig3-wide-arc,
+    /// many-objects-1, -2, -4, -8) or `all`; ignored with --preset-file.
     #[arg(default_value = "all")]
     pub name: String,
     /// Run the preset in this TOML file instead.
