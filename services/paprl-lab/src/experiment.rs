@@ -326,13 +326,19 @@ mod tests {
     #[test]
     fn phases_follow_the_schedule() {
         let p = Preset::builtin("fig4-add-remove").unwrap();
-        let ph = phases(&p, 3);
+        let ph = phases(&p, 4);
         let got: Vec<(u64, u64, Vec<usize>)> = ph.into_iter().map(|x| (x.start, x.end, x.slots)).collect();
         assert_eq!(
             got,
-            vec![(0, 1000, vec![0]), (1000, 2000, vec![0, 1]), (2000, 4000, vec![0, 1, 2]), (4000, 5000, vec![0])]
+            vec![
+                (0, 1000, vec![0]),
+                (1000, 2000, vec![0, 1]),
+                (2000, 3000, vec![0, 1, 2]),
+                (3000, 4000, vec![0, 1, 2, 3]),
+                (4000, 5000, vec![0, 1])
+            ]
         );
-        assert_eq!(final_slots(&p, 3), vec![0]);
+        assert_eq!(final_slots(&p, 4), vec![0, 1]);
         let single = Preset::builtin("fig3-single-arc").unwrap();
         assert_eq!(phases(&single, 1), vec![Phase { start: 0, end: 5000, slots: vec![0] }]);
     }

@@ -111,8 +111,18 @@ where
     let (plot_area, legend) = body.split_horizontally(SIZE.0 - LEGEND_W);
     let bands: Vec<Vec<(f64, f64, f64, f64)>> = fig.series.iter().map(|s| band(&s.per_seed)).collect();
     let x_max = bands.iter().flat_map(|b| b.last().map(|p| p.0)).fold(1.0, f64::max);
+    // A long title (a preset's description) is set smaller rather than cut at the edges.
+    let width = plot_area.dim_in_pixel().0.saturating_sub(24);
+    let title_size = (12..=20)
+        .rev()
+        .find(|&px| {
+            plot_area
+                .estimate_text_size(&fig.title, &("sans-serif", px).into_text_style(&plot_area))
+                .is_ok_and(|(w, _)| w <= width)
+        })
+        .unwrap_or(12);
     let mut chart = ChartBuilder::on(&plot_area)
-        .caption(&fig.title, ("sans-serif", 20))
+        .caption(&fig.title, ("sans-serif", title_size))
         .margin(12)
         .x_label_area_size(40)
         .y_label_area_size(50)

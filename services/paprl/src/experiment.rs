@@ -13,7 +13,8 @@ use paprl_lab::preset::{BUILTIN, ExpMethod, Preset};
 pub struct ExperimentArgs {
     /// A preset (fig3-single-rotating, fig3-single-arc, fig3-two-rotating, fig3-two-arc,
     /// mixed, fig4-add-remove, transfer, transfer-arc, transfer-new-scene, fig3-wide-arc,
-    /// many-objects-1, -2, -4, -8) or `all`; ignored with --preset-file.
+    /// many-objects-1, -2, -4, -8), several of them comma-separated (reported together, as
+    /// `all`'s), or `all`; ignored with --preset-file.
     #[arg(default_value = "all")]
     pub name: String,
     /// Run the preset in this TOML file instead.
@@ -89,7 +90,8 @@ fn presets(a: &ExperimentArgs) -> anyhow::Result<Vec<Preset>> {
     } else if a.name == "all" {
         BUILTIN.iter().map(|(n, _)| Preset::builtin(n)).collect::<Result<_, _>>()?
     } else {
-        vec![Preset::builtin(&a.name)?]
+        // Several built-in presets, comma-separated, are run and reported together as `all`'s.
+        a.name.split(',').map(|n| Preset::builtin(n.trim())).collect::<Result<_, _>>()?
     };
     for p in &mut list {
         if let Some(e) = a.episodes {

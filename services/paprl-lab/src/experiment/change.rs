@@ -1,6 +1,7 @@
 //! What each membership change of a scheduled preset does to its world, measured from the
 //! change: the mean reward over the first episodes after it (a newcomer's head start, or its
-//! cost), the rate of improvement (the episodes after against those before), and episodes to
+//! cost), the level change (the episodes after against those before), the rate of improvement
+//! (the least-squares slope of the episodes after against that of those before), and episodes to
 //! 80 % of the oracle counted from the change — per seed, and per pair of methods as paired
 //! differences on the same world seeds. The final window cannot see a head start that the other
 //! method makes up later; these figures can.
@@ -15,8 +16,11 @@ use crate::stats::{self, Estimate};
 /// Episodes after a change over which the mean reward is taken (each clipped to the episodes
 /// before the next change).
 pub const AFTER: [u64; 3] = [250, 500, 1000];
-/// Episodes on either side of a change for its rate of improvement.
+/// Episodes on either side of a change for its level change and its rate of improvement.
 pub const RATE_WINDOW: u64 = 300;
+
+/// Slopes are given in reward per this many episodes.
+pub const SLOPE_PER: f64 = 1000.0;
 
 /// One method's mean reward over a stretch of episodes, per seed and over seeds.
 #[derive(Clone, Debug, Serialize)]
@@ -36,6 +40,11 @@ pub struct ChangeMethod {
     /// Per seed, the mean over the [`RATE_WINDOW`] episodes after the change minus the mean
     /// over the [`RATE_WINDOW`] before it (absent for a change at episode 0).
     pub improvement: Option<Stretch>,
+    /// Per seed, the least-squares slope of the reward over the [`RATE_WINDOW`] episodes after
+    /// the change minus that over the [`RATE_WINDOW`] before, in reward per [`SLOPE_PER`]
+    /// episodes: the rate of improvement itself, which the level change above cannot tell from
+    /// a drop at the change (absent for a change at episode 0).
+    pub slope_change: Option<Stretch>,
     /// Episodes from the change until the moving average of the episodes since the change
     /// reaches 80 % of the oracle of the phase the change starts (that phase's seed's oracle);
     /// seeds that never reach it before the next change count the whole phase.
@@ -65,7 +74,8 @@ pub struct Recovery {
 pub struct ChangeComparison {
     pub better: ExpMethod,
     pub worse: ExpMethod,
-    /// What is compared: `"first 250"`, `"first 500"`, `"first 1000"` or `"improvement"`.
+    /// What is compared: `"first 250"`, `"first 500"`, `"first 1000"`, `"improvement"` (the
+    /// level change) or `"slope change"`.
     pub what: String,
     /// Mean of `better − worse` per seed, with its paired-bootstrap interval.
     pub paired_difference: Estimate,
@@ -106,6 +116,25 @@ fn share_ahead(x: &[f64], y: &[f64]) -> f64 {
         })
         .sum();
     wins / n as f64
+}
+
+/// The least-squares slope of `c[from..to]` (clipped to the curve) against the episode, in
+/// reward per [`SLOPE_PER`] episodes; 0 for fewer than two episodes.
+fn slope_of(c: &[f64], from: u64, to: u64) -> f64 {
+    let (a, b) = ((from as usize).min(c.len()), (to as usize).min(c.len()));
+    let y = &c[a..b];
+    let n = y.len() as f64;
+    if y.len() < 2 {
+        return 0.0;
+    }
+    let (tm, ym) = ((n - 1.0) / 2.0, stats::mean(y));
+    let (mut sty, mut stt) = (0.0, 0.0);
+    for (t, v) in y.iter().enumerate() {
+        let dt = t as f64 - tm;
+        sty += dt * (v - ym);
+        stt += dt * dt;
+    }
+    SLOPE_PER * sty / stt
 }
 
 /// Mean of `c[from..to]`, clipped to the curve.
@@ -182,6 +211,13 @@ pub fn change_summaries(
                     per_seed.iter().map(|(_, x)| mean_of(x, c.after, next) - mean_of(x, before, c.after)).collect();
                 Stretch { episodes: (before, next), mean: stats::bootstrap(&v, stats::mean, rng), per_seed: v }
             });
+            let slope_change = (c.after > 0).then(|| {
+                let before = c.after.saturating_sub(RATE_WINDOW);
+                let next = (c.after + RATE_WINDOW).min(until);
+                let v: Vec<f64> =
+                    per_seed.iter().map(|(_, x)| slope_of(x, c.after, next) - slope_of(x, before, c.after)).collect();
+                Stretch { episodes: (before, next), mean: stats::bootstrap(&v, stats::mean, rng), per_seed: v }
+            });
             let (mut times, mut reached) = (Vec::new(), 0);
             if let Some(p) = phase.filter(|p| p.oracle_per_seed.len() == per_seed.len()) {
                 for ((_, x), oracle) in per_seed.iter().zip(&p.oracle_per_seed) {
@@ -196,6 +232,7 @@ pub fn change_summaries(
                 method: *m,
                 after,
                 improvement,
+                slope_change,
                 episodes_to_80pct_oracle: (!times.is_empty()).then(|| stats::bootstrap(&times, stats::mean, rng)),
                 seeds_reaching_80pct: reached,
                 recovery,
@@ -212,6 +249,9 @@ pub fn change_summaries(
                     .collect();
                 if let (Some(x), Some(y)) = (&a.improvement, &b.improvement) {
                     pairs.push(("improvement".into(), x, y));
+                }
+                if let (Some(x), Some(y)) = (&a.slope_change, &b.slope_change) {
+                    pairs.push(("slope change".into(), x, y));
                 }
                 for (what, x, y) in pairs {
                     comparisons.push(ChangeComparison {
@@ -291,6 +331,29 @@ mod tests {
         let slow = c.methods[1].episodes_to_80pct_oracle.unwrap();
         assert_eq!(c.methods[0].seeds_reaching_80pct, seeds.len());
         assert!(fast.value <= 100.0 && slow.value > 450.0, "{fast:?} {slow:?}");
+    }
+
+    /// A newcomer that costs the world its level at first and then lets it climb: the level
+    /// change (300 after − 300 before) is negative, the rate of improvement (the slope after −
+    /// the slope before) positive, and each is what a straight line says.
+    #[test]
+    fn a_drop_then_a_climb_is_a_lower_level_and_a_higher_rate() {
+        let mut preset = Preset::builtin("transfer").unwrap();
+        preset.episodes = 3000;
+        let seeds = preset.seed_list();
+        // Flat at 0.6 before the join at 1000; then from 0.2 up by 0.5 per 1000 episodes.
+        let curve: Vec<f64> =
+            (0..3000u64).map(|e| if e < 1000 { 0.6 } else { 0.2 + 0.5 * (e - 1000) as f64 / 1000.0 }).collect();
+        let curves = vec![(ExpMethod::PapOnline, seeds.iter().map(|&s| (s, curve.clone())).collect::<SeedCurves>())];
+        let ch = change_summaries(&preset, &curves, &[]);
+        let m = &ch[0].methods[0];
+        let level = m.improvement.as_ref().unwrap();
+        let slope = m.slope_change.as_ref().unwrap();
+        // The 300 after average 0.2 + 0.5 · 0.1495: 0.325, against 0.6 before.
+        assert!((level.mean.value - (0.2 + 0.5 * 0.1495 - 0.6)).abs() < 1e-9, "{level:?}");
+        assert!((slope.mean.value - 0.5).abs() < 1e-9, "{slope:?}");
+        assert_eq!(slope.episodes, (700, 1300));
+        assert_eq!(slope_of(&curve, 0, 1), 0.0);
     }
 
     /// After objects leave, the world is measured against the level it had with the same

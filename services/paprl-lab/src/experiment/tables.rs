@@ -121,8 +121,9 @@ pub fn phase_table(r: &PresetReport) -> String {
 }
 
 /// What each membership change did, as a Markdown table (empty without a schedule): per
-/// change and method, the mean reward over the first episodes after it, the rate of
-/// improvement (the 300 episodes after against the 300 before) and episodes to 80 % of the
+/// change and method, the mean reward over the first episodes after it, the level change (the
+/// 300 episodes after against the 300 before), the rate of improvement (their slopes' difference)
+/// and episodes to 80 % of the
 /// phase's oracle counted from the change; then the paired comparisons of the methods there.
 pub fn change_table(r: &PresetReport) -> String {
     let mut s = String::new();
@@ -131,9 +132,9 @@ pub fn change_table(r: &PresetReport) -> String {
     }
     let _ = writeln!(
         s,
-        "\n| change | method | first 250 after | first 500 after | first 1000 after | 300 after − 300 before | episodes from the change to 80 % of the oracle (seeds reaching it) |"
+        "\n| change | method | first 250 after | first 500 after | first 1000 after | 300 after − 300 before | slope after − slope before (per 1000 episodes) | episodes from the change to 80 % of the oracle (seeds reaching it) |"
     );
-    let _ = writeln!(s, "| --- | --- | --- | --- | --- | --- | --- |");
+    let _ = writeln!(s, "| --- | --- | --- | --- | --- | --- | --- | --- |");
     for c in &r.changes {
         let what = match (c.joined.is_empty(), c.left.is_empty()) {
             (false, true) => format!("{:?} join after {}", c.joined, c.after),
@@ -152,10 +153,11 @@ pub fn change_table(r: &PresetReport) -> String {
                 })
                 .collect();
             let imp = m.improvement.as_ref().map_or("—".into(), |x| signed(&x.mean));
+            let slope = m.slope_change.as_ref().map_or("—".into(), |x| signed(&x.mean));
             let t = m.episodes_to_80pct_oracle.as_ref().map_or("—".into(), |e| {
                 format!("{:.0} [{:.0}, {:.0}] ({}/{})", e.value, e.lo, e.hi, m.seeds_reaching_80pct, r.preset.seeds)
             });
-            let _ = writeln!(s, "| {what} | {} | {} | {imp} | {t} |", m.method, after.join(" | "));
+            let _ = writeln!(s, "| {what} | {} | {} | {imp} | {slope} | {t} |", m.method, after.join(" | "));
         }
     }
     let lines: Vec<String> = r
