@@ -204,20 +204,18 @@ pub fn change_summaries(
                     Stretch { episodes, mean: stats::bootstrap(&v, stats::mean, rng), per_seed: v }
                 })
                 .collect();
-            let improvement = (c.after > 0).then(|| {
-                let before = c.after.saturating_sub(RATE_WINDOW);
-                let next = (c.after + RATE_WINDOW).min(until);
-                let v: Vec<f64> =
-                    per_seed.iter().map(|(_, x)| mean_of(x, c.after, next) - mean_of(x, before, c.after)).collect();
-                Stretch { episodes: (before, next), mean: stats::bootstrap(&v, stats::mean, rng), per_seed: v }
-            });
-            let slope_change = (c.after > 0).then(|| {
-                let before = c.after.saturating_sub(RATE_WINDOW);
-                let next = (c.after + RATE_WINDOW).min(until);
-                let v: Vec<f64> =
-                    per_seed.iter().map(|(_, x)| slope_of(x, c.after, next) - slope_of(x, before, c.after)).collect();
-                Stretch { episodes: (before, next), mean: stats::bootstrap(&v, stats::mean, rng), per_seed: v }
-            });
+            // `f` over the RATE_WINDOW episodes after the change minus over those before, per seed.
+            let after_minus_before = |f: fn(&[f64], u64, u64) -> f64| {
+                (c.after > 0).then(|| {
+                    let before = c.after.saturating_sub(RATE_WINDOW);
+                    let next = (c.after + RATE_WINDOW).min(until);
+                    let v: Vec<f64> =
+                        per_seed.iter().map(|(_, x)| f(x, c.after, next) - f(x, before, c.after)).collect();
+                    Stretch { episodes: (before, next), mean: stats::bootstrap(&v, stats::mean, rng), per_seed: v }
+                })
+            };
+            let improvement = after_minus_before(mean_of);
+            let slope_change = after_minus_before(slope_of);
             let (mut times, mut reached) = (Vec::new(), 0);
             if let Some(p) = phase.filter(|p| p.oracle_per_seed.len() == per_seed.len()) {
                 for ((_, x), oracle) in per_seed.iter().zip(&p.oracle_per_seed) {
