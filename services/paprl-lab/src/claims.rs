@@ -181,28 +181,27 @@ pub fn of_summary(summary: &Value) -> Vec<Claim> {
                 if !joined || after == 0 {
                     continue;
                 }
-                for (m, label) in [("pap-offline", "PaP-offline"), ("pap-online", "PaP-online"), ("dqn", "MO-DQN")] {
-                    let j = index_where(c.get("methods"), |x| is(x, "method", m));
-                    push(
-                        "Fig. 4",
-                        format!("{label} improves faster after the addition at {after}"),
-                        format!("{m}: slope of the 300 episodes after − of the 300 before, per 1000 episodes"),
-                        j.map(|j| format!("/changes/{i}/methods/{j}/slope_change/mean")),
-                        Side::Above,
-                    );
-                }
-                // Beyond the paper, which speaks of the rate only: where the level goes.
-                for (m, label) in [("pap-offline", "PaP-offline"), ("pap-online", "PaP-online"), ("dqn", "MO-DQN")] {
-                    let j = index_where(c.get("methods"), |x| is(x, "method", m));
-                    push(
-                        "Fig. 4",
-                        format!(
-                            "beyond the paper: {label}'s world scores more after the addition at {after} than before"
-                        ),
-                        format!("{m}: mean of the 300 episodes after − the 300 before"),
-                        j.map(|j| format!("/changes/{i}/methods/{j}/improvement/mean")),
-                        Side::Above,
-                    );
+                // The paper's claim is the rate; beyond the paper, where the level goes.
+                for (field, beyond) in [("slope_change", false), ("improvement", true)] {
+                    for (m, label) in [("pap-offline", "PaP-offline"), ("pap-online", "PaP-online"), ("dqn", "MO-DQN")]
+                    {
+                        let j = index_where(c.get("methods"), |x| is(x, "method", m));
+                        let (claim, statistic) = if beyond {
+                            (
+                                format!(
+                                    "beyond the paper: {label}'s world scores more after the addition at {after} than before"
+                                ),
+                                format!("{m}: mean of the 300 episodes after − the 300 before"),
+                            )
+                        } else {
+                            (
+                                format!("{label} improves faster after the addition at {after}"),
+                                format!("{m}: slope of the 300 episodes after − of the 300 before, per 1000 episodes"),
+                            )
+                        };
+                        let pointer = j.map(|j| format!("/changes/{i}/methods/{j}/{field}/mean"));
+                        push("Fig. 4", claim, statistic, pointer, Side::Above);
+                    }
                 }
             }
             for b in ["pap-online", "dqn"] {
