@@ -2,15 +2,18 @@
 //! and steps per second (`physics`), a PaP agent's Decide latency and training speed (`agent`),
 //! each dense layer of a decision with every kernel (`layers`), physics steps/s as objects are
 //! added (`objects`), and one experiment run over the
-//! two transports (`transport`). Each writes its table to the writer it is given.
+//! two transports (`transport`), and the best-constant search's grid scored per trial and from
+//! shared prefixes (`constant`). Each writes its table to the writer it is given.
 
 mod agent;
+mod constant;
 mod layers;
 mod objects;
 mod physics;
 mod transport;
 
 pub use agent::{AgentBench, agent};
+pub use constant::{ConstantBench, constant};
 pub use layers::{LayersBench, layers};
 pub use objects::{ObjectsBench, objects};
 pub use physics::{PhysicsBench, physics};

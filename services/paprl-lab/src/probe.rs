@@ -369,4 +369,40 @@ mod tests {
         assert!(c.tuning_mean >= mid, "{} < midpoint {mid}", c.tuning_mean);
         assert_eq!(score_constant(&t, &c.actions, &[100], 0..30, 1).0, c.tuning_mean);
     }
+
+    /// The grid's shared-prefix scores are `score_constant` of each trial, bit for bit, for
+    /// every object of scenes with two, four and eight walls (later walls of a cascade often
+    /// never decide: those episodes score alike for every point), and on two seeds at once.
+    #[test]
+    fn grid_scores_from_a_shared_prefix_equal_scoring_each_trial() {
+        for (scene, grid) in [("two-rotating", 2), ("mixed", 2), ("cascade-4", 1), ("cascade-8", 1)] {
+            let s = builtin(scene).unwrap();
+            let t = Template::new(&s, &(0..s.slots.len()).collect::<Vec<_>>());
+            // Not the midpoints: held actions that differ from object to object.
+            let held: Vec<Vec<f64>> = t
+                .objects
+                .iter()
+                .enumerate()
+                .map(|(i, o)| {
+                    let g = action_grid(o.class, 2);
+                    g[(i * 5) % g.len()].clone()
+                })
+                .collect();
+            let mut differs = false;
+            for k in 0..t.objects.len() {
+                let points = action_grid(t.objects[k].class, grid);
+                let shared = score_object_grid(&t, &held, k, &points, &[100, 101], 0..12, 2);
+                assert_eq!(shared.len(), points.len());
+                for (a, got) in points.iter().zip(&shared) {
+                    let mut trial = held.clone();
+                    trial[k] = a.clone();
+                    let want = score_constant(&t, &trial, &[100, 101], 0..12, 1);
+                    assert_eq!(got.0.to_bits(), want.0.to_bits(), "{scene}, object {k}, {a:?}: mean reward");
+                    assert_eq!(got.1.to_bits(), want.1.to_bits(), "{scene}, object {k}, {a:?}: basket rate");
+                }
+                differs |= shared.iter().any(|x| x.0 != shared[0].0);
+            }
+            assert!(differs, "{scene}: every point scored alike, so nothing was compared");
+        }
+    }
 }

@@ -1,10 +1,10 @@
 //! `paprl bench …`: benchmarks, not tests — physics episodes and steps per second on one core
 //! per scene, a PaP agent's Decide latency in-process and over gRPC and its training speed, each
 //! dense layer of a decision with every kernel this CPU runs, and one experiment run over the
-//! two transports. Parses the flags, calls `paprl_lab::bench` and prints what it writes.
+//! two transports, and the best-constant grid scored two ways. Parses the flags, calls `paprl_lab::bench` and prints what it writes.
 
 use clap::Subcommand;
-use paprl_lab::bench::{AgentBench, ExperimentBench, LayersBench, ObjectsBench, PhysicsBench};
+use paprl_lab::bench::{AgentBench, ConstantBench, ExperimentBench, LayersBench, ObjectsBench, PhysicsBench};
 
 #[derive(Subcommand, Debug)]
 pub enum BenchCmd {
@@ -20,6 +20,9 @@ pub enum BenchCmd {
     /// Episodes/s of one experiment run in one process and over processes (the two transports),
     /// the agent processes placed by the scheduler and pinned to CPUs.
     Experiment(ExperimentBench),
+    /// The best-constant search's grid scored trial by trial and from shared prefixes, side by
+    /// side (checked equal): what the references' search saves by not re-simulating prefixes.
+    Constant(ConstantBench),
 }
 
 pub async fn run(cmd: BenchCmd) -> anyhow::Result<()> {
@@ -37,6 +40,9 @@ pub async fn run(cmd: BenchCmd) -> anyhow::Result<()> {
             tokio::task::spawn_blocking(move || paprl_lab::bench::objects(&b, &mut stdout())).await??
         }
         BenchCmd::Experiment(b) => paprl_lab::bench::transports(&b, &mut std::io::stdout()).await?,
+        BenchCmd::Constant(b) => {
+            tokio::task::spawn_blocking(move || paprl_lab::bench::constant(&b, &mut stdout())).await??
+        }
     }
     Ok(())
 }
