@@ -52,6 +52,29 @@ mod tests {
         assert!(physics(&b, &mut Vec::new()).is_err());
     }
 
+    /// One row per scene, and it fails (rather than times) when the two ways disagree; bad
+    /// flags are refused in their own words.
+    #[test]
+    fn the_constant_bench_writes_a_row_per_scene_and_refuses_empty_work() {
+        let b = ConstantBench {
+            scenes: vec!["single-rotating".into(), "two-rotating".into()],
+            episodes: 2,
+            grid: 1,
+            threads: 1,
+            rounds: 1,
+        };
+        let mut out = Vec::new();
+        constant(&b, &mut out).unwrap();
+        let t = text(out);
+        let rows: Vec<Vec<&str>> = t.lines().skip(1).map(|l| l.split_whitespace().collect()).collect();
+        assert_eq!(
+            rows.iter().map(|r| (r[0], r[1])).collect::<Vec<_>>(),
+            [("single-rotating", "3"), ("two-rotating", "6")]
+        );
+        let err = constant(&ConstantBench { episodes: 0, ..b }, &mut Vec::new()).unwrap_err();
+        assert!(err.to_string().contains("--episodes"), "{err}");
+    }
+
     #[test]
     fn the_layers_bench_times_every_layer_with_every_kernel_and_they_agree() {
         let b = LayersBench { rows: 64, hidden: 16, repeats: 2 };

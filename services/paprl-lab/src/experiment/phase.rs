@@ -7,7 +7,7 @@ use std::path::Path;
 use paprl_env::scene::SceneSpec;
 use serde::Serialize;
 
-use super::reference::{Reference, reference_mean, window_reference};
+use super::reference::{WindowMeans, window_means};
 use super::summary::{MethodSummary, Ordering, orderings, stats_seed};
 use crate::error::LabError;
 use crate::preset::{ExpMethod, Preset};
@@ -84,15 +84,8 @@ pub fn phase_summaries(
         let mut refs = BTreeMap::new();
         if preset.oracle_budget > 0 {
             for s in preset.seed_list() {
-                let r = window_reference(
-                    scene,
-                    &phase.slots,
-                    s,
-                    window.0..window.1,
-                    preset.oracle_budget,
-                    cache_dir,
-                    threads,
-                )?;
+                let r =
+                    window_means(scene, &phase.slots, s, window.0..window.1, preset.oracle_budget, cache_dir, threads)?;
                 refs.insert(s, r);
             }
         }
@@ -116,7 +109,9 @@ pub fn phase_summaries(
                 mean_per_seed: means,
             });
         }
-        let mean_ref = |f: fn(&Reference) -> f64| (!refs.is_empty()).then(|| reference_mean(&refs, f));
+        let mean_ref = |f: fn(&WindowMeans) -> f64| {
+            (!refs.is_empty()).then(|| refs.values().map(f).sum::<f64>() / refs.len() as f64)
+        };
         let as_summaries: Vec<MethodSummary> = methods
             .iter()
             .map(|p| MethodSummary {

@@ -92,15 +92,8 @@ pub fn window_reference(
     threads: usize,
 ) -> Result<Reference, LabError> {
     let (first, end) = (range.start, range.end);
-    let key = format!(
-        "oracle-{}-seed{seed}-{first}-{end}-b{budget}-s{}.json",
-        scene_key(scene),
-        slots.iter().map(|s| s.to_string()).collect::<Vec<_>>().join("_")
-    );
-    let path = cache_dir.join(key);
-    if let Ok(text) = std::fs::read_to_string(&path)
-        && let Ok(r) = serde_json::from_str::<Reference>(&text)
-    {
+    let path = cache_dir.join(window_key("oracle", scene, slots, seed, &range, budget));
+    if let Some(r) = read_cached::<Reference>(&path) {
         return Ok(r);
     }
     let t0 = std::time::Instant::now();
@@ -128,6 +121,71 @@ pub fn window_reference(
     let json = serde_json::to_string_pretty(&reference).map_err(|e| LabError::Preset(e.to_string()))?;
     write_atomic(&path, &json)?;
     Ok(reference)
+}
+
+/// A window's cache file name: what it is, the scene (by [`scene_key`]), seed, episodes, budget
+/// and membership.
+fn window_key(
+    what: &str,
+    scene: &SceneSpec,
+    slots: &[usize],
+    seed: u64,
+    range: &std::ops::Range<u64>,
+    budget: usize,
+) -> String {
+    format!(
+        "{what}-{}-seed{seed}-{}-{}-b{budget}-s{}.json",
+        scene_key(scene),
+        range.start,
+        range.end,
+        slots.iter().map(|s| s.to_string()).collect::<Vec<_>>().join("_")
+    )
+}
+
+/// A cached JSON file, when it exists and parses.
+fn read_cached<T: serde::de::DeserializeOwned>(path: &Path) -> Option<T> {
+    serde_json::from_str(&std::fs::read_to_string(path).ok()?).ok()
+}
+
+/// The oracle's and uniform-random actions' mean rewards on a phase's window: what a phase's
+/// summary uses of the references.
+#[derive(Clone, Copy, Debug, PartialEq, Serialize, Deserialize)]
+pub struct WindowMeans {
+    pub oracle_mean: f64,
+    pub random_mean: f64,
+    pub seconds: f64,
+}
+
+/// [`WindowMeans`] of `slots` on episodes `range` of `seed`: from the full reference when one is
+/// cached for that window (the final phase's window is the final window), else from the oracle's
+/// search and the random actions alone — the same two means, bit for bit, without the perturbed
+/// replays that only the final window reports — cached apart from the full references.
+pub fn window_means(
+    scene: &SceneSpec,
+    slots: &[usize],
+    seed: u64,
+    range: std::ops::Range<u64>,
+    budget: usize,
+    cache_dir: &Path,
+    threads: usize,
+) -> Result<WindowMeans, LabError> {
+    if let Some(r) = read_cached::<Reference>(&cache_dir.join(window_key("oracle", scene, slots, seed, &range, budget)))
+    {
+        return Ok(WindowMeans { oracle_mean: r.oracle_mean, random_mean: r.random_mean, seconds: r.seconds });
+    }
+    let path = cache_dir.join(window_key("window-means", scene, slots, seed, &range, budget));
+    if let Some(m) = read_cached::<WindowMeans>(&path) {
+        return Ok(m);
+    }
+    let t0 = std::time::Instant::now();
+    let template = Template::new(scene, slots);
+    let none = crate::probe::Perturbation { action_noise: ROBUST_NOISE, start_shift: START_SHIFT, trials: 0 };
+    let r = crate::probe::references_in_one_pass(&template, seed, range, budget, &none, threads);
+    let m = WindowMeans { oracle_mean: r.oracle_mean, random_mean: r.random_mean, seconds: t0.elapsed().as_secs_f64() };
+    std::fs::create_dir_all(cache_dir).map_err(LabError::io(format!("creating {}", cache_dir.display())))?;
+    let json = serde_json::to_string_pretty(&m).map_err(|e| LabError::Preset(e.to_string()))?;
+    write_atomic(&path, &json)?;
+    Ok(m)
 }
 
 /// The best constant action (found on [`TUNING_SEEDS`]) scored on each reported seed's final
@@ -169,7 +227,28 @@ pub fn constant_reference(preset: &Preset, scene: &SceneSpec, opts: &Options) ->
     }
     let t0 = std::time::Instant::now();
     let template = Template::new(scene, &slots);
-    let constant = crate::probe::best_constant(&template, &TUNING_SEEDS, tuning_episodes, grid, threads, |_, _| {});
+    // The search depends on the scene, the membership and the tuning set-up alone, so presets
+    // that share those (`fig3-two-rotating`, `transfer`, `transfer-new-scene`) share it; only
+    // the scoring on each preset's seeds and window is their own.
+    let search_path = cache_dir.join(format!(
+        "constant-search-{}-s{}-t{}x{tuning_episodes}-g{grid}.json",
+        scene_key(scene),
+        slots.iter().map(|s| s.to_string()).collect::<Vec<_>>().join("_"),
+        TUNING_SEEDS.iter().map(|s| s.to_string()).collect::<Vec<_>>().join("_"),
+    ));
+    let cached = std::fs::read_to_string(&search_path)
+        .ok()
+        .and_then(|text| serde_json::from_str::<crate::probe::Constant>(&text).ok());
+    let constant = match cached {
+        Some(c) => c,
+        None => {
+            let c = crate::probe::best_constant(&template, &TUNING_SEEDS, tuning_episodes, grid, threads, |_, _| {});
+            std::fs::create_dir_all(cache_dir).map_err(LabError::io(format!("creating {}", cache_dir.display())))?;
+            let json = serde_json::to_string_pretty(&c).map_err(|e| LabError::Preset(e.to_string()))?;
+            write_atomic(&search_path, &json)?;
+            c
+        }
+    };
     let per_seed = preset
         .seed_list()
         .into_iter()
@@ -185,4 +264,76 @@ pub fn constant_reference(preset: &Preset, scene: &SceneSpec, opts: &Options) ->
 /// One reference figure averaged over the world seeds.
 pub(crate) fn reference_mean(references: &BTreeMap<u64, Reference>, f: impl Fn(&Reference) -> f64) -> f64 {
     references.values().map(f).sum::<f64>() / references.len().max(1) as f64
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    /// Two presets of one scene and membership but other windows and seeds share one search and
+    /// score it on their own episodes: the second finds the first's search in the cache (a
+    /// marked copy of it comes back) and writes its own scores.
+    #[test]
+    fn presets_of_one_scene_share_the_constant_search_and_score_it_on_their_own_window() {
+        let dir = tempfile::tempdir().unwrap();
+        let opts = Options {
+            cache: dir.path().to_path_buf(),
+            jobs: 2,
+            tuning_episodes: 3,
+            constant_grid: 1,
+            ..Options::new(dir.path().join("out"))
+        };
+        let scene = SceneSpec::load("two-rotating").unwrap();
+        let mut first = Preset::builtin("fig3-two-rotating").unwrap();
+        (first.episodes, first.last, first.seeds) = (20, 10, 2);
+        let a = constant_reference(&first, &scene, &opts).unwrap();
+        let searches: Vec<_> = std::fs::read_dir(dir.path())
+            .unwrap()
+            .filter_map(|e| e.ok().map(|e| e.path()))
+            .filter(|p| p.file_name().unwrap().to_string_lossy().starts_with("constant-search-"))
+            .collect();
+        assert_eq!(searches.len(), 1, "{searches:?}");
+        let mut marked: crate::probe::Constant =
+            serde_json::from_str(&std::fs::read_to_string(&searches[0]).unwrap()).unwrap();
+        assert_eq!(marked, a.constant);
+        marked.evaluated = 123_456;
+        std::fs::write(&searches[0], serde_json::to_string(&marked).unwrap()).unwrap();
+        let mut second = first.clone();
+        (second.episodes, second.last, second.seeds) = (14, 7, 3);
+        let b = constant_reference(&second, &scene, &opts).unwrap();
+        assert_eq!(b.constant, marked, "the second preset searched again");
+        let want: BTreeMap<u64, (f64, f64)> = (0..3)
+            .map(|s| {
+                let t = Template::new(&scene, &[0, 1]);
+                (s, crate::probe::score_constant(&t, &marked.actions, &[s], 7..14, 1))
+            })
+            .collect();
+        assert_eq!(b.per_seed, want);
+        assert_ne!(a.per_seed, b.per_seed);
+    }
+
+    /// A phase's window computed without the perturbed replays has the full reference's oracle
+    /// and random means, bit for bit; where the full reference is cached, it is what is read.
+    #[test]
+    fn a_phase_window_without_replays_has_the_full_references_means() {
+        let (light_dir, full_dir) = (tempfile::tempdir().unwrap(), tempfile::tempdir().unwrap());
+        let scene = SceneSpec::load("two-rotating").unwrap();
+        for slots in [vec![0], vec![0, 1]] {
+            let light = window_means(&scene, &slots, 3, 10..16, 20, light_dir.path(), 2).unwrap();
+            let full = window_reference(&scene, &slots, 3, 10..16, 20, full_dir.path(), 2).unwrap();
+            assert_eq!(light.oracle_mean.to_bits(), full.oracle_mean.to_bits(), "{slots:?}");
+            assert_eq!(light.random_mean.to_bits(), full.random_mean.to_bits(), "{slots:?}");
+            let read = window_means(&scene, &slots, 3, 10..16, 20, full_dir.path(), 2).unwrap();
+            assert_eq!(read.seconds, full.seconds, "{slots:?}: the cached full reference was not the one read");
+        }
+        let names = |d: &Path| -> Vec<String> {
+            std::fs::read_dir(d).unwrap().map(|e| e.unwrap().file_name().to_string_lossy().into_owned()).collect()
+        };
+        assert!(names(full_dir.path()).iter().all(|n| n.starts_with("oracle-")), "{:?}", names(full_dir.path()));
+        assert!(
+            names(light_dir.path()).iter().all(|n| n.starts_with("window-means-")),
+            "{:?}",
+            names(light_dir.path())
+        );
+    }
 }
