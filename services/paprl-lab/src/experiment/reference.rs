@@ -117,9 +117,7 @@ pub fn window_reference(
         start_shifted_mean: r.sensitivity.start_shifted_mean,
         seconds: t0.elapsed().as_secs_f64(),
     };
-    std::fs::create_dir_all(cache_dir).map_err(LabError::io(format!("creating {}", cache_dir.display())))?;
-    let json = serde_json::to_string_pretty(&reference).map_err(|e| LabError::Preset(e.to_string()))?;
-    write_atomic(&path, &json)?;
+    write_cached(&path, &reference)?;
     Ok(reference)
 }
 
@@ -145,6 +143,15 @@ fn window_key(
 /// A cached JSON file, when it exists and parses.
 fn read_cached<T: serde::de::DeserializeOwned>(path: &Path) -> Option<T> {
     serde_json::from_str(&std::fs::read_to_string(path).ok()?).ok()
+}
+
+/// Writes `value` as the cache file `path` (its directory made when missing), atomically.
+fn write_cached<T: Serialize>(path: &Path, value: &T) -> Result<(), LabError> {
+    if let Some(dir) = path.parent() {
+        std::fs::create_dir_all(dir).map_err(LabError::io(format!("creating {}", dir.display())))?;
+    }
+    let json = serde_json::to_string_pretty(value).map_err(|e| LabError::Preset(e.to_string()))?;
+    write_atomic(path, &json)
 }
 
 /// The oracle's and uniform-random actions' mean rewards on a phase's window: what a phase's
@@ -182,9 +189,7 @@ pub fn window_means(
     let none = crate::probe::Perturbation { action_noise: ROBUST_NOISE, start_shift: START_SHIFT, trials: 0 };
     let r = crate::probe::references_in_one_pass(&template, seed, range, budget, &none, threads);
     let m = WindowMeans { oracle_mean: r.oracle_mean, random_mean: r.random_mean, seconds: t0.elapsed().as_secs_f64() };
-    std::fs::create_dir_all(cache_dir).map_err(LabError::io(format!("creating {}", cache_dir.display())))?;
-    let json = serde_json::to_string_pretty(&m).map_err(|e| LabError::Preset(e.to_string()))?;
-    write_atomic(&path, &json)?;
+    write_cached(&path, &m)?;
     Ok(m)
 }
 
@@ -220,9 +225,7 @@ pub fn constant_reference(preset: &Preset, scene: &SceneSpec, opts: &Options) ->
         preset.first_seed + preset.seeds,
     );
     let path = cache_dir.join(key);
-    if let Ok(text) = std::fs::read_to_string(&path)
-        && let Ok(r) = serde_json::from_str::<ConstantReference>(&text)
-    {
+    if let Some(r) = read_cached::<ConstantReference>(&path) {
         return Ok(r);
     }
     let t0 = std::time::Instant::now();
@@ -236,16 +239,11 @@ pub fn constant_reference(preset: &Preset, scene: &SceneSpec, opts: &Options) ->
         slots.iter().map(|s| s.to_string()).collect::<Vec<_>>().join("_"),
         TUNING_SEEDS.iter().map(|s| s.to_string()).collect::<Vec<_>>().join("_"),
     ));
-    let cached = std::fs::read_to_string(&search_path)
-        .ok()
-        .and_then(|text| serde_json::from_str::<crate::probe::Constant>(&text).ok());
-    let constant = match cached {
+    let constant = match read_cached::<crate::probe::Constant>(&search_path) {
         Some(c) => c,
         None => {
             let c = crate::probe::best_constant(&template, &TUNING_SEEDS, tuning_episodes, grid, threads, |_, _| {});
-            std::fs::create_dir_all(cache_dir).map_err(LabError::io(format!("creating {}", cache_dir.display())))?;
-            let json = serde_json::to_string_pretty(&c).map_err(|e| LabError::Preset(e.to_string()))?;
-            write_atomic(&search_path, &json)?;
+            write_cached(&search_path, &c)?;
             c
         }
     };
@@ -255,9 +253,7 @@ pub fn constant_reference(preset: &Preset, scene: &SceneSpec, opts: &Options) ->
         .map(|s| (s, crate::probe::score_constant(&template, &constant.actions, &[s], first..end, threads)))
         .collect();
     let r = ConstantReference { constant, per_seed, seconds: t0.elapsed().as_secs_f64() };
-    std::fs::create_dir_all(cache_dir).map_err(LabError::io(format!("creating {}", cache_dir.display())))?;
-    let json = serde_json::to_string_pretty(&r).map_err(|e| LabError::Preset(e.to_string()))?;
-    write_atomic(&path, &json)?;
+    write_cached(&path, &r)?;
     Ok(r)
 }
 
